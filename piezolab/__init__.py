@@ -1,0 +1,1 @@
+"""piezolab: domain library (pure numpy/scipy, no I/O)."""

@@ -1,0 +1,75 @@
+"""Discrete PID on the tracking error, with output limits and anti-windup.
+
+.. math::
+
+    e(k) = r(k) - y(k), \\qquad
+    u(k) = u_0 + K_p e(k) + K_i \\sum_{j \\le k} e(j) + K_d [e(k) - e(k-1)]
+
+Gains are per sample, as XT 5.2 quotes them (Kp 2.2381, Ki 0.3857, Kd 4.2733 for its
+trimmed Ziegler–Nichols PID). The command is clipped to [u_min, u_max]; the integral
+stops growing while the output is clipped in the direction of the error (conditional
+integration), so a saturated start does not wind the integrator up.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from piezolab.control.base import register_controller
+
+
+@register_controller("pid")
+@dataclass
+class PID:
+    kp: float
+    ki: float = 0.0
+    kd: float = 0.0
+    bias: float = 0.0
+    u_min: float = 0.0
+    u_max: float = 10.0
+    _integral: float = field(default=0.0, init=False, repr=False)
+    _previous_error: float | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki", "kd", "bias", "u_min", "u_max"):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                raise ValueError(f"pid.{name}: must be finite, got {value!r}")
+        if self.u_min >= self.u_max:
+            raise ValueError(f"pid.u_min: must be below u_max={self.u_max}, got {self.u_min}")
+
+    def reset(self) -> None:
+        self._integral = 0.0
+        self._previous_error = None
+
+    def step(self, y: float, r: float) -> float:
+        error = r - y
+        derivative = 0.0 if self._previous_error is None else error - self._previous_error
+        self._previous_error = error
+        integral = self._integral + error
+        u = self.bias + self.kp * error + self.ki * integral + self.kd * derivative
+        if u > self.u_max:
+            u = self.u_max
+            if error < 0:
+                self._integral = integral
+        elif u < self.u_min:
+            u = self.u_min
+            if error > 0:
+                self._integral = integral
+        else:
+            self._integral = integral
+        return u
+
+    def to_json(self) -> dict[str, Any]:
+        return {"type": "pid", "kp": self.kp, "ki": self.ki, "kd": self.kd,
+                "bias": self.bias, "u_min": self.u_min, "u_max": self.u_max}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> "PID":
+        fields = {key: value for key, value in data.items() if key != "type"}
+        unknown = set(fields) - {"kp", "ki", "kd", "bias", "u_min", "u_max"}
+        if unknown:
+            raise ValueError(f"pid: unknown fields {sorted(unknown)}")
+        return cls(**{key: float(value) for key, value in fields.items()})

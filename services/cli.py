@@ -1,0 +1,162 @@
+"""``piezolab`` command line: one subcommand per process role, plus tools.
+
+    piezolab up        the whole stack on this machine (stage service for now; backend later)
+    piezolab stage     serve one stage on the bus
+    piezolab stages    list the stages on the bus
+    piezolab bench N   run benchmark N, write benchmarks/results/N.json
+
+Every subcommand takes the settings flags below; each flag has a ``PIEZOLAB_*``
+environment variable of the same name (services/settings.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from services.settings import Settings, load_settings
+
+# flag name -> settings field
+_SETTINGS_FLAGS = {
+    "--data-dir": "data_dir", "--bind": "bind", "--http-port": "http_port", "--viser-port": "viser_port",
+    "--zenoh-port": "zenoh_port", "--zenoh-mode": "zenoh_mode", "--zenoh-connect": "zenoh_connect",
+    "--zenoh-config": "zenoh_config", "--stage-id": "stage_id", "--plant": "plant", "--seed": "seed",
+    "--watchdog-ms": "watchdog_ms", "--max-samples": "max_samples",
+}
+
+
+def _add_settings_flags(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("settings (flag > PIEZOLAB_<NAME> environment variable > default)")
+    for flag, field in _SETTINGS_FLAGS.items():
+        info = Settings.model_fields[field]
+        group.add_argument(flag, dest=field, default=None, metavar=field.upper(),
+                           help=f"{info.description} [env PIEZOLAB_{field.upper()}]")
+
+
+def _settings(args: argparse.Namespace) -> Settings:
+    overrides = {field: getattr(args, field, None) for field in _SETTINGS_FLAGS.values()}
+    if overrides.get("zenoh_connect") is not None:
+        overrides["zenoh_connect"] = [item for item in overrides["zenoh_connect"].split(",") if item]
+    try:
+        return load_settings(**overrides)
+    except ValueError as error:
+        raise SystemExit(f"piezolab: invalid settings:\n{error}") from None
+
+
+def cmd_stage(args: argparse.Namespace) -> int:
+    from services.stage.run import serve_stage
+
+    return serve_stage(_settings(args))
+
+
+def cmd_stages(args: argparse.Namespace) -> int:
+    from services.bus.config import open_session
+    from services.stage.client import StageClient, list_stages
+
+    settings = _settings(args)
+    session = open_session(settings, listen=False)
+    try:
+        time.sleep(0.3)  # let gossip find the peers
+        ids = list_stages(session, timeout_s=args.timeout)
+        if args.json:
+            print(json.dumps([StageClient(session, i).info().model_dump() for i in ids]))
+        elif not ids:
+            print(f"no stage on the bus at {settings.zenoh_endpoint}")
+        for stage_id in ids if not args.json else []:
+            info = StageClient(session, stage_id).info()
+            status = StageClient(session, stage_id).status()
+            axes = ", ".join(a.name for a in info.axes)
+            kind = "simulated " + info.plant if info.simulated else info.plant
+            print(f"{stage_id}\t{kind}\taxes {axes}\t{info.sample_rate:g} Hz\t{status.state}")
+    finally:
+        session.close()
+    return 0
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    """Start the stack's processes, print where to find them, stop them on Ctrl-C."""
+    from services.bus.config import open_session
+    from services.launch import settings_env
+
+    settings = _settings(args)
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    env = settings_env(settings)
+    # This process holds the bus's rendezvous port for as long as the stack runs.
+    session = open_session(settings)
+    children: list[subprocess.Popen] = []
+    try:
+        children.append(subprocess.Popen([sys.executable, "-m", "services.cli", "stage"], env=env))
+        time.sleep(1.0)
+        print(f"piezolab is up (data in {settings.data_dir.resolve()})")
+        print(f"  bus:      Zenoh {settings.zenoh_mode} at {settings.zenoh_endpoint}")
+        print(f"  stage:    {settings.stage_id} (simulated {settings.plant}); list it with: piezolab stages")
+        print(f"  console:  http://{settings.bind}:{settings.http_port}/   (backend: not in this build yet)")
+        print(f"  viser:    http://{settings.bind}:{settings.viser_port}/   (panels: not in this build yet)")
+        print("Ctrl-C stops the stack.", flush=True)
+        stop = {"now": False}
+        signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+        while not stop["now"] and all(child.poll() is None for child in children):
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for child in children:
+            if child.poll() is None:
+                child.send_signal(signal.SIGINT)
+        for child in children:
+            try:
+                child.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                child.kill()
+        session.close()
+    failed = [child for child in children if child.returncode not in (0, -signal.SIGINT, 130)]
+    return 1 if failed else 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from benchmarks import run_benchmark
+
+    result = run_benchmark(args.name, _settings(args), out_dir=Path(args.out))
+    if args.json:
+        print(json.dumps(result))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="piezolab", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    up = commands.add_parser("up", help="start the whole stack on this machine")
+    up.set_defaults(run=cmd_up)
+
+    stage = commands.add_parser("stage", help="serve one stage on the bus")
+    stage.set_defaults(run=cmd_stage)
+
+    stages = commands.add_parser("stages", help="list the stages on the bus")
+    stages.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
+    stages.add_argument("--json", action="store_true", help="print their info as JSON")
+    stages.set_defaults(run=cmd_stages)
+
+    bench = commands.add_parser("bench", help="run a benchmark and write benchmarks/results/NAME.json")
+    bench.add_argument("name", help="benchmark name (stage)")
+    bench.add_argument("--json", action="store_true", help="print the result JSON as the last stdout line")
+    bench.add_argument("--out", default="benchmarks/results", help="directory for NAME.json")
+    bench.set_defaults(run=cmd_bench)
+
+    for sub in (up, stage, stages, bench):
+        _add_settings_flags(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""Start piezolab service processes and know when they are ready (used by ``up``, benchmarks, tests).
+
+Only processes started here are stopped here, by their PID.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from typing import Iterator
+
+from services.settings import Settings
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago on ``host``."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind((host, 0))
+        return probe.getsockname()[1]
+
+
+def settings_env(settings: Settings) -> dict[str, str]:
+    """The environment that gives a child process exactly ``settings``."""
+    env = {key: value for key, value in os.environ.items() if not key.startswith("PIEZOLAB_")}
+    for name, value in settings.model_dump(mode="json").items():
+        if value is None:
+            continue
+        env[f"PIEZOLAB_{name.upper()}"] = ",".join(value) if isinstance(value, list) else str(value)
+    return env
+
+
+def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: float = 60.0,
+                  extra_args: list[str] | None = None) -> subprocess.Popen:
+    """Start ``piezolab <role>`` and wait until it prints ``ready_line`` (fail with its output otherwise)."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", role, *(extra_args or [])], env=settings_env(settings),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
+    )
+    deadline = time.monotonic() + timeout_s
+    seen: list[str] = []
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        if not line:
+            if process.poll() is not None:
+                break
+            continue
+        seen.append(line)
+        if ready_line in line:
+            # Keep draining so the child never blocks on a full pipe.
+            threading.Thread(target=lambda: [None for _ in process.stdout], daemon=True).start()
+            return process
+    stop_process(process)
+    raise RuntimeError(f"piezolab {role} did not become ready within {timeout_s} s:\n{''.join(seen)}")
+
+
+def stop_process(process: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """Ask a process we started to stop (SIGTERM), then kill it if it does not."""
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+@contextmanager
+def stage_process(settings: Settings, timeout_s: float = 60.0) -> Iterator[subprocess.Popen]:
+    """A ``piezolab stage`` process for the duration of a ``with`` block."""
+    process = start_service("stage", settings, ready_line=f"stage {settings.stage_id} ready", timeout_s=timeout_s)
+    try:
+        yield process
+    finally:
+        stop_process(process)

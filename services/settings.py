@@ -1,0 +1,60 @@
+"""Settings of every piezolab process, from one place.
+
+Precedence: command-line flag > ``PIEZOLAB_*`` environment variable > default.
+Every field below is a real setting: ``docker-compose.yml`` may only use these
+variable names (a test checks it).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+ZenohMode = Literal["peer", "client", "router"]
+
+
+class Settings(BaseSettings):
+    """Settings shared by the stage, ident and control services and the backend."""
+
+    model_config = SettingsConfigDict(env_prefix="PIEZOLAB_", extra="forbid")
+
+    data_dir: Path = Field(Path("var"), description="Where SQLite, MCAP logs and reports live.")
+    bind: str = Field("127.0.0.1", description="Address the HTTP server, viser and Zenoh listen on.")
+    http_port: int = Field(8600, ge=0, le=65535, description="Backend HTTP port.")
+    viser_port: int = Field(8601, ge=0, le=65535, description="viser panel port.")
+    zenoh_port: int = Field(7447, ge=0, le=65535, description="Well-known Zenoh port of this stack.")
+    zenoh_mode: ZenohMode = Field("peer", description="peer (embedded default), client (to a router) or router.")
+    zenoh_connect: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="Extra Zenoh endpoints to connect to, e.g. tcp/router-host:7447 (client mode).",
+    )
+    zenoh_config: Path | None = Field(
+        None, description="JSON5 Zenoh config file merged over the defaults (TLS, access control)."
+    )
+    stage_id: str = Field("xt1", pattern=r"^[A-Za-z0-9_-]+$", description="Id of the stage a stage service serves.")
+    plant: str = Field("xt-stage", description="Simulated plant a stage service runs (PLANT.md).")
+    seed: int = Field(0, description="Seed of the simulated plant's noise.")
+    watchdog_ms: float = Field(50.0, gt=0, description="Closed-loop watchdog: safe state after this long without a command.")
+    max_samples: int = Field(10_000_000, gt=0, description="Longest waveform accepted, in samples.")
+
+    @field_validator("zenoh_connect", mode="before")
+    @classmethod
+    def _split_endpoints(cls, value: object) -> object:
+        # Environment variables carry lists as "a,b"; pydantic-settings would want JSON.
+        if isinstance(value, str):
+            return [item.strip() for item in value.split(",") if item.strip()]
+        return value
+
+    @property
+    def zenoh_endpoint(self) -> str:
+        """The well-known endpoint of this stack's bus."""
+        host = "127.0.0.1" if self.bind in ("0.0.0.0", "::") else self.bind
+        return f"tcp/{host}:{self.zenoh_port}"
+
+
+def load_settings(**overrides: object) -> Settings:
+    """Settings from the environment, with explicit overrides (flags) on top; ``None`` means "not given"."""
+    return Settings(**{key: value for key, value in overrides.items() if value is not None})

@@ -1,0 +1,187 @@
+"""Client side of the stage protocol: what the backend, the control service and tests use."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any, Iterator, Mapping
+
+import numpy as np
+import zenoh
+
+from piezolab.control import Controller, controller_from_json
+from services.bus import frames, keys
+from services.bus.messages import (
+    AcquireRequest, ErrorReply, LeaseReply, LoopCloseRequest, LoopOpenReply, LoopOpenRequest,
+    LoopRunRequest, LoopSummary, PlaybackRequest, ReleaseRequest, StageInfo, StageStatus,
+)
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
+# Every chunk of a playback is a reply on the same key: keep them all.
+ALL_REPLIES = zenoh.ConsolidationMode.NONE
+
+
+class StageError(RuntimeError):
+    """An error reply from a stage (or no reply at all)."""
+
+    def __init__(self, reply: ErrorReply) -> None:
+        super().__init__(f"{reply.code}: {reply.message}")
+        self.code, self.field, self.limit = reply.code, reply.field, reply.limit
+
+
+@dataclass(frozen=True)
+class Recording:
+    """What a playback or closed loop returned: whole columns and the stage's summary."""
+
+    columns: dict[str, np.ndarray]
+    summary: LoopSummary
+
+
+def list_stages(session: zenoh.Session, timeout_s: float = 2.0) -> list[str]:
+    """Ids of the stages whose liveliness token is on the bus."""
+    replies = session.liveliness().get(keys.all_stages(keys.STAGE_ALIVE), timeout=timeout_s)
+    return sorted({keys.stage_id_from_key(str(reply.ok.key_expr)) for reply in replies if reply.ok is not None})
+
+
+class StageClient:
+    """Talks to stage ``stage_id`` over ``session``."""
+
+    def __init__(self, session: zenoh.Session, stage_id: str, *, timeout_s: float = 10.0) -> None:
+        self.session = session
+        self.stage_id = keys.check_id(stage_id)
+        self.timeout_s = timeout_s
+
+    def _key(self, topic: str) -> str:
+        return keys.stage(self.stage_id, topic)
+
+    def _replies(self, topic: str, payload: bytes, encoding: zenoh.Encoding, timeout_s: float) -> Iterator[zenoh.Sample]:
+        got_any = False
+        for reply in self.session.get(self._key(topic), payload=payload, encoding=encoding, timeout=timeout_s,
+                                      consolidation=ALL_REPLIES):
+            got_any = True
+            if reply.ok is None:
+                raise StageError(_error_from(reply.err.payload.to_bytes()))
+            yield reply.ok
+        if not got_any:
+            raise StageError(ErrorReply(code="not_found", message=f"stage {self.stage_id!r} did not answer {topic} within {timeout_s} s"))
+
+    def _json(self, topic: str, request: Any = None, model: type | None = None) -> Any:
+        payload = request.model_dump_json(exclude_none=True).encode() if request is not None else b"{}"
+        sample = next(iter(self._replies(topic, payload, JSON, self.timeout_s)))
+        data = sample.payload.to_bytes()
+        return model.model_validate_json(data) if model else json.loads(data)
+
+    # -- simple queries -------------------------------------------------------------
+    def info(self) -> StageInfo:
+        return self._json(keys.STAGE_INFO, None, StageInfo)
+
+    def status(self) -> StageStatus:
+        return self._json(keys.STAGE_STATUS, None, StageStatus)
+
+    def acquire(self, owner: str, ttl_s: float = 30.0) -> LeaseReply:
+        return self._json(keys.STAGE_ACQUIRE, AcquireRequest(owner=owner, ttl_s=ttl_s), LeaseReply)
+
+    def release(self, lease: str) -> None:
+        self._json(keys.STAGE_RELEASE, ReleaseRequest(lease=lease))
+
+    def abort(self) -> bool:
+        return bool(self._json(keys.STAGE_ABORT)["aborted"])
+
+    # -- streamed operations -----------------------------------------------------------
+    def _recording(self, topic: str, payload: bytes, n_samples: int) -> Recording:
+        # Allow ~10 s plus 1 s per 100 000 samples: a long simulated playback is not a dead stage.
+        timeout_s = self.timeout_s + n_samples / 100_000
+        received = [frames.decode(sample.payload.to_bytes()) for sample in self._replies(topic, payload, BINARY, timeout_s)]
+        final = [frame for frame in received if frame.header.get("final")]
+        if not final:
+            raise StageError(ErrorReply(code="internal", message=f"{topic}: the stage's reply ended without a final frame"))
+        summary = LoopSummary.model_validate(final[0].header["summary"])
+        return Recording(frames.concatenate([frame for frame in received if frame.n_samples]), summary)
+
+    def playback(self, commands: Mapping[str, np.ndarray], *, lease: str | None = None, chunk_samples: int = 65536,
+                 include_internal: bool = True, reset: bool = False) -> Recording:
+        """Play per-axis command waveforms (V); return the recorded columns."""
+        request = PlaybackRequest(lease=lease, chunk_samples=chunk_samples, include_internal=include_internal, reset=reset)
+        columns = {f"{axis}.command": np.asarray(values, dtype=np.float64) for axis, values in commands.items()}
+        payload = frames.encode(columns, header=request.model_dump(exclude_none=True))
+        return self._recording(keys.STAGE_PLAYBACK, payload, len(next(iter(columns.values()))))
+
+    def run_colocated(self, controllers: Mapping[str, Controller | dict], reference: Mapping[str, np.ndarray], *,
+                      lease: str | None = None, telemetry_block: int = 30, include_internal: bool = True,
+                      reset: bool = False) -> Recording:
+        """Hand serialised controllers and references (µm) to the stage's executor (co-located placement)."""
+        specs = {axis: c if isinstance(c, dict) else c.to_json() for axis, c in controllers.items()}
+        request = LoopRunRequest(lease=lease, controllers=specs, telemetry_block=telemetry_block,
+                                 include_internal=include_internal, reset=reset)
+        columns = {f"{axis}.reference": np.asarray(values, dtype=np.float64) for axis, values in reference.items()}
+        payload = frames.encode(columns, header=request.model_dump(exclude_none=True))
+        return self._recording(keys.STAGE_LOOP_RUN, payload, len(next(iter(columns.values()))))
+
+    def open_loop(self, axes: list[str], *, lease: str | None = None, watchdog_ms: float | None = None,
+                  reset: bool = False) -> "RemoteLoop":
+        """Open a lockstep loop (remote placement)."""
+        reply = self._json(keys.STAGE_LOOP_OPEN, LoopOpenRequest(lease=lease, axes=axes, watchdog_ms=watchdog_ms, reset=reset),
+                           LoopOpenReply)
+        return RemoteLoop(self, reply)
+
+
+class RemoteLoop:
+    """A lockstep loop: ``step(u)`` applies u(k) and returns y(k+1), one message each."""
+
+    def __init__(self, client: StageClient, opened: LoopOpenReply) -> None:
+        self.client = client
+        self.token = opened.loop
+        self.axes = opened.axes
+        self.measured = opened.measured
+        self._querier = client.session.declare_querier(client._key(keys.STAGE_LOOP_STEP), timeout=client.timeout_s)
+
+    def step(self, commands: Mapping[str, float]) -> dict[str, float]:
+        columns = {f"{axis}.command": np.array([commands[axis]], dtype=np.float64) for axis in self.axes}
+        replies = list(self._querier.get(payload=frames.encode(columns, header={"loop": self.token}), encoding=BINARY))
+        if not replies:
+            raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage"))
+        reply = replies[0]
+        if reply.ok is None:
+            raise StageError(_error_from(reply.err.payload.to_bytes()))
+        frame = frames.decode(reply.ok.payload.to_bytes())
+        self.measured = {name.split(".")[0]: float(values[0]) for name, values in frame.columns.items()}
+        return self.measured
+
+    def close(self) -> Recording:
+        self._querier.undeclare()
+        payload = LoopCloseRequest(loop=self.token).model_dump_json().encode()
+        received = [frames.decode(s.payload.to_bytes()) for s in self.client._replies(keys.STAGE_LOOP_CLOSE, payload, JSON, self.client.timeout_s)]
+        return Recording(received[0].columns, LoopSummary.model_validate(received[0].header["summary"]))
+
+
+def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | dict], reference: Mapping[str, np.ndarray], *,
+                    lease: str | None = None, watchdog_ms: float | None = None, reset: bool = False) -> Recording:
+    """Close the loop over the bus, one message per sample (remote placement).
+
+    The controllers run here; the stage applies each command and answers with the next
+    measurement. Gives the same trajectory as :meth:`StageClient.run_colocated`.
+    """
+    loops = {axis: controller_from_json(c) if isinstance(c, dict) else c for axis, c in controllers.items()}
+    axes = list(loops)
+    refs = {axis: np.asarray(reference[axis], dtype=np.float64) for axis in axes}
+    n_samples = len(refs[axes[0]])
+    loop = client.open_loop(axes, lease=lease, watchdog_ms=watchdog_ms, reset=reset)
+    try:
+        measured = loop.measured
+        for k in range(n_samples):
+            commands = {axis: loops[axis].step(measured[axis], float(refs[axis][k])) for axis in axes}
+            measured = loop.step(commands)
+    finally:
+        recording = loop.close()
+    columns = dict(recording.columns)
+    for axis in axes:
+        columns[f"{axis}.reference"] = refs[axis][: recording.summary.n_samples]
+    return Recording(columns, recording.summary)
+
+
+def _error_from(payload: bytes) -> ErrorReply:
+    try:
+        return ErrorReply.model_validate_json(payload)
+    except ValueError:
+        return ErrorReply(code="internal", message=payload.decode(errors="replace"))

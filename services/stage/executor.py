@@ -1,0 +1,366 @@
+"""The stage's executor: open-loop playback, co-located closed loops, lockstep remote loops.
+
+All three paths end in the same two driver calls (``measure`` / ``apply``), after the
+:class:`~services.stage.safety.CommandGuard`, so a trajectory is the same bit for bit
+whichever path produced it (DESIGN.md, "Roles and where the 30 kHz loop runs").
+
+The executor is transport-free: the service feeds it decoded requests and passes
+callbacks that publish telemetry and progress.
+"""
+
+from __future__ import annotations
+
+import secrets
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from piezolab.control import Controller
+from services.stage.driver import StageDriver
+from services.stage.safety import CommandFault, CommandGuard
+
+Columns = dict[str, np.ndarray]
+BlockSink = Callable[[Columns, int], None]
+
+
+class Busy(RuntimeError):
+    """Another operation is running on this stage."""
+
+
+class Faulted(RuntimeError):
+    """The operation ended in a fault; the stage went to its safe state."""
+
+
+class Aborted(RuntimeError):
+    """The operation was aborted; the stage went to its safe state."""
+
+
+@dataclass
+class Outcome:
+    """How an operation ended (also sent as the summary of its last frame)."""
+
+    n_samples: int
+    saturated: dict[str, int]
+    fault: str | None = None
+    aborted: bool = False
+    safe_ramp_samples: int = 0
+
+
+@dataclass
+class RemoteLoop:
+    """State of a lockstep loop driven one message per sample by a remote controller."""
+
+    token: str
+    axes_index: list[int]
+    watchdog_s: float
+    recorder: "Recorder"
+    saturated: dict[str, int]
+    last_command: float = field(default_factory=time.monotonic)
+    closed: bool = False
+    fault: str | None = None
+    outcome: Outcome | None = None
+
+
+class Recorder:
+    """Collects per-sample rows into growing column arrays (amortised doubling)."""
+
+    def __init__(self, names: list[str], capacity: int = 4096) -> None:
+        self.names = names
+        self._data = np.empty((len(names), max(capacity, 1)))
+        self.length = 0
+
+    def append(self, values: list[float]) -> None:
+        if self.length == self._data.shape[1]:
+            self._data = np.concatenate([self._data, np.empty_like(self._data)], axis=1)
+        self._data[:, self.length] = values
+        self.length += 1
+
+    def columns(self, start: int = 0, stop: int | None = None) -> Columns:
+        stop = self.length if stop is None else stop
+        return {name: self._data[i, start:stop].copy() for i, name in enumerate(self.names)}
+
+
+class Executor:
+    """Runs operations on one driver, one at a time, with the stage's safety rules."""
+
+    def __init__(
+        self,
+        driver: StageDriver,
+        *,
+        watchdog_ms: float = 50.0,
+        on_telemetry: BlockSink | None = None,
+        on_progress: Callable[[str, int, int], None] | None = None,
+        on_event: Callable[[str, str], None] | None = None,
+    ) -> None:
+        self.driver = driver
+        self.info = driver.info
+        self.axes = driver.info.axes
+        self.guard = CommandGuard(self.axes, driver.info.input_range)
+        self.watchdog_s = watchdog_ms / 1000.0
+        self.last_applied = np.zeros(len(self.axes))
+        self.state = "idle"
+        self.operation: str | None = None
+        self.fault: str | None = None
+        self._abort = threading.Event()
+        self._lock = threading.RLock()
+        self._loop: RemoteLoop | None = None
+        self._on_telemetry = on_telemetry or (lambda columns, start: None)
+        self._on_progress = on_progress or (lambda operation, done, total: None)
+        self._on_event = on_event or (lambda event, detail: None)
+
+    # -- bookkeeping -------------------------------------------------------------
+    def _begin(self, operation: str, reset: bool) -> None:
+        with self._lock:
+            if self.state == "running":
+                raise Busy(f"stage is running {self.operation}")
+            self.state, self.operation, self.fault = "running", operation, None
+            self._abort.clear()
+            if reset:
+                self.driver.reset()
+                self.last_applied[:] = 0.0
+        self._on_event("operation_started", operation)
+
+    def _end(self, fault: str | None = None) -> None:
+        with self._lock:
+            self.state = "fault" if fault else "idle"
+            self.fault = fault
+            finished, self.operation = self.operation, None
+        self._on_event("operation_finished", f"{finished}: {fault or 'ok'}")
+
+    def abort(self, reason: str = "abort requested") -> bool:
+        """Ask the running operation to stop; a remote loop stops at once. True if something was running."""
+        with self._lock:
+            running = self.state == "running"
+            self._abort.set()
+            loop = self._loop
+        if loop is not None and not loop.closed:
+            self._finish_remote(loop, fault=None, aborted=True)
+        if running:
+            self._on_event("aborted", reason)
+        return running
+
+    def clear_fault(self) -> None:
+        with self._lock:
+            if self.state == "fault":
+                self.state, self.fault = "idle", None
+
+    def _safe_state(self, reason: str) -> int:
+        """Ramp every axis from its last applied command to 0 V at 1 V/ms (PLANT.md); return samples."""
+        ramp = self.guard.ramp_to_safe_state(self.last_applied, self.info.sample_rate)
+        if len(ramp):
+            self.driver.apply(ramp)
+            self.last_applied = ramp[-1].copy()
+        self._on_event("safe_state", reason)
+        return len(ramp)
+
+    def _record_columns(self, requested: np.ndarray, record: Columns, include_internal: bool) -> Columns:
+        columns: Columns = {}
+        for i, axis in enumerate(self.axes):
+            columns[f"{axis}.command"] = requested[:, i]
+            columns[f"{axis}.applied"] = record[f"{axis}.applied"]
+            columns[f"{axis}.measured"] = record[f"{axis}.measured"]
+            if include_internal:
+                for name in ("position", *self.info.internal_signals):
+                    key = f"{axis}.{name}"
+                    if key in record:
+                        columns[key] = record[key]
+        return columns
+
+    # -- open-loop playback ------------------------------------------------------
+    def playback(
+        self,
+        commands: np.ndarray,
+        *,
+        chunk_samples: int = 65536,
+        include_internal: bool = True,
+        reset: bool = False,
+        on_chunk: BlockSink,
+    ) -> Outcome:
+        """Play an (n, n_axes) waveform; hand each recorded chunk to ``on_chunk``."""
+        commands = np.asarray(commands, dtype=np.float64)
+        self._begin("playback", reset)
+        saturated = {axis: 0 for axis in self.axes}
+        done = 0
+        try:
+            clamped, _ = self.guard.check(commands)  # whole waveform checked before anything moves
+        except CommandFault as fault:
+            outcome = Outcome(0, saturated, fault=str(fault), safe_ramp_samples=self._safe_state(str(fault)))
+            self._end(str(fault))
+            return outcome
+        total = len(commands)
+        aborted = False
+        for start in range(0, total, chunk_samples):
+            if self._abort.is_set():
+                aborted = True
+                break
+            stop = min(start + chunk_samples, total)
+            block = clamped[start:stop]
+            for i, axis in enumerate(self.axes):
+                saturated[axis] += int((block[:, i] != commands[start:stop, i]).sum())
+            record = self.driver.apply(block)
+            self.last_applied = block[-1].copy()
+            columns = self._record_columns(commands[start:stop], record, include_internal)
+            on_chunk(columns, start)
+            self._on_telemetry(columns, start)
+            done = stop
+            self._on_progress("playback", done, total)
+        ramp = self._safe_state("playback aborted") if aborted else 0
+        self._end(None)
+        return Outcome(done, saturated, aborted=aborted, safe_ramp_samples=ramp)
+
+    # -- co-located closed loop ----------------------------------------------------
+    def run_colocated(
+        self,
+        controllers: dict[str, Controller],
+        reference: np.ndarray,
+        *,
+        telemetry_block: int = 30,
+        chunk_samples: int = 65536,
+        include_internal: bool = True,
+        reset: bool = False,
+        on_chunk: BlockSink,
+    ) -> Outcome:
+        """Run controller(s) and driver in this process, sample by sample.
+
+        ``reference`` is (n, n_loop_axes) in the order of ``controllers``; axes without a
+        controller hold their last applied command.
+        """
+        loop_axes = [self.axes.index(axis) for axis in controllers]
+        steppers = [controllers[axis].step for axis in controllers]
+        reference = np.asarray(reference, dtype=np.float64)
+        self._begin("loop/run", reset)
+        recorder = Recorder(self._loop_column_names(loop_axes, include_internal, True), capacity=len(reference))
+        command = self.last_applied.copy()
+        saturated = {axis: 0 for axis in self.axes}
+        fault = None
+        aborted = False
+        sent = published = 0
+        total = len(reference)
+        for k in range(total):
+            if self._abort.is_set():
+                aborted = True
+                break
+            y = self.driver.measure()
+            for column, axis_index in enumerate(loop_axes):
+                command[axis_index] = steppers[column](float(y[axis_index]), float(reference[k, column]))
+            try:
+                self._apply_row(command, reference[k], loop_axes, recorder, saturated, include_internal)
+            except CommandFault as error:
+                fault = str(error)
+                break
+            if recorder.length - published >= telemetry_block:
+                self._on_telemetry(recorder.columns(published), published)
+                published = recorder.length
+            if recorder.length - sent >= chunk_samples:
+                on_chunk(recorder.columns(sent), sent)
+                sent = recorder.length
+                self._on_progress("loop/run", sent, total)
+        if recorder.length > published:
+            self._on_telemetry(recorder.columns(published), published)
+        if recorder.length > sent:
+            on_chunk(recorder.columns(sent), sent)
+        self._on_progress("loop/run", recorder.length, total)
+        ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
+        self._end(fault)
+        return Outcome(recorder.length, saturated, fault=fault, aborted=aborted, safe_ramp_samples=ramp)
+
+    def _loop_column_names(self, loop_axes: list[int], include_internal: bool, with_reference: bool) -> list[str]:
+        """Column order of :meth:`_apply_row`'s records."""
+        names = []
+        for axis_index in loop_axes:
+            axis = self.axes[axis_index]
+            names += [f"{axis}.reference"] if with_reference else []
+            names += [f"{axis}.command", f"{axis}.applied", f"{axis}.measured"]
+            if include_internal:
+                names += [f"{axis}.{name}" for name in ("position", *self.info.internal_signals)]
+        return names
+
+    def _apply_row(self, command, reference_row, loop_axes, recorder, saturated, include_internal) -> None:
+        """Check, clamp and apply one row; append its record (reference, command, applied, measured…)."""
+        requested = command.copy()
+        clamped, counts = self.guard.check(requested[None, :])
+        record = self.driver.apply(clamped)
+        self.last_applied = clamped[0].copy()
+        for axis in saturated:
+            saturated[axis] += counts[axis]
+        row: list[float] = []
+        for column, axis_index in enumerate(loop_axes):
+            axis = self.axes[axis_index]
+            if reference_row is not None:
+                row.append(float(reference_row[column]))
+            row += [requested[axis_index], record[f"{axis}.applied"][0], record[f"{axis}.measured"][0]]
+            if include_internal:
+                row += [float(record[f"{axis}.{name}"][0]) for name in ("position", *self.info.internal_signals)]
+        recorder.append(row)
+
+    # -- remote lockstep loop ------------------------------------------------------
+    def open_remote(self, axes: list[str], *, watchdog_ms: float | None, reset: bool) -> tuple[RemoteLoop, np.ndarray]:
+        """Start a lockstep loop; return it and y(0)."""
+        unknown = [axis for axis in axes if axis not in self.axes]
+        if unknown:
+            raise ValueError(f"axes: unknown axis {unknown[0]!r}; this stage has {list(self.axes)}")
+        self._begin("loop/remote", reset)
+        loop_axes = [self.axes.index(axis) for axis in axes]
+        names = self._loop_column_names(loop_axes, True, False)
+        watchdog_s = (watchdog_ms / 1000.0) if watchdog_ms else self.watchdog_s
+        loop = RemoteLoop(secrets.token_hex(8), loop_axes, watchdog_s, Recorder(names), {axis: 0 for axis in axes})
+        with self._lock:
+            self._loop = loop
+            self._loop_command = self.last_applied.copy()
+        return loop, self.driver.measure()
+
+    def step_remote(self, token: str, commands: dict[str, float]) -> np.ndarray:
+        """Apply u(k) (per loop axis, by name); return y(k+1) for every axis."""
+        with self._lock:
+            loop = self._loop
+            if loop is None or loop.token != token:
+                raise KeyError("loop: unknown loop (never opened, or closed)")
+            if loop.closed:
+                raise Faulted(loop.fault or "loop closed")
+            loop.last_command = time.monotonic()
+            command = self._loop_command
+            for axis_index in loop.axes_index:
+                axis = self.axes[axis_index]
+                if axis not in commands:
+                    raise ValueError(f"payload: column {axis}.command is missing from the step frame")
+                command[axis_index] = commands[axis]
+            try:
+                self._apply_row(command, None, loop.axes_index, loop.recorder, loop.saturated, True)
+            except CommandFault as fault:
+                self._finish_remote(loop, fault=str(fault), aborted=False)
+                raise Faulted(str(fault)) from None
+            return self.driver.measure()
+
+    def check_watchdog(self) -> None:
+        """Called periodically by the service: a loop with no command for too long goes safe."""
+        with self._lock:
+            loop = self._loop
+            late = loop is not None and not loop.closed and time.monotonic() - loop.last_command > loop.watchdog_s
+        if late:
+            detail = f"watchdog: no command for more than {loop.watchdog_s * 1000:.0f} ms"
+            self._on_event("watchdog", detail)
+            self._finish_remote(loop, fault=detail, aborted=False)
+
+    def close_remote(self, token: str) -> tuple[Outcome, Columns]:
+        with self._lock:
+            loop = self._loop
+            if loop is None or loop.token != token:
+                raise KeyError("loop: unknown loop (never opened, or closed)")
+        outcome = self._finish_remote(loop, fault=None, aborted=False)
+        with self._lock:
+            self._loop = None
+        return outcome, loop.recorder.columns()
+
+    def _finish_remote(self, loop: RemoteLoop, *, fault: str | None, aborted: bool) -> Outcome:
+        with self._lock:
+            if loop.closed:
+                return loop.outcome
+            loop.closed = True
+            loop.fault = fault
+            ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
+            loop.outcome = Outcome(loop.recorder.length, dict(loop.saturated), fault=fault, aborted=aborted, safe_ramp_samples=ramp)
+            self._end(fault)
+            return loop.outcome

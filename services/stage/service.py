@@ -1,0 +1,355 @@
+"""The stage service on the bus: one stage, its queryables, publishers and liveliness token.
+
+Transport only: requests are decoded and validated here, then handed to the
+:class:`~services.stage.executor.Executor`; docs/stage-protocol.md is the contract.
+Each queryable has its own worker thread, so ``status`` and ``abort`` answer while a
+long playback runs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from typing import Any, Callable
+
+import numpy as np
+import zenoh
+from pydantic import BaseModel, ValidationError
+
+from piezolab.control import CONTROLLER_TYPES, controller_from_json
+from services.bus import frames, keys
+from services.bus.messages import (
+    AcquireRequest, AxisInfo, ErrorReply, LeaseReply, LoopCloseRequest, LoopOpenReply,
+    LoopOpenRequest, LoopRunRequest, LoopSummary, PlaybackRequest, Progress, ReleaseRequest,
+    StageEvent, StageInfo, StageStatus,
+)
+from services.stage.driver import StageDriver
+from services.stage.executor import Aborted, Busy, Executor, Faulted, Outcome
+from services.stage.leases import BadLease, LeaseManager, StageBusy
+
+log = logging.getLogger("piezolab.stage")
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
+WATCHDOG_PERIOD_S = 0.005
+
+
+class RequestError(Exception):
+    """Raised by handlers; becomes an :class:`ErrorReply`."""
+
+    def __init__(self, code: str, message: str, field: str | None = None, limit: float | str | None = None) -> None:
+        super().__init__(message)
+        self.reply = ErrorReply(code=code, message=message, field=field, limit=limit)
+
+
+class StageService:
+    """Serves one :class:`StageDriver` as stage ``stage_id`` on a Zenoh session."""
+
+    def __init__(self, session: zenoh.Session, stage_id: str, driver: StageDriver, *,
+                 watchdog_ms: float = 50.0, max_samples: int = 10_000_000) -> None:
+        self.session = session
+        self.stage_id = keys.check_id(stage_id)
+        self.driver = driver
+        self.max_samples = max_samples
+        self.watchdog_ms = watchdog_ms
+        self.leases = LeaseManager()
+        self._publishers = {
+            topic: session.declare_publisher(keys.stage(stage_id, topic))
+            for topic in keys.STAGE_PUBLISHED_TOPICS
+        }
+        self.executor = Executor(
+            driver, watchdog_ms=watchdog_ms, on_telemetry=self._publish_telemetry,
+            on_progress=self._publish_progress, on_event=self._publish_event,
+        )
+        handlers: dict[str, Callable[[zenoh.Query], None]] = {
+            keys.STAGE_INFO: self._on_info,
+            keys.STAGE_STATUS: self._on_status,
+            keys.STAGE_ACQUIRE: self._on_acquire,
+            keys.STAGE_RELEASE: self._on_release,
+            keys.STAGE_PLAYBACK: self._on_playback,
+            keys.STAGE_LOOP_RUN: self._on_loop_run,
+            keys.STAGE_LOOP_OPEN: self._on_loop_open,
+            keys.STAGE_LOOP_STEP: self._on_loop_step,
+            keys.STAGE_LOOP_CLOSE: self._on_loop_close,
+            keys.STAGE_ABORT: self._on_abort,
+        }
+        self._stopping = threading.Event()
+        self._queryables = []
+        self._threads = []
+        for topic, handler in handlers.items():
+            key = keys.stage(stage_id, topic)
+            queryable = session.declare_queryable(key)
+            self._queryables.append(queryable)
+            thread = threading.Thread(target=self._serve, args=(queryable, key, handler), name=f"stage-{topic}", daemon=True)
+            thread.start()
+            self._threads.append(thread)
+        watchdog = threading.Thread(target=self._watchdog, name="stage-watchdog", daemon=True)
+        watchdog.start()
+        self._threads.append(watchdog)
+        # Announced last: a client that sees the token finds every queryable ready.
+        self._token = session.liveliness().declare_token(keys.stage(stage_id, keys.STAGE_ALIVE))
+
+    # -- life cycle ---------------------------------------------------------------
+    def close(self) -> None:
+        """Abort what runs (safe state), withdraw the liveliness token and the queryables."""
+        self._stopping.set()
+        self.executor.abort("stage service stopping")
+        self._token.undeclare()
+        for queryable in self._queryables:
+            queryable.undeclare()
+        for publisher in self._publishers.values():
+            publisher.undeclare()
+
+    def wait(self) -> None:
+        self._stopping.wait()
+
+    def _watchdog(self) -> None:
+        while not self._stopping.wait(WATCHDOG_PERIOD_S):
+            self.executor.check_watchdog()
+
+    def _serve(self, queryable: Any, key: str, handler: Callable[[zenoh.Query], None]) -> None:
+        for query in queryable:
+            try:
+                handler(query)
+            except RequestError as error:
+                query.reply_err(error.reply.model_dump_json(exclude_none=True), encoding=JSON)
+            except Exception as error:  # a bug must not kill the serving thread
+                log.exception("stage %s: %s failed", self.stage_id, key)
+                reply = ErrorReply(code="internal", message=f"{type(error).__name__}: {error}")
+                query.reply_err(reply.model_dump_json(exclude_none=True), encoding=JSON)
+            finally:
+                query.drop()
+
+    # -- publishing -----------------------------------------------------------------
+    def _publish_telemetry(self, columns: dict[str, np.ndarray], start: int) -> None:
+        # Telemetry is for watching: at most ~1000 rows per frame; the full record goes in the reply.
+        n_samples = len(next(iter(columns.values())))
+        step = max(1, n_samples // 1000)
+        decimated = {name: values[::step] for name, values in columns.items()}
+        header = {"operation": self.executor.operation, "decimation": step}
+        self._publishers[keys.STAGE_TELEMETRY].put(frames.encode(decimated, start_index=start, header=header), encoding=BINARY)
+
+    def _publish_progress(self, operation: str, done: int, total: int) -> None:
+        message = Progress(operation=operation, done=done, total=total)
+        self._publishers[keys.STAGE_PROGRESS].put(message.model_dump_json(), encoding=JSON)
+
+    def _publish_event(self, event: str, detail: str) -> None:
+        self._publishers[keys.STAGE_EVENTS].put(StageEvent(event=event, detail=detail).model_dump_json(), encoding=JSON)
+
+    # -- helpers ----------------------------------------------------------------------
+    def info(self) -> StageInfo:
+        info = self.driver.info
+        axis_infos = [
+            AxisInfo(name=axis, input_range=info.input_range, output_range=info.output_range, sensor_range=info.sensor_range)
+            for axis in info.axes
+        ]
+        return StageInfo(
+            id=self.stage_id, plant=info.name, simulated=info.simulated, sample_rate=info.sample_rate,
+            axes=axis_infos, internal_signals=list(info.internal_signals), max_samples=self.max_samples,
+            watchdog_ms=self.watchdog_ms, capabilities=["playback", "remote_loop", "colocated_loop"],
+            controllers=sorted(CONTROLLER_TYPES),
+        )
+
+    def _reply_json(self, query: zenoh.Query, topic: str, message: BaseModel) -> None:
+        query.reply(keys.stage(self.stage_id, topic), message.model_dump_json(), encoding=JSON)
+
+    def _json_request(self, query: zenoh.Query, model: type[BaseModel]) -> Any:
+        raw = query.payload.to_bytes() if query.payload is not None else b"{}"
+        try:
+            return model.model_validate_json(raw or b"{}")
+        except ValidationError as error:
+            raise _invalid(error) from None
+
+    def _frame_request(self, query: zenoh.Query, model: type[BaseModel]) -> tuple[Any, frames.Frame]:
+        if query.payload is None:
+            raise RequestError("invalid", "payload: a sample frame is required", field="payload")
+        try:
+            frame = frames.decode(query.payload.to_bytes())
+        except frames.FrameError as error:
+            raise RequestError("invalid", f"payload: {error}", field="payload") from None
+        try:
+            request = model.model_validate(frame.header)
+        except ValidationError as error:
+            raise _invalid(error) from None
+        if frame.n_samples > self.max_samples:
+            raise RequestError("invalid", f"n_samples: {frame.n_samples} exceeds this stage's maximum of {self.max_samples}",
+                               field="n_samples", limit=self.max_samples)
+        if frame.n_samples == 0:
+            raise RequestError("invalid", "n_samples: the frame holds no samples", field="n_samples", limit=1)
+        return request, frame
+
+    def _axis_columns(self, frame: frames.Frame, signal: str) -> tuple[list[str], np.ndarray]:
+        """Axes named by ``<axis>.<signal>`` columns, in the stage's axis order, and their (n, k) data."""
+        axes = self.driver.info.axes
+        expected = {f"{axis}.{signal}" for axis in axes}
+        unknown = sorted(set(frame.columns) - expected)
+        if unknown:
+            raise RequestError("invalid", f"columns: unknown column {unknown[0]!r}; expected some of {sorted(expected)}",
+                               field="columns")
+        present = [axis for axis in axes if f"{axis}.{signal}" in frame.columns]
+        return present, np.column_stack([frame.columns[f"{axis}.{signal}"] for axis in present])
+
+    def _enter(self, lease_token: str | None, operation: str):
+        if self.executor.state != "running":
+            # An implicit lease outlives nothing: e.g. a remote loop ended by its watchdog.
+            self.leases.drop_implicit()
+        try:
+            return self.leases.enter(lease_token, operation)
+        except StageBusy as error:
+            raise RequestError("busy", str(error)) from None
+        except BadLease as error:
+            raise RequestError("lease", str(error), field="lease") from None
+
+    def _stream_result(self, query: zenoh.Query, topic: str, run: Callable[[Callable], Outcome]) -> None:
+        """Run an operation, replying each recorded chunk as a frame; the last frame carries the summary."""
+        key = keys.stage(self.stage_id, topic)
+        pending: list[tuple[dict, int]] = []
+
+        def on_chunk(columns: dict[str, np.ndarray], start: int) -> None:
+            # Hold one chunk back so the summary can ride on the last frame.
+            if pending:
+                columns_before, start_before = pending.pop()
+                query.reply(key, frames.encode(columns_before, start_index=start_before, header={"final": False}), encoding=BINARY)
+            pending.append((columns, start))
+
+        try:
+            outcome = run(on_chunk)
+        except Busy as error:
+            raise RequestError("busy", str(error)) from None
+        summary = LoopSummary(**outcome.__dict__).model_dump()
+        columns, start = pending.pop() if pending else ({}, outcome.n_samples)
+        query.reply(key, frames.encode(columns, start_index=start, header={"final": True, "summary": summary}), encoding=BINARY)
+
+    # -- handlers -----------------------------------------------------------------------
+    def _on_info(self, query: zenoh.Query) -> None:
+        self._reply_json(query, keys.STAGE_INFO, self.info())
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        executor = self.executor
+        status = StageStatus(
+            id=self.stage_id, state=executor.state, operation=executor.operation, owner=self.leases.owner,
+            fault=executor.fault, saturation_counts=dict(executor.guard.saturation_counts),
+            last_applied={axis: float(value) for axis, value in zip(self.driver.info.axes, executor.last_applied)},
+        )
+        self._reply_json(query, keys.STAGE_STATUS, status)
+
+    def _on_acquire(self, query: zenoh.Query) -> None:
+        request = self._json_request(query, AcquireRequest)
+        try:
+            lease = self.leases.acquire(request.owner, request.ttl_s)
+        except StageBusy as error:
+            raise RequestError("busy", str(error)) from None
+        self._reply_json(query, keys.STAGE_ACQUIRE, LeaseReply(lease=lease.token, owner=lease.owner, expires_in_s=lease.ttl_s))
+
+    def _on_release(self, query: zenoh.Query) -> None:
+        request = self._json_request(query, ReleaseRequest)
+        try:
+            self.leases.release(request.lease)
+        except BadLease as error:
+            raise RequestError("lease", str(error), field="lease") from None
+        self._reply_json(query, keys.STAGE_RELEASE, LeaseReply(lease=request.lease, owner="", expires_in_s=0.0))
+
+    def _on_playback(self, query: zenoh.Query) -> None:
+        request, frame = self._frame_request(query, PlaybackRequest)
+        axes, data = self._axis_columns(frame, "command")
+        lease = self._enter(request.lease, "playback")
+        try:
+            commands = np.tile(self.executor.last_applied, (frame.n_samples, 1))
+            for column, axis in enumerate(axes):
+                commands[:, self.driver.info.axes.index(axis)] = data[:, column]
+            self._stream_result(query, keys.STAGE_PLAYBACK, lambda on_chunk: self.executor.playback(
+                commands, chunk_samples=request.chunk_samples, include_internal=request.include_internal,
+                reset=request.reset, on_chunk=on_chunk))
+        finally:
+            self.leases.leave(lease)
+
+    def _on_loop_run(self, query: zenoh.Query) -> None:
+        request, frame = self._frame_request(query, LoopRunRequest)
+        axes, reference = self._axis_columns(frame, "reference")
+        if sorted(axes) != sorted(request.controllers):
+            raise RequestError("invalid", f"controllers: need one controller per reference column; references for {axes}, "
+                               f"controllers for {sorted(request.controllers)}", field="controllers")
+        controllers = {}
+        for axis in axes:
+            try:
+                controllers[axis] = controller_from_json(request.controllers[axis])
+            except (ValueError, TypeError) as error:
+                raise RequestError("invalid", f"controllers.{axis}: {error}", field=f"controllers.{axis}") from None
+        lease = self._enter(request.lease, "loop/run")
+        try:
+            self._stream_result(query, keys.STAGE_LOOP_RUN, lambda on_chunk: self.executor.run_colocated(
+                controllers, reference, telemetry_block=request.telemetry_block, chunk_samples=request.chunk_samples,
+                include_internal=request.include_internal, reset=request.reset, on_chunk=on_chunk))
+        finally:
+            self.leases.leave(lease)
+
+    def _on_loop_open(self, query: zenoh.Query) -> None:
+        request = self._json_request(query, LoopOpenRequest)
+        lease = self._enter(request.lease, "loop/remote")
+        try:
+            loop, measured = self.executor.open_remote(request.axes, watchdog_ms=request.watchdog_ms, reset=request.reset)
+        except Busy as error:
+            self.leases.leave(lease)
+            raise RequestError("busy", str(error)) from None
+        except ValueError as error:
+            self.leases.leave(lease)
+            raise RequestError("invalid", str(error), field="axes") from None
+        self._loop_lease = lease
+        reply = LoopOpenReply(
+            loop=loop.token, axes=request.axes, watchdog_ms=loop.watchdog_s * 1000.0,
+            measured={axis: float(measured[self.driver.info.axes.index(axis)]) for axis in request.axes},
+        )
+        self._reply_json(query, keys.STAGE_LOOP_OPEN, reply)
+
+    def _on_loop_step(self, query: zenoh.Query) -> None:
+        # Hot path of the remote placement: a one-row frame in, a one-row frame out.
+        try:
+            frame = frames.decode(query.payload.to_bytes())
+            token = frame.header["loop"]
+            commands = {name.split(".")[0]: float(values[0]) for name, values in frame.columns.items() if name.endswith(".command")}
+        except (frames.FrameError, KeyError, AttributeError, IndexError, TypeError) as error:
+            raise RequestError("invalid", f"payload: a one-row frame with header 'loop' and the loop's command columns is required ({error})",
+                               field="payload") from None
+        try:
+            measured = self.executor.step_remote(token, commands)
+        except KeyError as error:
+            raise RequestError("not_found", str(error.args[0]), field="loop") from None
+        except Faulted as error:
+            raise RequestError("watchdog" if "watchdog" in str(error) else "fault", str(error)) from None
+        except ValueError as error:
+            raise RequestError("invalid", str(error), field="payload") from None
+        columns = {f"{axis}.measured": measured[i : i + 1] for i, axis in enumerate(self.driver.info.axes)}
+        query.reply(keys.stage(self.stage_id, keys.STAGE_LOOP_STEP), frames.encode(columns, header={"loop": token}), encoding=BINARY)
+
+    def _on_loop_close(self, query: zenoh.Query) -> None:
+        request = self._json_request(query, LoopCloseRequest)
+        try:
+            outcome, columns = self.executor.close_remote(request.loop)
+        except KeyError as error:
+            raise RequestError("not_found", str(error.args[0]), field="loop") from None
+        finally:
+            lease = getattr(self, "_loop_lease", None)
+            if lease is not None:
+                self.leases.leave(lease)
+        summary = LoopSummary(**outcome.__dict__).model_dump()
+        query.reply(keys.stage(self.stage_id, keys.STAGE_LOOP_CLOSE),
+                    frames.encode(columns, header={"final": True, "summary": summary}), encoding=BINARY)
+
+    def _on_abort(self, query: zenoh.Query) -> None:
+        was_running = self.executor.abort("abort requested over the bus")
+        self.executor.clear_fault()
+        query.reply(keys.stage(self.stage_id, keys.STAGE_ABORT), json.dumps({"aborted": was_running}), encoding=JSON)
+
+
+def _invalid(error: ValidationError) -> RequestError:
+    first = error.errors()[0]
+    field = ".".join(str(part) for part in first["loc"]) or None
+    limit = None
+    context = first.get("ctx") or {}
+    for name in ("gt", "ge", "lt", "le", "max_length", "min_length"):
+        if name in context:
+            limit = context[name]
+            break
+    return RequestError("invalid", f"{field}: {first['msg']}" if field else first["msg"], field=field,
+                        limit=limit if isinstance(limit, (int, float, str)) else None)
