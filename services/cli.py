@@ -3,6 +3,7 @@
     piezolab up        the whole stack on this machine (stage service for now; backend later)
     piezolab stage     serve one stage on the bus
     piezolab stages    list the stages on the bus
+    piezolab router    a Zenoh router for a stack spread over several hosts
     piezolab bench N   run benchmark N, write benchmarks/results/N.json
 
 Every subcommand takes the settings flags below; each flag has a ``PIEZOLAB_*``
@@ -78,6 +79,22 @@ def cmd_stages(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    """Run a Zenoh router session (multi-host deployments: services connect to it in client mode)."""
+    from services.bus.config import open_session
+
+    settings = _settings(args).model_copy(update={"zenoh_mode": "router"})
+    session = open_session(settings)
+    stop = {"now": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    signal.signal(signal.SIGINT, lambda *_: stop.update(now=True))
+    print(f"router ready at tcp/{settings.bind}:{settings.zenoh_port}", flush=True)
+    while not stop["now"]:
+        time.sleep(0.2)
+    session.close()
+    return 0
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     """Start the stack's processes, print where to find them, stop them on Ctrl-C."""
     from services.bus.config import open_session
@@ -142,13 +159,16 @@ def build_parser() -> argparse.ArgumentParser:
     stages.add_argument("--json", action="store_true", help="print their info as JSON")
     stages.set_defaults(run=cmd_stages)
 
+    router = commands.add_parser("router", help="run a Zenoh router (several hosts)")
+    router.set_defaults(run=cmd_router)
+
     bench = commands.add_parser("bench", help="run a benchmark and write benchmarks/results/NAME.json")
     bench.add_argument("name", help="benchmark name (stage)")
     bench.add_argument("--json", action="store_true", help="print the result JSON as the last stdout line")
     bench.add_argument("--out", default="benchmarks/results", help="directory for NAME.json")
     bench.set_defaults(run=cmd_bench)
 
-    for sub in (up, stage, stages, bench):
+    for sub in (up, stage, stages, router, bench):
         _add_settings_flags(sub)
     return parser
 

@@ -1,0 +1,42 @@
+# The same services on several hosts, joined by a Zenoh router.
+# Every process is configured through the settings of services/settings.py (PIEZOLAB_*),
+# exactly as `make run` configures them; tests/service/test_compose.py checks this file
+# against the code (every command a real `piezolab` subcommand, every variable a setting).
+# Services connect to the router in client mode; to put a stage on another host, run its
+# container there with PIEZOLAB_ZENOH_CONNECT pointing at the router's host.
+x-piezolab: &piezolab
+  build: .
+  image: piezolab:latest
+  restart: unless-stopped
+
+services:
+  router:
+    <<: *piezolab
+    command: ["piezolab", "router"]
+    environment:
+      PIEZOLAB_BIND: "0.0.0.0"
+      PIEZOLAB_ZENOH_PORT: "7447"
+    ports:
+      - "7447:7447"
+
+  stage-xt1:
+    <<: *piezolab
+    command: ["piezolab", "stage"]
+    depends_on: [router]
+    environment:
+      PIEZOLAB_ZENOH_MODE: "client"
+      PIEZOLAB_ZENOH_CONNECT: "tcp/router:7447"
+      PIEZOLAB_STAGE_ID: "xt1"
+      PIEZOLAB_PLANT: "xt-stage"
+      PIEZOLAB_SEED: "0"
+      PIEZOLAB_WATCHDOG_MS: "50"
+
+  stage-cc1:
+    <<: *piezolab
+    command: ["piezolab", "stage"]
+    depends_on: [router]
+    environment:
+      PIEZOLAB_ZENOH_MODE: "client"
+      PIEZOLAB_ZENOH_CONNECT: "tcp/router:7447"
+      PIEZOLAB_STAGE_ID: "cc1"
+      PIEZOLAB_PLANT: "cc-actuator"
