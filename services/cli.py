@@ -2,6 +2,7 @@
 
     piezolab up        the whole stack on this machine (stage service for now; backend later)
     piezolab stage     serve one stage on the bus
+    piezolab ident     serve the identification service (datasets, jobs, models)
     piezolab stages    list the stages on the bus
     piezolab router    a Zenoh router for a stack spread over several hosts
     piezolab bench N   run benchmark N, write benchmarks/results/N.json
@@ -26,7 +27,7 @@ from services.settings import Settings, load_settings
 _SETTINGS_FLAGS = {
     "--data-dir": "data_dir", "--bind": "bind", "--http-port": "http_port", "--viser-port": "viser_port",
     "--zenoh-port": "zenoh_port", "--zenoh-mode": "zenoh_mode", "--zenoh-connect": "zenoh_connect",
-    "--zenoh-config": "zenoh_config", "--stage-id": "stage_id", "--plant": "plant", "--seed": "seed",
+    "--zenoh-config": "zenoh_config", "--stage-id": "stage_id", "--ident-id": "ident_id", "--plant": "plant", "--seed": "seed",
     "--watchdog-ms": "watchdog_ms", "--max-samples": "max_samples",
 }
 
@@ -53,6 +54,13 @@ def cmd_stage(args: argparse.Namespace) -> int:
     from services.stage.run import serve_stage
 
     return serve_stage(_settings(args))
+
+
+def cmd_ident(args: argparse.Namespace) -> int:
+    from services.ident.run import serve_ident
+
+    settings = _settings(args)
+    return serve_ident(settings, settings.ident_id)
 
 
 def cmd_stages(args: argparse.Namespace) -> int:
@@ -154,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     stage = commands.add_parser("stage", help="serve one stage on the bus")
     stage.set_defaults(run=cmd_stage)
 
+    ident = commands.add_parser("ident", help="serve the identification service on the bus")
+    ident.set_defaults(run=cmd_ident)
+
     stages = commands.add_parser("stages", help="list the stages on the bus")
     stages.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
     stages.add_argument("--json", action="store_true", help="print their info as JSON")
@@ -168,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", default="benchmarks/results", help="directory for NAME.json")
     bench.set_defaults(run=cmd_bench)
 
-    for sub in (up, stage, stages, router, bench):
+    for sub in (up, stage, ident, stages, router, bench):
         _add_settings_flags(sub)
     return parser
 

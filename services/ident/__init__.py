@@ -1,0 +1,1 @@
+"""The identification service: datasets in, models out, as queued jobs on the bus."""

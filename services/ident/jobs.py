@@ -1,0 +1,115 @@
+"""A FIFO of identification jobs with progress and cancel, run by one worker thread.
+
+Identification is CPU-bound and the machine has two cores: one job at a time keeps a
+job's wall time predictable; the others wait in order.
+"""
+
+from __future__ import annotations
+
+import secrets
+import threading
+import time
+import traceback
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+JobFunction = Callable[[dict[str, Any], Callable[[float, str], None]], dict[str, Any]]
+
+
+class Cancelled(Exception):
+    """Raised inside a job's progress callback once the job was cancelled."""
+
+
+@dataclass
+class Job:
+    id: str
+    spec: dict[str, Any]
+    status: str = "queued"  # queued → running → succeeded | failed | cancelled
+    progress: float = 0.0
+    message: str = ""
+    error: str | None = None
+    result: dict[str, Any] | None = None
+    submitted: float = field(default_factory=time.time)
+    started: float | None = None
+    finished: float | None = None
+    cancel: threading.Event = field(default_factory=threading.Event, repr=False)
+
+    def public(self) -> dict[str, Any]:
+        return {"job": self.id, "status": self.status, "progress": self.progress, "message": self.message,
+                "error": self.error, "result": self.result, "submitted": self.submitted,
+                "started": self.started, "finished": self.finished}
+
+
+class JobQueue:
+    def __init__(self, run: JobFunction, on_change: Callable[[Job], None] = lambda job: None) -> None:
+        self._run = run
+        self._on_change = on_change
+        self._jobs: dict[str, Job] = {}
+        self._queue: deque[Job] = deque()
+        self._wake = threading.Condition()
+        self._stopping = False
+        self._worker = threading.Thread(target=self._work, name="ident-jobs", daemon=True)
+        self._worker.start()
+
+    def submit(self, spec: dict[str, Any]) -> Job:
+        job = Job("job-" + secrets.token_hex(6), spec)
+        with self._wake:
+            self._jobs[job.id] = job
+            self._queue.append(job)
+            self._wake.notify()
+        self._on_change(job)
+        return job
+
+    def get(self, job_id: str) -> Job:
+        if job_id not in self._jobs:
+            raise KeyError(f"job {job_id!r} not found")
+        return self._jobs[job_id]
+
+    def jobs(self) -> list[Job]:
+        return list(self._jobs.values())
+
+    def cancel(self, job_id: str) -> Job:
+        job = self.get(job_id)
+        with self._wake:
+            if job.status == "queued":
+                self._queue.remove(job)
+                job.status, job.finished = "cancelled", time.time()
+            job.cancel.set()
+        self._on_change(job)
+        return job
+
+    def stop(self) -> None:
+        with self._wake:
+            self._stopping = True
+            for job in self._queue:
+                job.cancel.set()
+            self._wake.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._wake:
+                while not self._queue and not self._stopping:
+                    self._wake.wait()
+                if self._stopping:
+                    return
+                job = self._queue.popleft()
+                job.status, job.started = "running", time.time()
+            self._on_change(job)
+
+            def progress(fraction: float, message: str, job: Job = job) -> None:
+                if job.cancel.is_set():
+                    raise Cancelled()
+                job.progress, job.message = float(fraction), message
+                self._on_change(job)
+
+            try:
+                job.result = self._run(job.spec, progress)
+                job.status, job.progress = "succeeded", 1.0
+            except Cancelled:
+                job.status = "cancelled"
+            except Exception as error:  # a failed fit is a failed job, not a dead service
+                job.status, job.error = "failed", f"{type(error).__name__}: {error}"
+                job.message = traceback.format_exc(limit=3)
+            job.finished = time.time()
+            self._on_change(job)

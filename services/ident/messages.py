@@ -1,0 +1,50 @@
+"""Requests of the identification service (the REST layer reuses them for /api/models)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Method = Literal["sandwich", "hammerstein", "pi", "arx"]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class DatasetRefs(Strict):
+    degenerate: str | None = Field(None, description="Step-1 record (degenerated excitation); sandwich only.")
+    sweep: str = Field(description="Full-range record (swept sine): step 2 of the sandwich, the whole fit of the others.")
+    heldout: str | None = Field(None, description="Record for choosing the hysteresis family (not the validation record).")
+
+
+class JobRequest(Strict):
+    method: Method
+    datasets: DatasetRefs
+    validation: str | None = Field(None, description="Dataset scored after the fit (free-run simulation).")
+    options: dict[str, Any] = Field(default_factory=dict, description="Estimator settings, e.g. {'family': 'auto'}.")
+    name: str = ""
+
+    @model_validator(mode="after")
+    def _sandwich_needs_both_records(self) -> "JobRequest":
+        if self.method == "sandwich" and not self.datasets.degenerate:
+            raise ValueError("datasets.degenerate: a sandwich needs the degenerated (step-1) record as well as the sweep")
+        return self
+
+
+class JobRef(Strict):
+    job: str
+
+
+class IdRef(Strict):
+    id: str
+
+
+class DatasetImport(Strict):
+    """Sent as the query's attachment; the payload is the file's bytes."""
+
+    filename: str
+    fs: float | None = Field(None, gt=0, description="Sample rate, Hz (CSV needs it; MCAP logs record it).")
+    name: str = ""
+    axis: str = "x"
