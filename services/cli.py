@@ -1,6 +1,6 @@
 """``piezolab`` command line: one subcommand per process role, plus tools.
 
-    piezolab up        the whole stack on this machine (stage service for now; backend later)
+    piezolab up        the whole stack on this machine (stage and ident services; backend later)
     piezolab stage     serve one stage on the bus
     piezolab ident     serve the identification service (datasets, jobs, models)
     piezolab stages    list the stages on the bus
@@ -18,6 +18,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -104,43 +105,40 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    """Start the stack's processes, print where to find them, stop them on Ctrl-C."""
+    """Start the stack's processes, print where to find them, stop them on Ctrl-C or SIGTERM."""
     from services.bus.config import open_session
-    from services.launch import settings_env
+    from services.launch import start_service, stop_process
 
     settings = _settings(args)
     settings.data_dir.mkdir(parents=True, exist_ok=True)
-    env = settings_env(settings)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
     # This process holds the bus's rendezvous port for as long as the stack runs.
     session = open_session(settings)
-    children: list[subprocess.Popen] = []
+    children: dict[str, subprocess.Popen] = {}
     try:
-        children.append(subprocess.Popen([sys.executable, "-m", "services.cli", "stage"], env=env))
-        time.sleep(1.0)
+        for role, ready in (("stage", f"stage {settings.stage_id} ready"), ("ident", f"ident {settings.ident_id} ready")):
+            children[role] = start_service(role, settings, ready_line=ready, echo=True)
+            if stop.is_set():
+                return 0
         print(f"piezolab is up (data in {settings.data_dir.resolve()})")
         print(f"  bus:      Zenoh {settings.zenoh_mode} at {settings.zenoh_endpoint}")
         print(f"  stage:    {settings.stage_id} (simulated {settings.plant}); list it with: piezolab stages")
+        print(f"  ident:    {settings.ident_id} (identification jobs)")
         print(f"  console:  http://{settings.bind}:{settings.http_port}/   (backend: not in this build yet)")
         print(f"  viser:    http://{settings.bind}:{settings.viser_port}/   (panels: not in this build yet)")
         print("Ctrl-C stops the stack.", flush=True)
-        stop = {"now": False}
-        signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
-        while not stop["now"] and all(child.poll() is None for child in children):
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
+        while not stop.wait(0.2):
+            dead = [role for role, child in children.items() if child.poll() is not None]
+            if dead:
+                print(f"piezolab: {', '.join(dead)} stopped unexpectedly; stopping the stack", flush=True)
+                return 1
+        return 0
     finally:
-        for child in children:
-            if child.poll() is None:
-                child.send_signal(signal.SIGINT)
-        for child in children:
-            try:
-                child.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                child.kill()
+        for child in reversed(list(children.values())):
+            stop_process(child)
         session.close()
-    failed = [child for child in children if child.returncode not in (0, -signal.SIGINT, 130)]
-    return 1 if failed else 0
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

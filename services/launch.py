@@ -35,8 +35,11 @@ def settings_env(settings: Settings) -> dict[str, str]:
 
 
 def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: float = 60.0,
-                  extra_args: list[str] | None = None) -> subprocess.Popen:
-    """Start ``piezolab <role>`` and wait until it prints ``ready_line`` (fail with its output otherwise)."""
+                  extra_args: list[str] | None = None, echo: bool = False) -> subprocess.Popen:
+    """Start ``piezolab <role>`` and wait until it prints ``ready_line`` (fail with its output otherwise).
+
+    With ``echo``, the child's output is forwarded to ours, each line prefixed with the role.
+    """
     process = subprocess.Popen(
         [sys.executable, "-m", "services.cli", role, *(extra_args or [])], env=settings_env(settings),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
@@ -52,7 +55,14 @@ def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: 
         seen.append(line)
         if ready_line in line:
             # Keep draining so the child never blocks on a full pipe.
-            threading.Thread(target=lambda: [None for _ in process.stdout], daemon=True).start()
+            def drain() -> None:
+                for rest in process.stdout:
+                    if echo:
+                        print(f"[{role}] {rest}", end="", flush=True)
+
+            if echo:
+                print("".join(f"[{role}] {early}" for early in seen), end="", flush=True)
+            threading.Thread(target=drain, daemon=True).start()
             return process
     stop_process(process)
     raise RuntimeError(f"piezolab {role} did not become ready within {timeout_s} s:\n{''.join(seen)}")
