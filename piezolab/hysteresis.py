@@ -1,0 +1,308 @@
+"""Hysteresis operators as pure functions: arrays of a sampled input path in, outputs out.
+
+=============================  =========================================================  ===============
+function                       operator                                                   reference
+=============================  =========================================================  ===============
+:func:`play`                   y(k) = max(x(k) − r, min(x(k) + r, y(k−1)))                 PI / XT §3, [5]
+:func:`backlash_inverse`       x(k) = y(k) + r·sign(Δy(k)),  x(k−1) when Δy(k) = 0         XT §4.1, [13]
+:func:`elementary_hysteresis`  f = f(x_e) ± (x − x_e)² (rising / falling)                  CC eq. 17
+:func:`bouc_wen`               w2 = d·w1 − h, rate-independent Bouc–Wen h                  PLANT.md
+:func:`pi_operator`            v = p0·x + Σ wᵢ play_{rᵢ}(x)                                 Prandtl–Ishlinskii
+:func:`pi_inverse_parameters`  (r′, w′, p0′) of PI⁻¹, from the initial loading curve       Kuhnen 2003
+:func:`pi_inverse`             x = PI⁻¹[v]
+=============================  =========================================================  ===============
+
+All of them are rate independent: they depend on the path of the input only, so
+sampling the same path more densely (adding points on the monotone pieces between
+samples) leaves the output at the original instants unchanged. Each state starts at the
+instant before sample 0 (``y0``, ``x0``, ``f0``), so a record from rest uses 0 there.
+The recursions are compiled with numba (a hysteresis recursion cannot be vectorised
+over time).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from piezolab.plants import rate_independent_bouc_wen
+
+__all__ = [
+    "backlash_inverse",
+    "bouc_wen",
+    "elementary_hysteresis",
+    "pi_inverse",
+    "pi_inverse_parameters",
+    "pi_operator",
+    "play",
+    "rate_independent_bouc_wen",
+]
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@numba.njit(cache=True)
+def _play_kernel(x, r, y0):
+    n, m = x.shape[0], r.shape[0]
+    out = np.empty((n, m))
+    y = y0.copy()
+    for k in range(n):
+        for j in range(m):
+            y[j] = max(x[k] - r[j], min(x[k] + r[j], y[j]))
+            out[k, j] = y[j]
+    return out
+
+
+@numba.njit(cache=True)
+def _backlash_inverse_kernel(y, r, y0, x0):
+    n, m = y.shape[0], r.shape[0]
+    out = np.empty((n, m))
+    x = x0.copy()
+    prev = y0
+    for k in range(n):
+        step = y[k] - prev
+        for j in range(m):
+            if step > 0.0:
+                x[j] = y[k] + r[j]
+            elif step < 0.0:
+                x[j] = y[k] - r[j]
+            out[k, j] = x[j]
+        prev = y[k]
+    return out
+
+
+@numba.njit(cache=True)
+def _elementary_kernel(x, x0, f0):
+    n = x.shape[0]
+    out = np.empty(n)
+    direction = 0.0  # sign of the current monotone piece; 0 until the input first moves
+    x_e, f_e = x0, f0  # dominant extremum and the output there
+    prev, f = x0, f0
+    for k in range(n):
+        step = x[k] - prev
+        if step != 0.0:
+            s = 1.0 if step > 0.0 else -1.0
+            if s != direction:  # prev was a turning point: it becomes the dominant extremum
+                x_e, f_e = prev, f
+                direction = s
+            d = x[k] - x_e
+            f = f_e + s * d * d
+        out[k] = f
+        prev = x[k]
+    return out
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _path(x, name: str) -> np.ndarray:
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if x.ndim != 1:
+        raise ValueError(f"{name}: a 1-D sampled path is required, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{name}: samples must be finite")
+    return x
+
+
+def _thresholds(r) -> tuple[np.ndarray, bool]:
+    scalar = np.ndim(r) == 0
+    r = np.ascontiguousarray(np.atleast_1d(r), dtype=np.float64)
+    if r.ndim != 1:
+        raise ValueError(f"r: a scalar or 1-D array of thresholds is required, got shape {r.shape}")
+    if not np.all(np.isfinite(r)) or np.any(r < 0.0):
+        bad = r[~(np.isfinite(r) & (r >= 0.0))][0]
+        raise ValueError(f"r: thresholds must be finite and >= 0, got {bad!r}")
+    return r, scalar
+
+
+def _per_threshold(value, m: int, name: str) -> np.ndarray:
+    value = np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=np.float64), (m,)))
+    if not np.all(np.isfinite(value)):
+        raise ValueError(f"{name}: initial states must be finite")
+    return value.copy()
+
+
+# --------------------------------------------------------------------------- operators
+
+
+def play(x, r, y0=0.0) -> np.ndarray:
+    """Play (backlash) operator of threshold r along the sampled input path ``x``.
+
+    .. math::
+
+        y(k) = \\max\\bigl(x(k) - r,\\ \\min(x(k) + r,\\ y(k-1))\\bigr),\\qquad y(-1) = y_0
+
+    The output follows the input at distance r once the input has moved 2r from a turning
+    point and holds in between, so ``|y − x| ≤ r`` always; ``r = 0`` is the identity.
+    This is the elementary operator of the Prandtl–Ishlinskii model (XT ref. [5]) and of
+    XT's hysteretic operator ψ (a sum of 10 plays, §3).
+
+    Parameters
+    ----------
+    x : array_like, shape (n,)
+        Input path.
+    r : float or array_like, shape (m,)
+        Thresholds, >= 0.
+    y0 : float or array_like, shape (m,)
+        Output before sample 0 (0 from rest).
+
+    Returns
+    -------
+    ndarray, shape (n,) for a scalar ``r``, (n, m) otherwise.
+    """
+    x = _path(x, "x")
+    r, scalar = _thresholds(r)
+    out = _play_kernel(x, r, _per_threshold(y0, r.shape[0], "y0"))
+    return out[:, 0] if scalar else out
+
+
+def backlash_inverse(y, r, y0=None, x0=None) -> np.ndarray:
+    """Backlash-inverse operator: the input that makes a play of threshold r output ``y``.
+
+    .. math::
+
+        x(k) = \\begin{cases} y(k) + r, & y(k) > y(k-1) \\\\ y(k) - r, & y(k) < y(k-1) \\\\
+               x(k-1), & y(k) = y(k-1) \\end{cases}
+
+    (Tao & Kokotović, XT ref. [13]): the input jumps across the dead band at once, so the
+    play moves with it. It is a right inverse of :func:`play`:
+    ``play(backlash_inverse(y, r, y0, x0), r, y0) == y`` for any ``y`` (with
+    ``|x0 − y0| ≤ r``), and ``backlash_inverse(play(x, r, y0), r, y0, x0) == x`` on the
+    inputs it can produce. XT §4.1 builds the hysteresis inverse network's operator
+    Ψ⁻¹ from these.
+
+    Parameters
+    ----------
+    y : array_like, shape (n,)
+        Desired play output.
+    r : float or array_like, shape (m,)
+        Thresholds, >= 0.
+    y0 : float, optional
+        y before sample 0 (default ``y[0]``: the first sample is not a move).
+    x0 : float or array_like, shape (m,), optional
+        x before sample 0 (default ``y0``, the middle of the dead band).
+
+    Returns
+    -------
+    ndarray, shape (n,) for a scalar ``r``, (n, m) otherwise.
+    """
+    y = _path(y, "y")
+    r, scalar = _thresholds(r)
+    y0 = float(y[0] if y0 is None and y.shape[0] else (0.0 if y0 is None else y0))
+    x0 = _per_threshold(y0 if x0 is None else x0, r.shape[0], "x0")
+    out = _backlash_inverse_kernel(y, r, y0, x0)
+    return out[:, 0] if scalar else out
+
+
+def elementary_hysteresis(x, x0=0.0, f0=0.0) -> np.ndarray:
+    """Elementary hysteresis operator of CC eq. 17 with the monotone curve x².
+
+    .. math::
+
+        f[x(k)] = \\begin{cases} f(x_e) + (x(k) - x_e)^2, & x \\text{ rising} \\\\
+                  f(x_e) - (x_e - x(k))^2, & x \\text{ falling} \\end{cases}
+
+    x_e is the dominant extremum (the latest turning point of the input before k) and
+    f(x_e) the operator's output there, so the output is continuous and remembers only
+    the last extremum. The path starts at ``x0`` with output ``f0`` (both 0 from rest);
+    ``x0`` is the first x_e. A sample equal to the previous one holds the output and
+    the direction.
+    """
+    x = _path(x, "x")
+    return _elementary_kernel(x, float(x0), float(f0))
+
+
+def bouc_wen(w1, d: float, alpha: float, beta: float, gamma: float, h0: float = 0.0) -> np.ndarray:
+    """Rate-independent Bouc–Wen hysteresis w1 → w2 (the ``xt-stage`` H, PLANT.md).
+
+    .. math::
+
+        dh = \\alpha d\\,dw_1 - \\beta |dw_1| h - \\gamma\\,dw_1 |h|,\\qquad w_2 = d\\,w_1 - h
+
+    integrated exactly along each sampled increment (the plant's own
+    :func:`piezolab.plants.rate_independent_bouc_wen`, so this block and the plant agree
+    bit for bit). ``h[0] = h0`` at ``w1[0]``: a record from rest starts at w1 = 0.
+    """
+    w1 = _path(w1, "w1")
+    return d * w1 - rate_independent_bouc_wen(w1, d, alpha, beta, gamma, h0)
+
+
+# --------------------------------------------------------------------------- Prandtl–Ishlinskii
+
+
+def _pi_terms(thresholds, weights, linear) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted thresholds with the linear term folded into r = 0 (a play of r = 0 is x)."""
+    r, _ = _thresholds(thresholds)
+    w = np.atleast_1d(np.asarray(weights, dtype=np.float64))
+    if w.shape != r.shape:
+        raise ValueError(f"weights: one weight per threshold is required, got {w.shape} for {r.shape}")
+    if not np.all(np.isfinite(w)) or not np.isfinite(linear):
+        raise ValueError("weights, linear: must be finite")
+    r, w = np.concatenate([[0.0], r]), np.concatenate([[float(linear)], w])
+    order = np.argsort(r, kind="stable")
+    r, w = r[order], w[order]
+    # equal thresholds are one play: merge them so every loading-curve piece has length > 0
+    r, first = np.unique(r, return_index=True)
+    return r, np.add.reduceat(w, first)
+
+
+def pi_operator(x, thresholds, weights, linear: float = 0.0, y0=0.0) -> np.ndarray:
+    """Prandtl–Ishlinskii operator: a weighted sum of plays plus a linear term.
+
+    .. math::
+
+        v(k) = p_0\\, x(k) + \\sum_{i=1}^{m} w_i\\, F_{r_i}[x](k)
+
+    with F_r the :func:`play` of threshold r started at ``y0`` (0 from rest). From rest
+    its initial loading curve (x rising from 0) is the piecewise-linear
+    φ(x) = p0·x + Σ wᵢ max(x − rᵢ, 0); the whole operator is fixed by φ (Masing's rules),
+    which is what :func:`pi_inverse_parameters` uses. XT §5.1's baseline: 200 plays with
+    weights by RLS (:class:`piezolab.identify.baselines.PIEstimator`).
+    """
+    r, _ = _thresholds(thresholds)
+    w = np.atleast_1d(np.asarray(weights, dtype=np.float64))
+    if w.shape != r.shape:
+        raise ValueError(f"weights: one weight per threshold is required, got {w.shape} for {r.shape}")
+    x = _path(x, "x")
+    return linear * x + _play_kernel(x, r, _per_threshold(y0, r.shape[0], "y0")) @ w
+
+
+def pi_inverse_parameters(thresholds, weights, linear: float = 0.0) -> tuple[np.ndarray, np.ndarray, float]:
+    """Thresholds, weights and linear term of the inverse of a PI operator (from rest).
+
+    Sort the thresholds, 0 = r₀ < r₁ < … < r_m, with w₀ = p₀ (the linear term) and let
+    Wᵢ = Σ_{j≤i} w_j, the slope of the initial loading curve φ on [rᵢ, rᵢ₊₁]. The inverse
+    of a PI operator is the PI operator whose loading curve is φ⁻¹ (Krejčí; Kuhnen 2003):
+    φ⁻¹ is piecewise linear with breakpoints r′ᵢ = φ(rᵢ) and slopes 1/Wᵢ, so
+
+    .. math::
+
+        r'_i = \\sum_{j=0}^{i} w_j (r_i - r_j),\\qquad p'_0 = \\frac{1}{W_0},\\qquad
+        w'_i = \\frac{1}{W_i} - \\frac{1}{W_{i-1}} = -\\frac{w_i}{W_i W_{i-1}}
+
+    and PI′[PI[x]] = x, PI[PI′[v]] = v for every path from rest. It exists when φ is
+    strictly increasing: every Wᵢ > 0 (in particular p₀ > 0 or a weight at r = 0).
+    Returns ``(r′₁…r′_m, w′₁…w′_m, p′₀)``.
+    """
+    r, w = _pi_terms(thresholds, weights, linear)
+    slopes = np.cumsum(w)
+    if np.any(slopes <= 0.0):
+        i = int(np.flatnonzero(slopes <= 0.0)[0])
+        raise ValueError(
+            f"weights: the PI operator is not invertible: the slope of its loading curve on "
+            f"[r={r[i]:g}, next threshold) is {slopes[i]:g}, it must be > 0 everywhere "
+            "(cumulative weights including the linear term)"
+        )
+    r_inv = np.concatenate([[0.0], np.cumsum(np.diff(r) * slopes[:-1])])  # φ(rᵢ)
+    w_inv = 1.0 / slopes[1:] - 1.0 / slopes[:-1]
+    return r_inv[1:], w_inv, float(1.0 / slopes[0])
+
+
+def pi_inverse(v, thresholds, weights, linear: float = 0.0) -> np.ndarray:
+    """x = PI⁻¹[v] for the PI operator (``thresholds``, ``weights``, ``linear``), from rest.
+
+    See :func:`pi_inverse_parameters`; ``pi_operator(pi_inverse(v, …), …) ≈ v`` to rounding.
+    """
+    r_inv, w_inv, p_inv = pi_inverse_parameters(thresholds, weights, linear)
+    return pi_operator(v, r_inv, w_inv, p_inv)
