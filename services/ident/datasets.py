@@ -72,13 +72,15 @@ def from_mcap(data: bytes, fs: float | None = None, *, axis: str = "x", name: st
             run = read_run(path)
         except Exception as error:  # the reader's own errors vary with the damage
             raise DatasetError("file", f"is not a readable MCAP file ({type(error).__name__}: {error})") from None
+    if "run" not in run.metadata:
+        raise DatasetError("file", "is not a readable piezolab MCAP run log (no 'run' metadata record; see docs/mcap-layout.md)")
     log_fs = run.fs
     if fs is not None and log_fs is not None and abs(fs - log_fs) > 1e-9 * log_fs:
         raise DatasetError("fs", f"the log was recorded at {log_fs:g} Hz, not the stated {fs:g} Hz")
     rate = fs if fs is not None else log_fs
     if rate is None:
         raise DatasetError("fs", "the log does not record its sample rate; give fs")
-    return from_recording(run.columns, rate, axis=axis, name=name, meta={"run": run.metadata.get("run_id")})
+    return from_recording(run.columns, rate, axis=axis, name=name, meta={"run": run.run_id})
 
 
 def load_file(data: bytes, *, filename: str, fs: float | None, name: str = "", axis: str = "x") -> Dataset:

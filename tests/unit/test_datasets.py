@@ -66,3 +66,24 @@ def test_a_stage_recording_uses_the_applied_command():
     assert dataset.u.tolist() == [10.0] * 20
     with pytest.raises(DatasetError, match="y.applied"):
         from_recording(columns, FS, axis="y")
+
+
+def test_a_piezolab_mcap_log_loads_as_a_dataset(tmp_path):
+    from services.logs.mcap_log import RunLog
+
+    rng = np.random.default_rng(3)
+    columns = {"x.command": rng.uniform(0, 12, 300), "x.applied": rng.uniform(0, 10, 300),
+               "x.measured": rng.uniform(0, 50, 300)}
+    path = tmp_path / "run.mcap"
+    with RunLog(path, run_id="r1", spec={"kind": "identification"}, fs=FS) as log:
+        log.write_columns(columns, 0)
+    dataset = load_file(path.read_bytes(), filename="run.mcap", fs=None)
+    assert dataset.u.tobytes() == columns["x.applied"].tobytes()
+    assert dataset.y.tobytes() == columns["x.measured"].tobytes()
+    assert dataset.fs == FS and dataset.source == "stage" and dataset.meta == {"run": "r1"}
+    with pytest.raises(DatasetError, match="10000 Hz") as caught:
+        load_file(path.read_bytes(), filename="run.mcap", fs=10000.0)
+    assert caught.value.field == "fs"
+    with pytest.raises(DatasetError, match="MCAP") as caught:
+        load_file(b"\x89MCAP0\r\n" + b"garbage" * 10, filename="x.mcap", fs=None)
+    assert caught.value.field == "file"
