@@ -34,6 +34,16 @@ def settings_env(settings: Settings) -> dict[str, str]:
     return env
 
 
+def _stop_with_parent() -> None:
+    """In the child: get SIGTERM when the parent dies, even by SIGKILL (Linux), so no service is orphaned."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: float = 60.0,
                   extra_args: list[str] | None = None, echo: bool = False) -> subprocess.Popen:
     """Start ``piezolab <role>`` and wait until it prints ``ready_line`` (fail with its output otherwise).
@@ -42,7 +52,7 @@ def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: 
     """
     process = subprocess.Popen(
         [sys.executable, "-m", "services.cli", role, *(extra_args or [])], env=settings_env(settings),
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=_stop_with_parent,
     )
     deadline = time.monotonic() + timeout_s
     seen: list[str] = []

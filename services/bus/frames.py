@@ -87,9 +87,13 @@ def decode(data: bytes | bytearray | memoryview) -> Frame:
         header = json.loads(bytes(buffer[_FIXED.size:_FIXED.size + header_length]))
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise FrameError(f"frame header is not JSON: {error}") from None
+    if not isinstance(header, dict):
+        raise FrameError(f"frame header must be a JSON object, got {type(header).__name__}")
     names = header.pop("columns", None)
     if not isinstance(names, list) or len(names) != n_columns:
         raise FrameError(f"frame header must list {n_columns} column names")
+    if not all(isinstance(name, str) for name in names) or len(set(names)) != len(names):
+        raise FrameError(f"frame column names must be distinct strings, got {names!r}")
     values = np.frombuffer(buffer, dtype="<f8", count=n_columns * n_samples, offset=data_offset)
     values = values.reshape(n_columns, n_samples)
     return Frame(columns={name: values[i] for i, name in enumerate(names)}, start_index=start_index, header=header)

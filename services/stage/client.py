@@ -90,8 +90,9 @@ class StageClient:
 
     # -- streamed operations -----------------------------------------------------------
     def _recording(self, topic: str, payload: bytes, n_samples: int) -> Recording:
-        # Allow ~10 s plus 1 s per 100 000 samples: a long simulated playback is not a dead stage.
-        timeout_s = self.timeout_s + n_samples / 100_000
+        # Allow ~10 s plus 1 s per 10 000 samples: a real stage plays in real time (30 kHz:
+        # 3.3 s per 100 000 samples), so a long playback is not a dead stage.
+        timeout_s = self.timeout_s + n_samples / 10_000
         received = [frames.decode(sample.payload.to_bytes()) for sample in self._replies(topic, payload, BINARY, timeout_s)]
         final = [frame for frame in received if frame.header.get("final")]
         if not final:

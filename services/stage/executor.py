@@ -128,6 +128,9 @@ class Executor:
             self.state = "fault" if fault else "idle"
             self.fault = fault
             finished, self.operation = self.operation, None
+        if fault:
+            # Every entry into the fault state is announced (the `fault` event of the protocol).
+            self._on_event("fault", fault)
         self._on_event("operation_finished", f"{finished}: {fault or 'ok'}")
 
     def abort(self, reason: str = "abort requested") -> bool:
@@ -185,7 +188,9 @@ class Executor:
         saturated = {axis: 0 for axis in self.axes}
         done = 0
         try:
-            clamped, _ = self.guard.check(commands)  # whole waveform checked before anything moves
+            # Whole waveform checked before anything moves; counted per chunk as it is played,
+            # so an aborted playback does not count samples it never played.
+            clamped, _ = self.guard.check(commands, count=False)
         except CommandFault as fault:
             outcome = Outcome(0, saturated, fault=str(fault), safe_ramp_samples=self._safe_state(str(fault)))
             self._end(str(fault))
@@ -198,8 +203,10 @@ class Executor:
                 break
             stop = min(start + chunk_samples, total)
             block = clamped[start:stop]
-            for i, axis in enumerate(self.axes):
-                saturated[axis] += int((block[:, i] != commands[start:stop, i]).sum())
+            counts = {axis: int((block[:, i] != commands[start:stop, i]).sum()) for i, axis in enumerate(self.axes)}
+            for axis, n in counts.items():
+                saturated[axis] += n
+            self.guard.count(counts)
             record = self.driver.apply(block)
             self.last_applied = block[-1].copy()
             columns = self._record_columns(commands[start:stop], record, include_internal)
@@ -319,6 +326,8 @@ class Executor:
             if loop is None or loop.token != token:
                 raise KeyError("loop: unknown loop (never opened, or closed)")
             if loop.closed:
+                if loop.outcome is not None and loop.outcome.aborted:
+                    raise Aborted("loop: the loop was aborted; close it to collect its record")
                 raise Faulted(loop.fault or "loop closed")
             loop.last_command = time.monotonic()
             command = self._loop_command

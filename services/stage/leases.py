@@ -89,12 +89,6 @@ class LeaseManager:
             if self._lease is lease and lease.owner.startswith("implicit:"):
                 self._lease = None
 
-    def drop_implicit(self) -> None:
-        """Forget an implicit lease whose operation is no longer running."""
-        with self._lock:
-            if self._lease is not None and self._lease.owner.startswith("implicit:"):
-                self._lease = None
-
     def renew(self, lease: Lease) -> None:
         with self._lock:
             if self._lease is lease:

@@ -27,8 +27,12 @@ class CommandGuard:
         self.low, self.high = input_range
         self.saturation_counts = {axis: 0 for axis in axes}
 
-    def check(self, commands: np.ndarray) -> tuple[np.ndarray, dict[str, int]]:
-        """Return (clamped commands, saturated samples per axis in this block); raise on NaN/inf."""
+    def check(self, commands: np.ndarray, *, count: bool = True) -> tuple[np.ndarray, dict[str, int]]:
+        """Return (clamped commands, saturated samples per axis in this block); raise on NaN/inf.
+
+        ``count=False`` leaves :attr:`saturation_counts` alone: a playback checks its whole
+        waveform first but counts only the samples it actually plays (see :meth:`count`).
+        """
         commands = np.asarray(commands, dtype=np.float64)
         finite = np.isfinite(commands)
         if not finite.all():
@@ -37,9 +41,14 @@ class CommandGuard:
         clamped = np.clip(commands, self.low, self.high)
         saturated = (clamped != commands).sum(axis=0)
         counts = {axis: int(saturated[i]) for i, axis in enumerate(self.axes)}
-        for axis, count in counts.items():
-            self.saturation_counts[axis] += count
+        if count:
+            self.count(counts)
         return clamped, counts
+
+    def count(self, counts: dict[str, int]) -> None:
+        """Add saturated samples (per axis) to the running totals."""
+        for axis, n in counts.items():
+            self.saturation_counts[axis] += n
 
     def ramp_to_safe_state(self, last_applied: np.ndarray, sample_rate: float) -> np.ndarray:
         """(n, n_axes) commands from the last applied values down to 0 V at 1 V/ms (PLANT.md)."""

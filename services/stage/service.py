@@ -26,7 +26,7 @@ from services.bus.messages import (
 )
 from services.stage.driver import StageDriver
 from services.stage.executor import Aborted, Busy, Executor, Faulted, Outcome
-from services.stage.leases import BadLease, LeaseManager, StageBusy
+from services.stage.leases import BadLease, Lease, LeaseManager, StageBusy
 
 log = logging.getLogger("piezolab.stage")
 
@@ -54,6 +54,7 @@ class StageService:
         self.max_samples = max_samples
         self.watchdog_ms = watchdog_ms
         self.leases = LeaseManager()
+        self._loop_lease = None  # the lease a remote loop runs under, until loop/close
         self._publishers = {
             topic: session.declare_publisher(keys.stage(stage_id, topic))
             for topic in keys.STAGE_PUBLISHED_TOPICS
@@ -109,23 +110,32 @@ class StageService:
             self.executor.check_watchdog()
 
     def _serve(self, queryable: Any, key: str, handler: Callable[[zenoh.Query], None]) -> None:
+        long_running = key.endswith((f"/{keys.STAGE_PLAYBACK}", f"/{keys.STAGE_LOOP_RUN}"))
         for query in queryable:
-            try:
-                handler(query)
-            except RequestError as error:
-                query.reply_err(error.reply.model_dump_json(exclude_none=True), encoding=JSON)
-            except Exception as error:  # a bug must not kill the serving thread
-                log.exception("stage %s: %s failed", self.stage_id, key)
-                reply = ErrorReply(code="internal", message=f"{type(error).__name__}: {error}")
-                query.reply_err(reply.model_dump_json(exclude_none=True), encoding=JSON)
-            finally:
-                query.drop()
+            if long_running:
+                # A second playback while one runs must get `busy` at once, not wait in this
+                # queryable's queue and then run after the first.
+                threading.Thread(target=self._handle, args=(query, key, handler), name=f"stage-{key}", daemon=True).start()
+            else:
+                self._handle(query, key, handler)
+
+    def _handle(self, query: zenoh.Query, key: str, handler: Callable[[zenoh.Query], None]) -> None:
+        try:
+            handler(query)
+        except RequestError as error:
+            query.reply_err(error.reply.model_dump_json(exclude_none=True), encoding=JSON)
+        except Exception as error:  # a bug must not kill the serving thread
+            log.exception("stage %s: %s failed", self.stage_id, key)
+            reply = ErrorReply(code="internal", message=f"{type(error).__name__}: {error}")
+            query.reply_err(reply.model_dump_json(exclude_none=True), encoding=JSON)
+        finally:
+            query.drop()
 
     # -- publishing -----------------------------------------------------------------
     def _publish_telemetry(self, columns: dict[str, np.ndarray], start: int) -> None:
         # Telemetry is for watching: at most ~1000 rows per frame; the full record goes in the reply.
         n_samples = len(next(iter(columns.values())))
-        step = max(1, n_samples // 1000)
+        step = max(1, -(-n_samples // 1000))  # ceiling: never more than 1000 rows
         decimated = {name: values[::step] for name, values in columns.items()}
         header = {"operation": self.executor.operation, "decimation": step}
         self._publishers[keys.STAGE_TELEMETRY].put(frames.encode(decimated, start_index=start, header=header), encoding=BINARY)
@@ -191,9 +201,13 @@ class StageService:
         return present, np.column_stack([frame.columns[f"{axis}.{signal}"] for axis in present])
 
     def _enter(self, lease_token: str | None, operation: str):
-        if self.executor.state != "running":
-            # An implicit lease outlives nothing: e.g. a remote loop ended by its watchdog.
-            self.leases.drop_implicit()
+        loop_lease = self._loop_lease
+        if loop_lease is not None and self.executor.state != "running":
+            # A remote loop's implicit lease outlives nothing: e.g. a loop ended by its watchdog
+            # or an abort and never closed. (Only that lease: dropping any implicit lease here
+            # would free the stage under an operation that has entered but not yet begun.)
+            self.leases.leave(loop_lease)
+            self._loop_lease = None
         try:
             return self.leases.enter(lease_token, operation)
         except StageBusy as error:
@@ -201,12 +215,13 @@ class StageService:
         except BadLease as error:
             raise RequestError("lease", str(error), field="lease") from None
 
-    def _stream_result(self, query: zenoh.Query, topic: str, run: Callable[[Callable], Outcome]) -> None:
+    def _stream_result(self, query: zenoh.Query, topic: str, lease: Lease, run: Callable[[Callable], Outcome]) -> None:
         """Run an operation, replying each recorded chunk as a frame; the last frame carries the summary."""
         key = keys.stage(self.stage_id, topic)
         pending: list[tuple[dict, int]] = []
 
         def on_chunk(columns: dict[str, np.ndarray], start: int) -> None:
+            self.leases.renew(lease)  # an operation longer than the lease's ttl keeps it
             # Hold one chunk back so the summary can ride on the last frame.
             if pending:
                 columns_before, start_before = pending.pop()
@@ -258,7 +273,7 @@ class StageService:
             commands = np.tile(self.executor.last_applied, (frame.n_samples, 1))
             for column, axis in enumerate(axes):
                 commands[:, self.driver.info.axes.index(axis)] = data[:, column]
-            self._stream_result(query, keys.STAGE_PLAYBACK, lambda on_chunk: self.executor.playback(
+            self._stream_result(query, keys.STAGE_PLAYBACK, lease, lambda on_chunk: self.executor.playback(
                 commands, chunk_samples=request.chunk_samples, include_internal=request.include_internal,
                 reset=request.reset, on_chunk=on_chunk))
         finally:
@@ -278,7 +293,7 @@ class StageService:
                 raise RequestError("invalid", f"controllers.{axis}: {error}", field=f"controllers.{axis}") from None
         lease = self._enter(request.lease, "loop/run")
         try:
-            self._stream_result(query, keys.STAGE_LOOP_RUN, lambda on_chunk: self.executor.run_colocated(
+            self._stream_result(query, keys.STAGE_LOOP_RUN, lease, lambda on_chunk: self.executor.run_colocated(
                 controllers, reference, telemetry_block=request.telemetry_block, chunk_samples=request.chunk_samples,
                 include_internal=request.include_internal, reset=request.reset, on_chunk=on_chunk))
         finally:
@@ -313,10 +328,14 @@ class StageService:
                                field="payload") from None
         try:
             measured = self.executor.step_remote(token, commands)
+            if self._loop_lease is not None:
+                self.leases.renew(self._loop_lease)  # every step renews the loop's lease
         except KeyError as error:
             raise RequestError("not_found", str(error.args[0]), field="loop") from None
         except Faulted as error:
             raise RequestError("watchdog" if "watchdog" in str(error) else "fault", str(error)) from None
+        except Aborted as error:
+            raise RequestError("aborted", str(error)) from None
         except ValueError as error:
             raise RequestError("invalid", str(error), field="payload") from None
         columns = {f"{axis}.measured": measured[i : i + 1] for i, axis in enumerate(self.driver.info.axes)}
@@ -327,11 +346,12 @@ class StageService:
         try:
             outcome, columns = self.executor.close_remote(request.loop)
         except KeyError as error:
+            # A wrong token must not end the lease of the loop that is open.
             raise RequestError("not_found", str(error.args[0]), field="loop") from None
-        finally:
-            lease = getattr(self, "_loop_lease", None)
-            if lease is not None:
-                self.leases.leave(lease)
+        lease = self._loop_lease
+        if lease is not None:
+            self.leases.leave(lease)
+            self._loop_lease = None
         summary = LoopSummary(**outcome.__dict__).model_dump()
         query.reply(keys.stage(self.stage_id, keys.STAGE_LOOP_CLOSE),
                     frames.encode(columns, header={"final": True, "summary": summary}), encoding=BINARY)
