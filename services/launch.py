@@ -66,9 +66,13 @@ def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: 
         if ready_line in line:
             # Keep draining so the child never blocks on a full pipe.
             def drain() -> None:
+                forward = echo
                 for rest in process.stdout:
-                    if echo:
-                        print(f"[{role}] {rest}", end="", flush=True)
+                    if forward:
+                        try:
+                            print(f"[{role}] {rest}", end="", flush=True)
+                        except (BrokenPipeError, ValueError):  # our own stdout went away: keep draining
+                            forward = False
 
             if echo:
                 print("".join(f"[{role}] {early}" for early in seen), end="", flush=True)

@@ -61,23 +61,28 @@ def serve(session: zenoh.Session, key: str, handler: Callable[[zenoh.Query], Any
 
     def loop() -> None:
         for query in queryable:
-            try:
-                result = handler(query)
-                if result is not None:
-                    body = result.model_dump_json() if isinstance(result, BaseModel) else json.dumps(result)
-                    query.reply(key, body, encoding=JSON)
-            except RequestError as error:
-                query.reply_err(error.reply.model_dump_json(exclude_none=True), encoding=JSON)
-            except Exception as error:  # a bug must not kill the serving thread
-                log.exception("%s failed", key)
-                reply = ErrorReply(code="internal", message=f"{type(error).__name__}: {error}")
-                query.reply_err(reply.model_dump_json(exclude_none=True), encoding=JSON)
-            finally:
-                query.drop()
+            handle(query, key, handler)
 
     thread = threading.Thread(target=loop, name=f"serve {key}", daemon=True)
     thread.start()
     return queryable, thread
+
+
+def handle(query: zenoh.Query, key: str, handler: Callable[[zenoh.Query], Any]) -> None:
+    """Run one handler: reply its result as JSON, or its :class:`RequestError`; always finalise the query."""
+    try:
+        result = handler(query)
+        if result is not None:
+            body = result.model_dump_json() if isinstance(result, BaseModel) else json.dumps(result)
+            query.reply(key, body, encoding=JSON)
+    except RequestError as error:
+        query.reply_err(error.reply.model_dump_json(exclude_none=True), encoding=JSON)
+    except Exception as error:  # a bug must not kill the serving thread
+        log.exception("%s failed", key)
+        reply = ErrorReply(code="internal", message=f"{type(error).__name__}: {error}")
+        query.reply_err(reply.model_dump_json(exclude_none=True), encoding=JSON)
+    finally:
+        query.drop()
 
 
 def call(session: zenoh.Session, key: str, request: BaseModel | dict | None = None, *, payload: bytes | None = None,

@@ -10,7 +10,6 @@ column (or ``file``) and is never stored.
 from __future__ import annotations
 
 import csv
-import io
 import tempfile
 from pathlib import Path
 from typing import Mapping

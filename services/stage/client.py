@@ -11,6 +11,7 @@ import zenoh
 
 from piezolab.control import Controller, controller_from_json
 from services.bus import frames, keys
+from services.bus.rpc import RemoteError, error_from
 from services.bus.messages import (
     AcquireRequest, ErrorReply, LeaseReply, LoopCloseRequest, LoopOpenReply, LoopOpenRequest,
     LoopRunRequest, LoopSummary, PlaybackRequest, ReleaseRequest, StageInfo, StageStatus,
@@ -22,12 +23,8 @@ BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
 ALL_REPLIES = zenoh.ConsolidationMode.NONE
 
 
-class StageError(RuntimeError):
+class StageError(RemoteError):
     """An error reply from a stage (or no reply at all)."""
-
-    def __init__(self, reply: ErrorReply) -> None:
-        super().__init__(f"{reply.code}: {reply.message}")
-        self.code, self.field, self.limit = reply.code, reply.field, reply.limit
 
 
 @dataclass(frozen=True)
@@ -61,7 +58,7 @@ class StageClient:
                                       consolidation=ALL_REPLIES):
             got_any = True
             if reply.ok is None:
-                raise StageError(_error_from(reply.err.payload.to_bytes()))
+                raise StageError(error_from(reply.err.payload.to_bytes()))
             yield reply.ok
         if not got_any:
             raise StageError(ErrorReply(code="not_found", message=f"stage {self.stage_id!r} did not answer {topic} within {timeout_s} s"))
@@ -144,7 +141,7 @@ class RemoteLoop:
             raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage"))
         reply = replies[0]
         if reply.ok is None:
-            raise StageError(_error_from(reply.err.payload.to_bytes()))
+            raise StageError(error_from(reply.err.payload.to_bytes()))
         frame = frames.decode(reply.ok.payload.to_bytes())
         self.measured = {name.split(".")[0]: float(values[0]) for name, values in frame.columns.items()}
         return self.measured
@@ -181,8 +178,3 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
     return Recording(columns, recording.summary)
 
 
-def _error_from(payload: bytes) -> ErrorReply:
-    try:
-        return ErrorReply.model_validate_json(payload)
-    except ValueError:
-        return ErrorReply(code="internal", message=payload.decode(errors="replace"))

@@ -18,9 +18,11 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from piezolab.control import CONTROLLER_TYPES, controller_from_json
-from services.bus import frames, keys
+from services.bus import frames, keys, rpc
+from services.bus.rpc import RequestError
+from services.bus.rpc import invalid as _invalid
 from services.bus.messages import (
-    AcquireRequest, AxisInfo, ErrorReply, LeaseReply, LoopCloseRequest, LoopOpenReply,
+    AcquireRequest, AxisInfo, LeaseReply, LoopCloseRequest, LoopOpenReply,
     LoopOpenRequest, LoopRunRequest, LoopSummary, PlaybackRequest, Progress, ReleaseRequest,
     StageEvent, StageInfo, StageStatus,
 )
@@ -33,14 +35,6 @@ log = logging.getLogger("piezolab.stage")
 JSON = zenoh.Encoding.APPLICATION_JSON
 BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
 WATCHDOG_PERIOD_S = 0.005
-
-
-class RequestError(Exception):
-    """Raised by handlers; becomes an :class:`ErrorReply`."""
-
-    def __init__(self, code: str, message: str, field: str | None = None, limit: float | str | None = None) -> None:
-        super().__init__(message)
-        self.reply = ErrorReply(code=code, message=message, field=field, limit=limit)
 
 
 class StageService:
@@ -120,16 +114,7 @@ class StageService:
                 self._handle(query, key, handler)
 
     def _handle(self, query: zenoh.Query, key: str, handler: Callable[[zenoh.Query], None]) -> None:
-        try:
-            handler(query)
-        except RequestError as error:
-            query.reply_err(error.reply.model_dump_json(exclude_none=True), encoding=JSON)
-        except Exception as error:  # a bug must not kill the serving thread
-            log.exception("stage %s: %s failed", self.stage_id, key)
-            reply = ErrorReply(code="internal", message=f"{type(error).__name__}: {error}")
-            query.reply_err(reply.model_dump_json(exclude_none=True), encoding=JSON)
-        finally:
-            query.drop()
+        rpc.handle(query, key, handler)
 
     # -- publishing -----------------------------------------------------------------
     def _publish_telemetry(self, columns: dict[str, np.ndarray], start: int) -> None:
@@ -165,11 +150,7 @@ class StageService:
         query.reply(keys.stage(self.stage_id, topic), message.model_dump_json(), encoding=JSON)
 
     def _json_request(self, query: zenoh.Query, model: type[BaseModel]) -> Any:
-        raw = query.payload.to_bytes() if query.payload is not None else b"{}"
-        try:
-            return model.model_validate_json(raw or b"{}")
-        except ValidationError as error:
-            raise _invalid(error) from None
+        return rpc.parse(query, model)
 
     def _frame_request(self, query: zenoh.Query, model: type[BaseModel]) -> tuple[Any, frames.Frame]:
         if query.payload is None:
@@ -362,14 +343,3 @@ class StageService:
         query.reply(keys.stage(self.stage_id, keys.STAGE_ABORT), json.dumps({"aborted": was_running}), encoding=JSON)
 
 
-def _invalid(error: ValidationError) -> RequestError:
-    first = error.errors()[0]
-    field = ".".join(str(part) for part in first["loc"]) or None
-    limit = None
-    context = first.get("ctx") or {}
-    for name in ("gt", "ge", "lt", "le", "max_length", "min_length"):
-        if name in context:
-            limit = context[name]
-            break
-    return RequestError("invalid", f"{field}: {first['msg']}" if field else first["msg"], field=field,
-                        limit=limit if isinstance(limit, (int, float, str)) else None)
