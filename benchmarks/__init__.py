@@ -14,7 +14,7 @@ from pathlib import Path
 
 from services.settings import Settings
 
-BENCHMARKS = {"stage": "benchmarks.stage"}
+BENCHMARKS = {"stage": "benchmarks.stage", "ident": "benchmarks.ident"}
 
 
 def machine() -> str:

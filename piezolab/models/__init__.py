@@ -9,5 +9,7 @@ from piezolab.models.base import MODEL_TYPES, Model, model_from_json, register_m
 from piezolab.models.lti import LTIModel
 from piezolab.models.arx import ARXModel
 from piezolab.models.pi import PIModel
+from piezolab.models import hysteresis_models  # noqa: F401  (registers the H and H⁻¹ model types)
+from piezolab.models.sandwich import SandwichModel
 
-__all__ = ["ARXModel", "MODEL_TYPES", "LTIModel", "Model", "PIModel", "model_from_json", "register_model"]
+__all__ = ["ARXModel", "MODEL_TYPES", "LTIModel", "Model", "PIModel", "SandwichModel", "model_from_json", "register_model"]

@@ -1,0 +1,341 @@
+"""Identification step 2 and the whole sandwich procedure (XT §3.3 eq. 21–25, §4.1; beyond XT).
+
+Reconstruction of the hysteresis's unmeasurable input and output from the step-1 linear
+parts (XT eq. 22–23):
+
+.. math::
+
+    \\hat w_1 = \\hat L_1(u_2),\\qquad
+    \\hat w_2(k) = \\Bigl[\\frac{A_2(z)}{B_2'(z)}\\, y\\Bigr](k + q_2 + 1)
+
+with B2' = L̂2's numerator from b21 on (b21 = 1). When B2' has zeros outside the unit
+circle the outside factor is inverted anticausally (backwards in time), which is exact
+offline. Noise: the measured y carries 2 nm white noise; A2/B2' passes it with the gain
+:func:`inverse_noise_gain` (‖A2/B2'‖₂; 1.14 for ``xt-stage``'s L2, so ŵ2 has ~2.3 nm RMS
+noise). ŵ2 is **not** low-pass filtered: the pulses' responses reach the kHz range, a
+filter would bias ŵ2 there, and the noise only matters for step 2's start — the
+refinement (:mod:`piezolab.identify.refine`) fits y itself, with no inversion.
+
+:func:`fit_sandwich` runs the whole procedure: step 1 (or takes its result), step 2 for
+every family (:mod:`piezolab.identify.hysteresis_fit`), the joint refinement, the choice
+of the family by the error on a held-out record, and Ĥ⁻¹ (of the chosen family by
+default). How it differs from XT, and why (figures: ``xt-stage`` X, seed 0):
+
+* **Refinement** of L̂1, Ĥ, L̂2 together on all identification records (XT stops after
+  step 2). The degenerated record alone fits to the noise floor with wrong linear parts
+  (RGIA's L̂1 makes ŵ1 77 % off); on them the two-step Bouc–Wen sandwich misses
+  validation by 7.6 µm at most, the refined one by 8.8 nm (the noise floor).
+* **Several linear starts.** Started from the step-1 linear parts, the refinement falls into
+  a local minimum on ``xt-stage`` (a pole of L̂2 cancelled by its zero); a neutral start
+  (poles at 0.5 and 0, gain from step 1) does not. The parametric families (Bouc–Wen,
+  generalised PI) are refined from both starts and the lower identification error wins;
+  the network starts from the best refined linear parts found (its step 2 reconstructs
+  with them): training it twice would take most of the time budget.
+* **Identification records**: the degenerated record, the paper's sweep and any ``extra``
+  records (:func:`identification_signals` proposes the paper's sweep with ±10 V pulses:
+  the paper's sweep alone never moves ŵ1 the way the validation pulses do). Every family
+  gets the same records. With the paper's sweep only the Bouc–Wen sandwich still meets
+  the targets (18.8 nm with pulses, 8.4 nm without) but the network (6.1 µm) and the
+  generalised PI (17.6 µm) do not generalise to the pulses; with the pulse sweep they reach
+  0.79 µm and 1.6 µm.
+* **Held-out record** for the choice: ``heldout`` (u, y) — never the validation record;
+  :func:`identification_signals` proposes a different chirp with pulses at other
+  positions. Without it the last quarter of the sweep is held out (everything is fitted on
+  the first three quarters; the free run over the whole sweep is scored on the rest).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+from scipy.signal import lfilter
+
+from piezolab.identify.hysteresis_fit import (BoucWenFit, ExpandedInputNN, GeneralizedPI, _single_blas,
+                                              fit_inverse)
+from piezolab.identify.refine import refine_sandwich, sandwich_rms
+from piezolab.models.lti import LTIModel
+from piezolab.models.sandwich import SandwichModel
+
+__all__ = ["FAMILIES", "REFINE_EPOCHS", "FamilyResult", "SandwichFit", "fit_sandwich", "identification_signals",
+           "inverse_noise_gain", "reconstruct", "reconstruct_w1", "reconstruct_w2", "sandwich_rms"]
+
+FAMILIES = {"nn": ExpandedInputNN, "gpi": GeneralizedPI, "bw": BoucWenFit}
+_PARAMETRIC = ("bw", "gpi")  # cheap enough for several linear starts
+REFINE_EPOCHS = {"bw": 150, "gpi": 30, "nn": 20}  # LM epochs; the network overfits with more (refine.py)
+
+
+# --------------------------------------------------------------------------- reconstruction (eq. 22–23)
+
+
+def reconstruct_w1(l1: LTIModel, u) -> np.ndarray:
+    """ŵ1 = L̂1(u) from rest (eq. 22)."""
+    return l1.simulate(np.asarray(u, dtype=np.float64))
+
+
+def _split_numerator(l2: LTIModel) -> tuple[int, np.ndarray]:
+    b = np.asarray(l2.b, dtype=np.float64)
+    nz = np.flatnonzero(b)
+    if not len(nz):
+        raise ValueError("L2: the numerator is all zero")
+    return int(nz[0]), b[nz[0]:]
+
+
+def inverse_noise_gain(l2: LTIModel, n: int = 4096) -> float:
+    """RMS gain of ŵ2's reconstruction for white noise on y: ‖A2/B2'‖₂ (from its impulse response,
+    two-sided when B2' has zeros outside the unit circle)."""
+    impulse = np.zeros(n)
+    impulse[n // 2] = 1.0
+    return float(np.sqrt(np.sum(_invert(l2, impulse) ** 2)))
+
+
+def _invert(l2: LTIModel, y: np.ndarray) -> np.ndarray:
+    """(A2/B2') y; the factor of B2' with zeros outside the unit circle is run backwards in time."""
+    _, bp = _split_numerator(l2)
+    a = np.asarray(l2.a, dtype=np.float64)
+    zeros = np.roots(bp) if len(bp) > 1 else np.empty(0)
+    outside = np.abs(zeros) >= 1.0
+    if not np.any(outside):
+        return lfilter(a, bp, y)
+    b_in = np.real(np.poly(zeros[~outside])) * bp[0]
+    b_out = np.real(np.poly(zeros[outside]))  # 1 + β1 z⁻¹ + … + βp z⁻ᵖ, roots outside
+    p = len(b_out) - 1
+    v = lfilter(a, b_in, y)
+    # Σ βj w(k−j) = v(k), solved from the end of the record (w = 0 after it): reversed in
+    # time this is a stable recursion, βp W(s) + … + β0 W(s−p) = V(s−p).
+    return lfilter(np.r_[np.zeros(p), 1.0], b_out[::-1], v[::-1])[::-1]
+
+
+def reconstruct_w2(l2: LTIModel, y) -> np.ndarray:
+    """ŵ2 = L̂2⁻¹(y) (eq. 23): n − d samples for a record of n, d = q2 + 1 = L̂2's delay.
+
+    ŵ2(k) needs y(k + d), so the last d samples of the record have no ŵ2.
+    """
+    d, _ = _split_numerator(l2)
+    return _invert(l2, np.asarray(y, dtype=np.float64))[d:]
+
+
+def reconstruct(l1: LTIModel, l2: LTIModel, u, y) -> tuple[np.ndarray, np.ndarray]:
+    """(ŵ1, ŵ2) of one record, aligned and trimmed to the samples where both exist."""
+    w2 = reconstruct_w2(l2, y)
+    return reconstruct_w1(l1, u)[: len(w2)], w2
+
+
+# --------------------------------------------------------------------------- excitation
+
+
+def identification_signals(fs: float = 30000.0) -> dict[str, np.ndarray]:
+    """The records this module's procedure is meant for (commands in V; run them from rest).
+
+    - ``degenerated``: step 1's record (XT eq. 5–6, defaults);
+    - ``swept_sine``: the paper's sweep u2 (eq. 21: 3 V, 800 Hz, 4000 samples);
+    - ``pulse_sweep``: the same sweep plus 10 pulses of ±10 V, 3 samples (seed 1) — the
+      extra identification record: it moves ŵ1 in steps and to levels the validation
+      pulses reach and the plain sweep does not;
+    - ``heldout``: for choosing the family, a different chirp (2.8 V, 500 Hz, decays 4e−4,
+      offset 1.3 V, 3000 samples) with 6 pulses at seed 2 — not the validation signal.
+    """
+    from piezolab.signals import design
+
+    sweep = {"A": 3.0, "f": 800.0, "alpha": 0.0003, "beta": 0.0006, "offset": 1.1, "n_samples": 4000}
+    return {
+        "degenerated": design("degenerated", {}, fs).samples,
+        "swept_sine": design("swept_sine", {}, fs).samples,
+        "pulse_sweep": design("xt_validation", {**sweep, "n_pulses": 10, "seed": 1}, fs).samples,
+        "heldout": design("xt_validation", {"A": 2.8, "f": 500.0, "alpha": 0.0004, "beta": 0.0004,
+                                            "offset": 1.3, "n_samples": 3000, "n_pulses": 6, "seed": 2},
+                          fs).samples,
+    }
+
+
+# --------------------------------------------------------------------------- the procedure
+
+
+@dataclass
+class FamilyResult:
+    """One family through step 2, refinement and inverse."""
+
+    family: str
+    model: SandwichModel  # refined, with h_inverse
+    two_step: SandwichModel  # step 1 + step 2, before refinement (from the linear start used)
+    estimator: Any  # the fitted step-2 estimator
+    heldout_max: float
+    heldout_rms: float
+    identification_rms: float
+    start: str  # which linear start the refined model came from
+    seconds: dict[str, float] = field(default_factory=dict)
+    starts: dict[str, float] = field(default_factory=dict)  # identification RMS per start tried
+
+
+@dataclass
+class SandwichFit:
+    model: SandwichModel  # the chosen family's refined model
+    family: str
+    families: dict[str, FamilyResult]
+    l1_step1: LTIModel
+    l2_step1: LTIModel
+    heldout: str  # "record" or "sweep tail"
+    select_by: str
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        return {name: {"heldout_max": r.heldout_max, "heldout_rms": r.heldout_rms,
+                       "identification_rms": r.identification_rms, "start": r.start, "seconds": r.seconds}
+                for name, r in self.families.items()}
+
+
+def _stabilised(model: LTIModel, radius: float = 0.98) -> LTIModel:
+    """Poles outside ``radius`` reflected inside (1/p̄, then clipped): a usable start."""
+    a = np.asarray(model.a, dtype=np.float64)
+    if len(a) <= 1:
+        return model
+    poles = np.roots(a)
+    big = np.abs(poles) >= radius
+    if not np.any(big):
+        return model
+    poles = np.where(big, poles / np.abs(poles) ** 2, poles)
+    poles = np.where(np.abs(poles) >= radius, poles / np.abs(poles) * radius, poles)
+    return LTIModel(model.b, tuple(map(float, np.real(np.poly(poles)))))
+
+
+def _neutral(model: LTIModel, gain: float | None) -> LTIModel:
+    """Same orders and delay, poles at 0.5 and 0 (…), one numerator term: the key term, set to
+    give DC gain ``gain`` (L1) or to 1 (L2, ``gain=None``)."""
+    a = np.real(np.poly([0.5] + [0.0] * (len(model.a) - 2))) if len(model.a) > 1 else np.ones(1)
+    b = np.zeros(len(model.b))
+    key = int(np.flatnonzero(np.asarray(model.b))[0])
+    if gain is None:
+        b[key] = 1.0
+    else:
+        b[key] = (gain if np.isfinite(gain) and gain > 0 else 1.0) * np.sum(a)
+    return LTIModel(tuple(map(float, b)), tuple(map(float, a)))
+
+
+def _step1_models(step1, u, y) -> tuple[LTIModel, LTIModel]:
+    if step1 is None:
+        import warnings
+
+        from piezolab.identify.step1 import DegenerateSandwichRGIA
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            step1 = DegenerateSandwichRGIA().fit(u, y)
+    if hasattr(step1, "l1_"):
+        return step1.l1_, step1.l2_
+    l1, l2 = step1
+    return l1, l2
+
+
+def _errors(model: SandwichModel, u, y, tail_from: int = 0) -> tuple[float, float]:
+    e = (np.asarray(y) - model.simulate(u))[tail_from:]
+    if not np.all(np.isfinite(e)):
+        return float("inf"), float("inf")
+    return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e * e)))
+
+
+def _step2(name: str, settings: dict, l1: LTIModel, l2: LTIModel, records) -> tuple[Any, SandwichModel]:
+    pairs = [reconstruct(l1, l2, u, y) for u, y in records]
+    est = FAMILIES[name](**({"inverse": False} if name == "nn" else {}), **settings)
+    est.fit([p[0] for p in pairs], [p[1] for p in pairs])
+    return est, SandwichModel(l1, est.model_, l2)
+
+
+@_single_blas
+def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple | None = None,
+                 extra: Sequence[tuple] = (), family: str = "auto", step1=None,
+                 family_settings: dict[str, dict] | None = None, select_by: str = "max",
+                 refine_epochs: dict[str, int] | None = None, inverse: str = "selected",
+                 fixed_l1: LTIModel | None = None) -> SandwichFit:
+    """Identify the sandwich: step 1 → step 2 per family → refinement → choice → Ĥ⁻¹.
+
+    ``u_*`` are applied commands (V), ``y_*`` measured outputs (µm), each record from rest.
+    ``step1``: a fitted step-1 estimator (``l1_``, ``l2_``), a pair (L̂1, L̂2), or None to
+    run :class:`~piezolab.identify.step1.DegenerateSandwichRGIA` on the degenerated record.
+    ``family``: "auto" (all three, the lowest held-out error wins, ``select_by`` "max"
+    or "rms") or one of "nn", "gpi", "bw". ``family_settings`` maps a family to its
+    estimator's settings; ``refine_epochs`` overrides :data:`REFINE_EPOCHS` per family.
+    ``inverse``: Ĥ⁻¹ for "all" families, the "selected" one or "none".
+    ``fixed_l1``: hold L̂1 at this model through step 2 and the refinement (its gain too,
+    so Ĥ's slope is free): ``LTIModel((1.0,))`` gives the Hammerstein model of XT 5.1.
+    """
+    if family != "auto" and family not in FAMILIES:
+        raise ValueError(f"family: must be 'auto' or one of {sorted(FAMILIES)}, got {family!r}")
+    if select_by not in ("max", "rms"):
+        raise ValueError(f"select_by: must be 'max' or 'rms', got {select_by!r}")
+    if inverse not in ("all", "selected", "none"):
+        raise ValueError(f"inverse: must be 'all', 'selected' or 'none', got {inverse!r}")
+    settings = family_settings or {}
+    epochs = {**REFINE_EPOCHS, **(refine_epochs or {})}
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    l1_s1, l2_s1 = _step1_models(step1, u_degenerate, y_degenerate)
+    timings["step1"] = time.perf_counter() - t0
+
+    u_sweep, y_sweep = np.asarray(u_sweep, dtype=np.float64), np.asarray(y_sweep, dtype=np.float64)
+    if heldout is None:
+        cut = (3 * len(u_sweep)) // 4
+        held = (u_sweep, y_sweep, cut)
+        sweep_fit = (u_sweep[:cut], y_sweep[:cut])
+        held_name = "sweep tail"
+    else:
+        held = (np.asarray(heldout[0], dtype=np.float64), np.asarray(heldout[1], dtype=np.float64), 0)
+        sweep_fit = (u_sweep, y_sweep)
+        held_name = "record"
+    records = [(np.asarray(u_degenerate, dtype=np.float64), np.asarray(y_degenerate, dtype=np.float64)),
+               sweep_fit, *[(np.asarray(u, dtype=np.float64), np.asarray(y, dtype=np.float64)) for u, y in extra]]
+
+    starts = {"step1": (_stabilised(l1_s1), _stabilised(l2_s1)),
+              "neutral": (_neutral(l1_s1, l1_s1.dc_gain), _neutral(l2_s1, None))}
+    if fixed_l1 is not None:
+        starts = {name: (fixed_l1, l2) for name, (_, l2) in starts.items()}
+    names = list(FAMILIES) if family == "auto" else [family]
+    results: dict[str, FamilyResult] = {}
+    tried: dict[str, dict[str, tuple]] = {}
+
+    def run(name: str, start: str, l1: LTIModel, l2: LTIModel):
+        t = time.perf_counter()
+        est, two_step = _step2(name, settings.get(name, {}), l1, l2, records)
+        t_step2 = time.perf_counter() - t
+        refined = refine_sandwich(two_step.with_parts(fitted_on={"start": start}), records,
+                                  max_epochs=epochs[name], hold_l1_gain=True if fixed_l1 is not None else None)
+        t_refine = time.perf_counter() - t - t_step2
+        rms = float(refined.fitted_on["rms_after"])
+        tried.setdefault(name, {})[start] = (rms, est, two_step, refined, {"step2": t_step2, "refine": t_refine})
+
+    for name in (n for n in names if n in _PARAMETRIC):
+        for start, (l1, l2) in starts.items():
+            run(name, start, l1, l2)
+    pinned, label = starts["step1"], "step1"
+    if tried:  # the best refined linear parts: the network's start
+        rms, best_name, best_start = min((v[0], n, s) for n, d in tried.items() for s, v in d.items())
+        best_model = tried[best_name][best_start][3]
+        pinned, label = (best_model.l1, best_model.l2), f"pinned by {best_name}"
+    for name in (n for n in names if n not in _PARAMETRIC):
+        run(name, label, *pinned)
+
+    for name in names:
+        rms, est, two_step, refined, secs = min(tried[name].values(), key=lambda v: v[0])
+        start = next(s for s, v in tried[name].items() if v[3] is refined)
+        hmax, hrms = _errors(refined, held[0], held[1], held[2])
+        secs = dict(secs)
+        secs["total"] = sum(v[4]["step2"] + v[4]["refine"] for v in tried[name].values())
+        results[name] = FamilyResult(name, refined, two_step, est, hmax, hrms, rms, start, secs,
+                                     {s: v[0] for s, v in tried[name].items()})
+    key = (lambda r: (r.heldout_max, r.heldout_rms)) if select_by == "max" else (lambda r: (r.heldout_rms, r.heldout_max))
+    chosen = min(results.values(), key=key).family
+    timings["step2_refine"] = time.perf_counter() - t0 - timings["step1"]
+
+    for name, r in results.items():
+        if inverse == "all" or (inverse == "selected" and name == chosen):
+            t = time.perf_counter()
+            w1s = [r.model.l1.simulate(u) for u, _ in records]
+            nn_settings = r.estimator._network_settings() if name == "nn" else {}
+            h_inv, _ = fit_inverse(r.model.h, w1s, **nn_settings)
+            r.model = r.model.with_parts(h_inverse=h_inv)
+            r.seconds["inverse"] = time.perf_counter() - t
+    timings["inverse"] = sum(r.seconds.get("inverse", 0.0) for r in results.values())
+    timings["total"] = time.perf_counter() - t0
+    return SandwichFit(results[chosen].model, chosen, results, l1_s1, l2_s1, held_name, select_by, timings)
+
