@@ -76,8 +76,17 @@ class SandwichOrders:
                 + [f"c{i}" for i in range(1, self.poly_order)])
 
     def split(self, theta: np.ndarray) -> tuple[np.ndarray, ...]:
-        """θ → (b1, a1, b2[j ≥ 2], a2, c)."""
-        return tuple(np.split(np.asarray(theta, dtype=np.float64), np.cumsum(self.sizes)[:-1]))
+        """θ → (b1, a1, b2[j ≥ 2], a2, c) (views; this runs once per RGIA step)."""
+        theta = np.asarray(theta, dtype=np.float64)
+        bounds = self._bounds()
+        return tuple(theta[start:stop] for start, stop in zip(bounds[:-1], bounds[1:]))
+
+    def _bounds(self) -> tuple[int, ...]:
+        cached = self.__dict__.get("_bounds_cache")
+        if cached is None:
+            cached = (0, *map(int, np.cumsum(self.sizes)))
+            object.__setattr__(self, "_bounds_cache", cached)
+        return cached
 
     def unpack(self, theta: np.ndarray) -> tuple[LTIModel, LTIModel, np.ndarray]:
         """θ → (L̂1, L̂2, poly) with b21 = 1 and poly = (1, c1, …, c_{p−1}) (powers 1 … p)."""

@@ -83,8 +83,15 @@ class _Step1Estimator:
 
 
 def _l1_stable(orders: SandwichOrders, theta: np.ndarray) -> bool:
+    """Poles of L̂1 inside the unit circle (checked every RGIA step, so orders ≤ 2 in closed form)."""
     a1 = orders.split(theta)[1]
-    return len(a1) == 0 or bool(np.max(np.abs(np.roots(np.concatenate(([1.0], a1))))) < 1.0)
+    if len(a1) == 0:
+        return True
+    if len(a1) == 1:
+        return abs(a1[0]) < 1.0
+    if len(a1) == 2:  # Jury: 1 + a1 z⁻¹ + a2 z⁻² is stable iff |a2| < 1 and |a1| < 1 + a2
+        return abs(a1[1]) < 1.0 and abs(a1[0]) < 1.0 + a1[1]
+    return bool(np.max(np.abs(np.roots(np.concatenate(([1.0], a1))))) < 1.0)
 
 
 class DegenerateSandwichRGIA(_Step1Estimator):
