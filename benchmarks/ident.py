@@ -26,6 +26,7 @@ import numpy as np
 from piezolab.datasets import Dataset, make_dataset
 from piezolab.identify.step2 import identification_signals
 from piezolab.metrics import validation_metrics
+from piezolab.models import model_from_json
 from piezolab.plants import make_plant
 from piezolab.signals import design
 from services.settings import Settings
@@ -69,7 +70,7 @@ def run(settings: Settings) -> dict:
     models["sandwich"] = _score(result.model, records, time.perf_counter() - start)
     models["sandwich"]["family"] = result.report["family"]
     for family, entry in result.report["families"].items():
-        models[f"sandwich_{family}"] = {**_score(entry["model"], records, entry["fit_seconds"]),
+        models[f"sandwich_{family}"] = {**_score(model_from_json(entry["model"]), records, entry["fit_seconds"]),
                                         "heldout_max_err_um": entry["heldout_max_err_um"]}
     for method in ("hammerstein", "pi", "arx"):
         start = time.perf_counter()

@@ -1,10 +1,14 @@
 """Controllers: small objects with ``reset()`` and ``step(y, r) -> u``, serialisable to JSON.
 
 The stage's co-located executor rebuilds a controller from its JSON with
-:func:`controller_from_json` and runs it sample by sample beside the plant.
+:func:`controller_from_json` and runs it sample by sample beside the plant. Every
+controller module is imported here so that its type is registered.
 """
 
 from piezolab.control.base import CONTROLLER_TYPES, Controller, controller_from_json, register_controller
+from piezolab.control.certificate import Certificate, certificate_for, inside_bound, run_compound_experiment, theorem1
+from piezolab.control.compound import CompoundController
 from piezolab.control.pid import PID
 
-__all__ = ["CONTROLLER_TYPES", "Controller", "PID", "controller_from_json", "register_controller"]
+__all__ = ["CONTROLLER_TYPES", "Certificate", "CompoundController", "Controller", "PID", "certificate_for",
+           "controller_from_json", "inside_bound", "register_controller", "run_compound_experiment", "theorem1"]

@@ -24,7 +24,7 @@ Progress = Callable[[float, str], None]
 class IdentificationResult:
     model: Any
     metrics: dict[str, float] | None
-    report: dict[str, Any] = field(default_factory=dict)
+    report: dict[str, Any] = field(default_factory=dict)  # JSON-safe: models in it are serialised
     fit_seconds: float = 0.0
 
 
@@ -68,7 +68,7 @@ def _fit_sandwich_like(degenerate, sweep, heldout, extra, options, progress, *, 
     fit = fit_sandwich(degenerate.u, degenerate.y, sweep.u, sweep.y,
                        heldout=(heldout.u, heldout.y) if heldout is not None else None,
                        extra=[(d.u, d.y) for d in extra], family=family, fixed_l1=fixed_l1, **options)
-    families = {name: {"model": r.model, "heldout_max_err_um": r.heldout_max, "heldout_rms_err_um": r.heldout_rms,
+    families = {name: {"model": r.model.to_json(), "heldout_max_err_um": r.heldout_max, "heldout_rms_err_um": r.heldout_rms,
                        "identification_rms_um": r.identification_rms, "start": r.start,
                        "fit_seconds": r.seconds.get("total", 0.0) + r.seconds.get("inverse", 0.0)}
                 for name, r in fit.families.items()}

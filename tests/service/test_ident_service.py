@@ -50,21 +50,38 @@ def _numpy_csv(u, y) -> bytes:
     return buffer.getvalue().encode()
 
 
-def test_a_model_from_a_foreign_csv_file_through_the_service(ident):
+def test_a_sandwich_from_foreign_csv_files_through_the_service(ident):
     client, settings = ident
-    u, y = _plant_record("swept_sine")
-    sweep = client.import_file(_numpy_csv(u, y), "sweep.csv", fs=30000.0)
-    assert sweep["samples"] == len(u) and sweep["fs"] == 30000.0
-    uv, yv = _plant_record("xt_validation")
-    validation = client.put_dataset(uv, yv, 30000.0, name="validation")
-    job = client.submit({"method": "arx", "datasets": {"sweep": sweep["id"]}, "validation": validation["id"]})
+    ids = {}
+    for name in ("degenerated", "swept_sine", "xt_validation"):
+        u, y = _plant_record(name)
+        ids[name] = client.import_file(_numpy_csv(u, y), f"{name}.csv", fs=30000.0)
+        assert ids[name]["samples"] == len(u) and ids[name]["fs"] == 30000.0
+    job = client.submit({"method": "sandwich", "datasets": {"degenerate": ids["degenerated"]["id"],
+                                                            "sweep": ids["swept_sine"]["id"]},
+                         "validation": ids["xt_validation"]["id"], "options": {"family": "bw"}})
     assert job["status"] in ("queued", "running", "succeeded")
-    done = client.wait(job["job"], timeout_s=120)
+    done = client.wait(job["job"], timeout_s=300)
     assert done["status"] == "succeeded", done
     record = client.model(done["result"]["model_id"])
     model = model_from_json(record["model"])
+    uv, yv = _plant_record("xt_validation")
     assert record["metrics"]["max_err_um"] == pytest.approx(float(np.max(np.abs(yv - model.simulate(uv)))))
-    assert record["metrics"]["fit_pct"] > 50.0
+    # The paper's records alone (no pulse sweep): still far below every baseline.
+    assert record["metrics"]["max_err_um"] < 0.1
+    assert record["report"]["family"] == "bw"
+
+
+def test_an_arx_model_and_its_metrics(ident):
+    client, _ = ident
+    u, y = _plant_record("swept_sine")
+    sweep = client.put_dataset(u, y, 30000.0, name="sweep")
+    uv, yv = _plant_record("xt_validation")
+    validation = client.put_dataset(uv, yv, 30000.0, name="validation")
+    done = client.wait(client.submit({"method": "arx", "datasets": {"sweep": sweep["id"]},
+                                      "validation": validation["id"]})["job"], timeout_s=120)
+    assert done["status"] == "succeeded", done
+    assert client.model(done["result"]["model_id"])["metrics"]["fit_pct"] > 50.0
 
 
 def test_bad_files_and_requests_get_errors_naming_the_field(ident):
