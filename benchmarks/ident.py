@@ -97,8 +97,11 @@ def _peer(records: dict[str, Dataset]) -> dict:
     ensure_peer_venv()
     sweep_u = np.concatenate([records["swept_sine"].u, records["pulse_sweep"].u])
     sweep_y = np.concatenate([records["swept_sine"].y, records["pulse_sweep"].y])
-    return run_peer({"sweep": (sweep_u, sweep_y), "validation": (records["validation"].u, records["validation"].y),
-                     "validation_nopulse": (records["validation_nopulse"].u, records["validation_nopulse"].y)}, fs=FS)
+    result = run_peer({"sweep": (sweep_u, sweep_y), "validation": (records["validation"].u, records["validation"].y),
+                       "validation_nopulse": (records["validation_nopulse"].u, records["validation_nopulse"].y)}, fs=FS)
+    # Every tried setting (hundreds) would swamp the JSON: keep the count, drop the list.
+    result["n_tried"] = len(result.pop("tried", [])) or result.get("n_tried")
+    return result
 
 
 def table(result: dict) -> str:

@@ -346,6 +346,11 @@ def _poly_inverse(z: np.ndarray, coefs, scale: float) -> np.ndarray:
     v = z.copy()
     if not coefs:
         return v
+    with np.errstate(over="ignore", invalid="ignore"):  # a trial inverse far off may overflow: it then shows as inf
+        return _newton(v, z, coefs, scale)
+
+
+def _newton(v: np.ndarray, z: np.ndarray, coefs, scale: float) -> np.ndarray:
     for _ in range(100):
         slope = _poly_slope(v, coefs, scale)
         step = (_poly_out(v, coefs, scale) - z) / np.where(slope > 1e-6, slope, 1e-6)
