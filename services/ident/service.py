@@ -18,7 +18,7 @@ from pydantic import ValidationError
 from piezolab.datasets import DatasetError, make_dataset
 from services.bus import frames, keys, rpc
 from services.ident.datasets import load_file
-from services.ident.jobs import Job, JobQueue
+from services.jobs import Job, JobQueue
 from services.ident.messages import DatasetImport, IdRef, JobRef, JobRequest
 from services.ident.store import IdentStore
 from services.ident.worker import run_job

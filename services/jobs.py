@@ -1,7 +1,7 @@
-"""A FIFO of identification jobs with progress and cancel, run by one worker thread.
+"""A FIFO of jobs (identifications, tracking runs) with progress and cancel, run by one worker thread.
 
-Identification is CPU-bound and the machine has two cores: one job at a time keeps a
-job's wall time predictable; the others wait in order.
+Jobs are CPU-bound (identification) or hold a stage (tracking), and the machine has two
+cores: one job at a time keeps a job's wall time predictable; the others wait in order.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ class JobQueue:
         self._queue: deque[Job] = deque()
         self._wake = threading.Condition()
         self._stopping = False
-        self._worker = threading.Thread(target=self._work, name="ident-jobs", daemon=True)
+        self._worker = threading.Thread(target=self._work, name="jobs", daemon=True)
         self._worker.start()
 
     def submit(self, spec: dict[str, Any]) -> Job:
