@@ -74,7 +74,14 @@ def _fit_sandwich_like(degenerate, sweep, heldout, extra, options, progress, *, 
                 for name, r in fit.families.items()}
     report = {"family": fit.family, "families": families, "heldout": fit.heldout, "select_by": fit.select_by,
               "timings": fit.timings}
-    return fit.model, report
+    # Provenance in the model itself: what it was fitted on and with which settings.
+    provenance = {"method": "hammerstein" if fixed_l1 is not None else "sandwich", "family": fit.family,
+                  "options": {"family": family, **options},
+                  "records": [{"name": d.name, "samples": d.n_samples, "fs": d.fs}
+                              for d in (degenerate, sweep, *extra)],
+                  "heldout": {"name": heldout.name, "samples": heldout.n_samples} if heldout is not None else None}
+    model = fit.model.with_parts(fitted_on={**(fit.model.fitted_on or {}), "procedure": provenance})
+    return model, report
 
 
 def _fit_sandwich(degenerate, sweep, heldout, extra, options, progress):
