@@ -104,6 +104,11 @@ class LoopRunRequest(Message):
     chunk_samples: int = Field(65536, ge=1, le=1_000_000)
     include_internal: bool = True
     reset: bool = False
+    preposition: dict[str, float] | None = Field(
+        None, description="Per loop axis, the set-point r(0) − offset (µm) to settle at before the reference starts.")
+    preposition_band_um: float = Field(0.01, gt=0, description="Settled: within ± this of the set-point …")
+    preposition_hold_samples: int = Field(30, ge=1, description="… for this many samples (1 ms at 30 kHz).")
+    preposition_max_samples: int = Field(15_000, ge=1, description="Fault if not settled within this many samples.")
 
 
 class LoopOpenRequest(Message):
@@ -132,6 +137,7 @@ class LoopSummary(Message):
     fault: str | None = None
     aborted: bool = False
     safe_ramp_samples: int = 0
+    preposition_samples: int = Field(0, description="Rows before the run proper (pre-positioning, not scored).")
 
 
 class Progress(Message):

@@ -10,6 +10,7 @@ import numpy as np
 import zenoh
 
 from piezolab.control import Controller, controller_from_json
+from piezolab.control.preposition import PrePositioner
 from services.bus import frames, keys
 from services.bus.rpc import RemoteError, error_from
 from services.bus.messages import (
@@ -107,11 +108,20 @@ class StageClient:
 
     def run_colocated(self, controllers: Mapping[str, Controller | dict], reference: Mapping[str, np.ndarray], *,
                       lease: str | None = None, telemetry_block: int = 30, include_internal: bool = True,
-                      reset: bool = False) -> Recording:
-        """Hand serialised controllers and references (µm) to the stage's executor (co-located placement)."""
+                      reset: bool = False, preposition: Mapping[str, float] | None = None,
+                      preposition_band_um: float = 0.01, preposition_hold_samples: int = 30,
+                      preposition_max_samples: int = 15_000) -> Recording:
+        """Hand serialised controllers and references (µm) to the stage's executor (co-located placement).
+
+        ``preposition``: per axis, the set-point to settle at before the reference starts.
+        """
         specs = {axis: c if isinstance(c, dict) else c.to_json() for axis, c in controllers.items()}
         request = LoopRunRequest(lease=lease, controllers=specs, telemetry_block=telemetry_block,
-                                 include_internal=include_internal, reset=reset)
+                                 include_internal=include_internal, reset=reset,
+                                 preposition=dict(preposition) if preposition is not None else None,
+                                 preposition_band_um=preposition_band_um,
+                                 preposition_hold_samples=preposition_hold_samples,
+                                 preposition_max_samples=preposition_max_samples)
         columns = {f"{axis}.reference": np.asarray(values, dtype=np.float64) for axis, values in reference.items()}
         payload = frames.encode(columns, header=request.model_dump(exclude_none=True))
         return self._recording(keys.STAGE_LOOP_RUN, payload, len(next(iter(columns.values()))))
@@ -154,27 +164,42 @@ class RemoteLoop:
 
 
 def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | dict], reference: Mapping[str, np.ndarray], *,
-                    lease: str | None = None, watchdog_ms: float | None = None, reset: bool = False) -> Recording:
+                    lease: str | None = None, watchdog_ms: float | None = None, reset: bool = False,
+                    preposition: Mapping[str, float] | None = None, preposition_band_um: float = 0.01,
+                    preposition_hold_samples: int = 30, preposition_max_samples: int = 15_000) -> Recording:
     """Close the loop over the bus, one message per sample (remote placement).
 
-    The controllers run here; the stage applies each command and answers with the next
-    measurement. Gives the same trajectory as :meth:`StageClient.run_colocated`.
+    The controllers (and the pre-positioning state machine) run here; the stage applies
+    each command and answers with the next measurement. Gives the same trajectory as
+    :meth:`StageClient.run_colocated`, bit for bit on a deterministic plant.
     """
     loops = {axis: controller_from_json(c) if isinstance(c, dict) else c for axis, c in controllers.items()}
-    axes = list(loops)
+    stage_axes = [axis.name for axis in client.info().axes]
+    axes = [axis for axis in stage_axes if axis in loops]  # the executor's order
     refs = {axis: np.asarray(reference[axis], dtype=np.float64) for axis in axes}
     n_samples = len(refs[axes[0]])
+    prepositioner = (PrePositioner([float(preposition[axis]) for axis in axes], preposition_band_um,
+                                   preposition_hold_samples, preposition_max_samples)
+                     if preposition is not None else None)
+    used = {axis: [] for axis in axes}
     loop = client.open_loop(axes, lease=lease, watchdog_ms=watchdog_ms, reset=reset)
     try:
         measured = loop.measured
-        for k in range(n_samples):
-            commands = {axis: loops[axis].step(measured[axis], float(refs[axis][k])) for axis in axes}
+        k = 0
+        while k < n_samples:
+            holding = prepositioner is not None and prepositioner.step([measured[axis] for axis in axes])
+            row = {axis: prepositioner.targets[i] if holding else float(refs[axis][k]) for i, axis in enumerate(axes)}
+            commands = {axis: loops[axis].step(measured[axis], row[axis]) for axis in axes}
             measured = loop.step(commands)
+            for axis in axes:
+                used[axis].append(row[axis])
+            k += 0 if holding else 1
     finally:
         recording = loop.close()
     columns = dict(recording.columns)
     for axis in axes:
-        columns[f"{axis}.reference"] = refs[axis][: recording.summary.n_samples]
-    return Recording(columns, recording.summary)
+        columns[f"{axis}.reference"] = np.asarray(used[axis][: recording.summary.n_samples])
+    summary = recording.summary.model_copy(update={"preposition_samples": prepositioner.length if prepositioner else 0})
+    return Recording(columns, summary)
 
 

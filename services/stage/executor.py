@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from piezolab.control import Controller
+from piezolab.control.preposition import PrePositioner
 from services.stage.driver import StageDriver
 from services.stage.safety import CommandFault, CommandGuard
 
@@ -47,6 +48,7 @@ class Outcome:
     fault: str | None = None
     aborted: bool = False
     safe_ramp_samples: int = 0
+    preposition_samples: int = 0
 
 
 @dataclass
@@ -228,12 +230,16 @@ class Executor:
         chunk_samples: int = 65536,
         include_internal: bool = True,
         reset: bool = False,
+        preposition: PrePositioner | None = None,
         on_chunk: BlockSink,
     ) -> Outcome:
         """Run controller(s) and driver in this process, sample by sample.
 
         ``reference`` is (n, n_loop_axes) in the order of ``controllers``; axes without a
-        controller hold their last applied command.
+        controller hold their last applied command. With ``preposition`` the loop first
+        tracks its targets until settled (PLANT.md), then the reference from k = 0; the
+        record holds both parts and :attr:`Outcome.preposition_samples` says where the run
+        proper starts.
         """
         loop_axes = [self.axes.index(axis) for axis in controllers]
         steppers = [controllers[axis].step for axis in controllers]
@@ -246,33 +252,43 @@ class Executor:
         aborted = False
         sent = published = 0
         total = len(reference)
-        for k in range(total):
+        k = 0  # index into the reference (the run proper)
+        targets = np.array(preposition.targets if preposition else [], dtype=np.float64)
+        while k < total:
             if self._abort.is_set():
                 aborted = True
                 break
             y = self.driver.measure()
-            for column, axis_index in enumerate(loop_axes):
-                command[axis_index] = steppers[column](float(y[axis_index]), float(reference[k, column]))
             try:
-                self._apply_row(command, reference[k], loop_axes, recorder, saturated, include_internal)
+                holding = preposition is not None and preposition.step([float(y[i]) for i in loop_axes])
+            except TimeoutError as error:
+                fault = str(error)
+                break
+            row = targets if holding else reference[k]
+            for column, axis_index in enumerate(loop_axes):
+                command[axis_index] = steppers[column](float(y[axis_index]), float(row[column]))
+            try:
+                self._apply_row(command, row, loop_axes, recorder, saturated, include_internal)
             except CommandFault as error:
                 fault = str(error)
                 break
+            k += 0 if holding else 1
             if recorder.length - published >= telemetry_block:
                 self._on_telemetry(recorder.columns(published), published)
                 published = recorder.length
             if recorder.length - sent >= chunk_samples:
                 on_chunk(recorder.columns(sent), sent)
                 sent = recorder.length
-                self._on_progress("loop/run", sent, total)
+                self._on_progress("loop/run", k, total)
         if recorder.length > published:
             self._on_telemetry(recorder.columns(published), published)
         if recorder.length > sent:
             on_chunk(recorder.columns(sent), sent)
-        self._on_progress("loop/run", recorder.length, total)
+        self._on_progress("loop/run", k, total)
         ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
         self._end(fault)
-        return Outcome(recorder.length, saturated, fault=fault, aborted=aborted, safe_ramp_samples=ramp)
+        return Outcome(recorder.length, saturated, fault=fault, aborted=aborted, safe_ramp_samples=ramp,
+                       preposition_samples=preposition.length if preposition else 0)
 
     def _loop_column_names(self, loop_axes: list[int], include_internal: bool, with_reference: bool) -> list[str]:
         """Column order of :meth:`_apply_row`'s records."""

@@ -18,6 +18,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from piezolab.control import CONTROLLER_TYPES, controller_from_json
+from piezolab.control.preposition import PrePositioner
 from services.bus import frames, keys, rpc
 from services.bus.rpc import RequestError
 from services.bus.rpc import invalid as _invalid
@@ -272,11 +273,19 @@ class StageService:
                 controllers[axis] = controller_from_json(request.controllers[axis])
             except (ValueError, TypeError) as error:
                 raise RequestError("invalid", f"controllers.{axis}: {error}", field=f"controllers.{axis}") from None
+        preposition = None
+        if request.preposition is not None:
+            if sorted(request.preposition) != sorted(axes):
+                raise RequestError("invalid", f"preposition: need one set-point per loop axis {axes}, got "
+                                   f"{sorted(request.preposition)}", field="preposition")
+            preposition = PrePositioner([request.preposition[axis] for axis in axes], request.preposition_band_um,
+                                        request.preposition_hold_samples, request.preposition_max_samples)
         lease = self._enter(request.lease, "loop/run")
         try:
             self._stream_result(query, keys.STAGE_LOOP_RUN, lease, lambda on_chunk: self.executor.run_colocated(
                 controllers, reference, telemetry_block=request.telemetry_block, chunk_samples=request.chunk_samples,
-                include_internal=request.include_internal, reset=request.reset, on_chunk=on_chunk))
+                include_internal=request.include_internal, reset=request.reset, preposition=preposition,
+                on_chunk=on_chunk))
         finally:
             self.leases.leave(lease)
 
