@@ -20,6 +20,12 @@ class Controller(Protocol):
 
     def step(self, y: float, r: float) -> float: ...
 
+    # Optional: ``start_reference()``. A controller that knows the whole reference in
+    # advance (preview) and indexes it by its own sample counter is told here that the
+    # run proper starts with the next step (k = 0), e.g. after pre-positioning, during
+    # which it is stepped with the constant set-point as r. Executors call it, when the
+    # controller has it, right before the step of k = 0.
+
     def to_json(self) -> dict[str, Any]: ...
 
 
@@ -41,3 +47,10 @@ def controller_from_json(data: dict[str, Any]) -> Controller:
     if kind not in CONTROLLER_TYPES:
         raise ValueError(f"controller.type: unknown controller {kind!r}; known: {sorted(CONTROLLER_TYPES)}")
     return CONTROLLER_TYPES[kind](data)
+
+
+def start_reference(starters: list) -> None:
+    """Call each ``start_reference`` hook (None for controllers without one): k = 0 is next."""
+    for start in starters:
+        if start is not None:
+            start()

@@ -10,6 +10,7 @@ import numpy as np
 import zenoh
 
 from piezolab.control import Controller, controller_from_json
+from piezolab.control.base import start_reference
 from piezolab.control.preposition import PrePositioner
 from services.bus import frames, keys
 from services.bus.rpc import RemoteError, error_from
@@ -189,6 +190,8 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
         while k < n_samples:
             holding = prepositioner is not None and prepositioner.step([measured[axis] for axis in axes])
             row = {axis: prepositioner.targets[i] if holding else float(refs[axis][k]) for i, axis in enumerate(axes)}
+            if k == 0 and not holding:
+                start_reference([getattr(loops[axis], "start_reference", None) for axis in axes])
             commands = {axis: loops[axis].step(measured[axis], row[axis]) for axis in axes}
             measured = loop.step(commands)
             for axis in axes:

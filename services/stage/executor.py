@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from piezolab.control import Controller
+from piezolab.control.base import start_reference
 from piezolab.control.preposition import PrePositioner
 from services.stage.driver import StageDriver
 from services.stage.safety import CommandFault, CommandGuard
@@ -243,6 +244,7 @@ class Executor:
         """
         loop_axes = [self.axes.index(axis) for axis in controllers]
         steppers = [controllers[axis].step for axis in controllers]
+        starters = [getattr(controllers[axis], "start_reference", None) for axis in controllers]
         reference = np.asarray(reference, dtype=np.float64)
         self._begin("loop/run", reset)
         recorder = Recorder(self._loop_column_names(loop_axes, include_internal, True), capacity=len(reference))
@@ -265,6 +267,8 @@ class Executor:
                 fault = str(error)
                 break
             row = targets if holding else reference[k]
+            if k == 0 and not holding:
+                start_reference(starters)
             for column, axis_index in enumerate(loop_axes):
                 command[axis_index] = steppers[column](float(y[axis_index]), float(row[column]))
             try:
