@@ -40,3 +40,28 @@ services:
       PIEZOLAB_ZENOH_CONNECT: "tcp/router:7447"
       PIEZOLAB_STAGE_ID: "cc1"
       PIEZOLAB_PLANT: "cc-actuator"
+
+  ident:
+    <<: *piezolab
+    command: ["piezolab", "ident"]
+    depends_on: [router]
+    volumes: ["piezolab-data:/data"]
+    environment:
+      PIEZOLAB_ZENOH_MODE: "client"
+      PIEZOLAB_ZENOH_CONNECT: "tcp/router:7447"
+      PIEZOLAB_IDENT_ID: "ident1"
+      PIEZOLAB_DATA_DIR: "/data"
+
+  control:
+    <<: *piezolab
+    command: ["piezolab", "control"]
+    depends_on: [router]
+    volumes: ["piezolab-data:/data"]
+    environment:
+      PIEZOLAB_ZENOH_MODE: "client"
+      PIEZOLAB_ZENOH_CONNECT: "tcp/router:7447"
+      PIEZOLAB_CONTROL_ID: "control1"
+      PIEZOLAB_DATA_DIR: "/data"
+
+volumes:
+  piezolab-data:

@@ -1,8 +1,9 @@
 """``piezolab`` command line: one subcommand per process role, plus tools.
 
-    piezolab up        the whole stack on this machine (stage and ident services; backend later)
+    piezolab up        the whole stack on this machine (stage, ident and control services; backend later)
     piezolab stage     serve one stage on the bus
     piezolab ident     serve the identification service (datasets, jobs, models)
+    piezolab control   serve the control service (tracking runs on a stage)
     piezolab stages    list the stages on the bus
     piezolab router    a Zenoh router for a stack spread over several hosts
     piezolab bench N   run benchmark N, write benchmarks/results/N.json
@@ -28,7 +29,7 @@ from services.settings import Settings, load_settings
 _SETTINGS_FLAGS = {
     "--data-dir": "data_dir", "--bind": "bind", "--http-port": "http_port", "--viser-port": "viser_port",
     "--zenoh-port": "zenoh_port", "--zenoh-mode": "zenoh_mode", "--zenoh-connect": "zenoh_connect",
-    "--zenoh-config": "zenoh_config", "--stage-id": "stage_id", "--ident-id": "ident_id", "--plant": "plant", "--seed": "seed",
+    "--zenoh-config": "zenoh_config", "--stage-id": "stage_id", "--ident-id": "ident_id", "--control-id": "control_id", "--plant": "plant", "--seed": "seed",
     "--watchdog-ms": "watchdog_ms", "--max-samples": "max_samples",
 }
 
@@ -62,6 +63,12 @@ def cmd_ident(args: argparse.Namespace) -> int:
 
     settings = _settings(args)
     return serve_ident(settings, settings.ident_id)
+
+
+def cmd_control(args: argparse.Namespace) -> int:
+    from services.control.run import serve_control
+
+    return serve_control(_settings(args))
 
 
 def cmd_stages(args: argparse.Namespace) -> int:
@@ -118,7 +125,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     session = open_session(settings)
     children: dict[str, subprocess.Popen] = {}
     try:
-        for role, ready in (("stage", f"stage {settings.stage_id} ready"), ("ident", f"ident {settings.ident_id} ready")):
+        for role, ready in (("stage", f"stage {settings.stage_id} ready"), ("ident", f"ident {settings.ident_id} ready"),
+                            ("control", f"control {settings.control_id} ready")):
             children[role] = start_service(role, settings, ready_line=ready, echo=True)
             if stop.is_set():
                 return 0
@@ -126,6 +134,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         print(f"  bus:      Zenoh {settings.zenoh_mode} at {settings.zenoh_endpoint}")
         print(f"  stage:    {settings.stage_id} (simulated {settings.plant}); list it with: piezolab stages")
         print(f"  ident:    {settings.ident_id} (identification jobs)")
+        print(f"  control:  {settings.control_id} (tracking runs)")
         print(f"  console:  http://{settings.bind}:{settings.http_port}/   (backend: not in this build yet)")
         print(f"  viser:    http://{settings.bind}:{settings.viser_port}/   (panels: not in this build yet)")
         print("Ctrl-C stops the stack.", flush=True)
@@ -163,6 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     ident = commands.add_parser("ident", help="serve the identification service on the bus")
     ident.set_defaults(run=cmd_ident)
 
+    control = commands.add_parser("control", help="serve the control service (tracking runs) on the bus")
+    control.set_defaults(run=cmd_control)
+
     stages = commands.add_parser("stages", help="list the stages on the bus")
     stages.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
     stages.add_argument("--json", action="store_true", help="print their info as JSON")
@@ -177,7 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", default="benchmarks/results", help="directory for NAME.json")
     bench.set_defaults(run=cmd_bench)
 
-    for sub in (up, stage, ident, stages, router, bench):
+    for sub in (up, stage, ident, control, stages, router, bench):
         _add_settings_flags(sub)
     return parser
 

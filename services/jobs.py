@@ -14,7 +14,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-JobFunction = Callable[[dict[str, Any], Callable[[float, str], None]], dict[str, Any]]
+TERMINAL = ("succeeded", "failed", "cancelled")
+JobFunction = Callable[["Job", Callable[[float, str], None]], dict[str, Any]]
 
 
 class Cancelled(Exception):
@@ -104,7 +105,7 @@ class JobQueue:
                 self._on_change(job)
 
             try:
-                job.result = self._run(job.spec, progress)
+                job.result = self._run(job, progress)
                 job.status, job.progress = "succeeded", 1.0
             except Cancelled:
                 job.status = "cancelled"

@@ -36,6 +36,7 @@ class Settings(BaseSettings):
     )
     stage_id: str = Field("xt1", pattern=r"^[A-Za-z0-9_-]+$", description="Id of the stage a stage service serves.")
     ident_id: str = Field("ident1", pattern=r"^[A-Za-z0-9_-]+$", description="Id of an identification service.")
+    control_id: str = Field("control1", pattern=r"^[A-Za-z0-9_-]+$", description="Id of a control service.")
     plant: str = Field("xt-stage", description="Simulated plant a stage service runs (PLANT.md).")
     seed: int = Field(0, description="Seed of the simulated plant's noise.")
     watchdog_ms: float = Field(50.0, gt=0, description="Closed-loop watchdog: safe state after this long without a command.")

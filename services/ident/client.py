@@ -9,9 +9,9 @@ import numpy as np
 import zenoh
 
 from services.bus import frames, keys, rpc
+from services.jobs import TERMINAL
 from services.ident.messages import DatasetImport, IdRef, JobRef, JobRequest
 
-TERMINAL = ("succeeded", "failed", "cancelled")
 
 
 class IdentClient:

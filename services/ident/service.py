@@ -32,7 +32,7 @@ class IdentService:
         self.service_id = keys.check_id(service_id)
         self.store = IdentStore(Path(data_dir) / "ident" / service_id)
         self._events = session.declare_publisher(self._key("jobs/events"))
-        self.queue = JobQueue(lambda spec, progress: run_job(self.store, spec, progress), on_change=self._publish)
+        self.queue = JobQueue(lambda job, progress: run_job(self.store, job.spec, progress), on_change=self._publish)
         handlers = {
             "datasets/put": self._on_dataset_put, "datasets/import": self._on_dataset_import,
             "datasets/list": lambda q: {"data": self.store.datasets()},

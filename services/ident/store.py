@@ -7,7 +7,6 @@ crash never leaves half a record. Ids are short random hex strings.
 from __future__ import annotations
 
 import json
-import os
 import secrets
 import threading
 from pathlib import Path
@@ -16,15 +15,7 @@ from typing import Any
 import numpy as np
 
 from piezolab.datasets import Dataset
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    temporary = path.with_suffix(path.suffix + ".tmp")
-    with open(temporary, "wb") as file:
-        file.write(data)
-        file.flush()
-        os.fsync(file.fileno())
-    os.replace(temporary, path)
+from services.files import atomic_write
 
 
 class IdentStore:
@@ -42,8 +33,8 @@ class IdentStore:
                 "source": dataset.source, "meta": dataset.meta}
         with self._lock:
             buffer = _npz_bytes(u=dataset.u, y=dataset.y)
-            _atomic_write(self.datasets_dir / f"{dataset_id}.npz", buffer)
-            _atomic_write(self.datasets_dir / f"{dataset_id}.json", json.dumps(info).encode())
+            atomic_write(self.datasets_dir / f"{dataset_id}.npz", buffer)
+            atomic_write(self.datasets_dir / f"{dataset_id}.json", json.dumps(info).encode())
         return info
 
     def dataset(self, dataset_id: str) -> Dataset:
@@ -65,7 +56,7 @@ class IdentStore:
         model_id = "m-" + secrets.token_hex(6)
         record = {**record, "id": model_id}
         with self._lock:
-            _atomic_write(self.models_dir / f"{model_id}.json", json.dumps(record).encode())
+            atomic_write(self.models_dir / f"{model_id}.json", json.dumps(record).encode())
         return model_id
 
     def model(self, model_id: str) -> dict[str, Any]:

@@ -249,7 +249,7 @@ class Executor:
         self._begin("loop/run", reset)
         recorder = Recorder(self._loop_column_names(loop_axes, include_internal, True), capacity=len(reference))
         command = self.last_applied.copy()
-        saturated = {axis: 0 for axis in self.axes}
+        saturated = {self.axes[i]: 0 for i in loop_axes}  # as the remote loop reports: its axes only
         fault = None
         aborted = False
         sent = published = 0

@@ -1,0 +1,43 @@
+"""Client of the control service."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import zenoh
+
+from services.bus import keys, rpc
+from services.control.messages import JobRef, TrackingRequest
+from services.jobs import TERMINAL
+
+
+class ControlClient:
+    def __init__(self, session: zenoh.Session, service_id: str = "control1", *, timeout_s: float = 30.0) -> None:
+        self.session = session
+        self.service_id = keys.check_id(service_id)
+        self.timeout_s = timeout_s
+
+    def _call(self, topic: str, request: Any = None) -> Any:
+        return rpc.call(self.session, keys.service("control", self.service_id, topic), request, timeout_s=self.timeout_s)
+
+    def submit(self, request: TrackingRequest | dict) -> dict:
+        request = request if isinstance(request, TrackingRequest) else TrackingRequest.model_validate(request)
+        return self._call("runs/submit", request)
+
+    def status(self, job: str) -> dict:
+        return self._call("runs/status", JobRef(job=job))
+
+    def cancel(self, job: str) -> dict:
+        return self._call("runs/cancel", JobRef(job=job))
+
+    def runs(self) -> list[dict]:
+        return self._call("runs/list")["data"]
+
+    def wait(self, job: str, timeout_s: float = 600.0, poll_s: float = 0.1) -> dict:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            status = self.status(job)
+            if status["status"] in TERMINAL or time.monotonic() > deadline:
+                return status
+            time.sleep(poll_s)

@@ -1,0 +1,39 @@
+"""Requests of the control service (the REST layer reuses them for tracking runs)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Placement = Literal["colocated", "remote"]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ReferenceSpec(Strict):
+    type: str = Field(description="A signal type of piezolab.signals, e.g. xt_reference (µm).")
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class AxisTracking(Strict):
+    controller: dict[str, Any] = Field(
+        description="Controller JSON ({'type': …, …}). 'model': '<id>' is replaced by that model's JSON from the "
+                    "identification service; 'reference': 'auto' by the axis' reference samples (preview).")
+    reference: ReferenceSpec
+    initial_offset_um: float = Field(0.0, description="Pre-position at r(0) − offset before the reference starts.")
+
+
+class TrackingRequest(Strict):
+    stage: str
+    placement: Placement = "colocated"
+    axes: dict[str, AxisTracking] = Field(min_length=1)
+    ident: str = Field("ident1", description="Identification service the model ids refer to.")
+    name: str = ""
+    watchdog_ms: float | None = Field(None, gt=0, description="Remote placement: the stage's watchdog for this run.")
+
+
+class JobRef(Strict):
+    job: str

@@ -1,0 +1,69 @@
+"""One tracking run: resolve the request, run it on the stage in its placement, score it."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+import zenoh
+
+from piezolab.control import controller_from_json
+from piezolab.metrics import tracking_metrics
+from piezolab.signals import design
+from services.control.messages import TrackingRequest
+from services.ident.client import IdentClient
+from services.stage.client import Recording, StageClient, run_remote_loop
+
+
+def references(request: TrackingRequest, info) -> dict[str, np.ndarray]:
+    """Design each axis' reference against the stage's rated stroke (raises naming the field)."""
+    axis_names = [axis.name for axis in info.axes]
+    out = {}
+    for axis, spec in request.axes.items():
+        if axis not in axis_names:
+            raise ValueError(f"axes.{axis}: stage {info.id!r} has axes {axis_names}")
+        output_range = next(a.output_range for a in info.axes if a.name == axis)
+        out[axis] = design(spec.reference.type, spec.reference.params, info.sample_rate,
+                           value_range=tuple(output_range), max_samples=info.max_samples).samples
+    return out
+
+
+def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: IdentClient | None) -> dict[str, Any]:
+    """Replace a model id by the model's JSON and ``"reference": "auto"`` by the samples."""
+    spec = dict(spec)
+    if isinstance(spec.get("model"), str):
+        if ident is None:
+            raise ValueError("controller.model: a model id needs the identification service")
+        spec["model"] = ident.model(spec["model"])["model"]
+    if spec.get("reference") == "auto":
+        spec["reference"] = [float(value) for value in reference]
+    controller_from_json(spec)  # fail here, with the field, rather than on the stage
+    return spec
+
+
+def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Callable[[float, str], None],
+                 owner: str) -> tuple[Recording, dict[str, Any]]:
+    stage = StageClient(session, request.stage)
+    info = stage.info()
+    refs = references(request, info)
+    ident = IdentClient(session, request.ident) if any(
+        isinstance(a.controller.get("model"), str) for a in request.axes.values()) else None
+    specs = {axis: resolve_controller(a.controller, refs[axis], ident) for axis, a in request.axes.items()}
+    preposition = {axis: float(refs[axis][0]) - a.initial_offset_um
+                   for axis, a in request.axes.items()} if any(a.initial_offset_um for a in request.axes.values()) else None
+    progress(0.1, f"running on {request.stage} ({request.placement})")
+    lease = stage.acquire(owner).lease
+    try:
+        if request.placement == "colocated":
+            recording = stage.run_colocated(specs, refs, lease=lease, reset=info.simulated, preposition=preposition)
+        else:
+            recording = run_remote_loop(stage, specs, refs, lease=lease, reset=info.simulated,
+                                        preposition=preposition, watchdog_ms=request.watchdog_ms)
+    finally:
+        stage.release(lease)
+    start = recording.summary.preposition_samples
+    metrics = {axis: tracking_metrics(recording.columns[f"{axis}.reference"][start:],
+                                      recording.columns[f"{axis}.measured"][start:], info.sample_rate)
+               for axis in request.axes}
+    return recording, {"metrics": metrics, "summary": recording.summary.model_dump(), "fs": info.sample_rate,
+                       "preview": {axis: specs[axis].get("preview_samples", 0) for axis in specs}}

@@ -1,0 +1,79 @@
+"""The control service over real Zenoh: a tracking run in both placements, errors, the stored record."""
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.bus.config import open_session
+from services.bus.rpc import RemoteError
+from services.control.client import ControlClient
+from services.launch import free_port, stage_process, start_service, stop_process
+from services.settings import Settings
+from services.stage.client import list_stages
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    settings = Settings(zenoh_port=free_port(), data_dir=tmp_path_factory.mktemp("var"), stage_id="ctl1",
+                        control_id="ctl")
+    with stage_process(settings):
+        control = start_service("control", settings, ready_line="control ctl ready")
+        session = open_session(settings, listen=False)
+        client = ControlClient(session, "ctl")
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                client.runs()
+                if "ctl1" in list_stages(session, timeout_s=0.5):
+                    break
+            except RemoteError:
+                pass
+            assert time.monotonic() < deadline, "the control service or the stage never answered"
+            time.sleep(0.1)
+        yield client, settings
+        session.close()
+        stop_process(control)
+
+
+def _request(placement):
+    return {"stage": "ctl1", "placement": placement, "watchdog_ms": 5000,
+            "axes": {"x": {"controller": {"type": "pid", "kp": 0.02, "ki": 0.02},
+                           "reference": {"type": "xt_reference", "params": {"n_samples": 900}},
+                           "initial_offset_um": 3.0}}}
+
+
+def test_a_tracking_run_gives_the_same_result_in_both_placements(stack):
+    client, settings = stack
+    results = {}
+    for placement in ("colocated", "remote"):
+        job = client.submit(_request(placement))
+        done = client.wait(job["job"], timeout_s=300)
+        assert done["status"] == "succeeded", done
+        results[placement] = done["result"]
+    colocated, remote = results["colocated"], results["remote"]
+    assert colocated["summary"]["preposition_samples"] > 30
+    assert colocated["summary"] == remote["summary"]
+    assert colocated["metrics"] == remote["metrics"]
+    assert set(colocated["metrics"]["x"]) >= {"max_err_um", "rms_err_um", "settle_ms"}
+    a, b = np.load(colocated["record"]), np.load(remote["record"])
+    for name in ("x__reference", "x__command", "x__measured"):
+        assert a[name].tobytes() == b[name].tobytes(), name
+    stored = json.loads(Path(colocated["record"]).with_suffix(".json").read_text())
+    assert stored["request"]["placement"] == "colocated" and stored["metrics"] == colocated["metrics"]
+
+
+def test_bad_requests_are_refused_naming_the_field(stack):
+    client, _ = stack
+    with pytest.raises(ValueError, match="placement"):
+        client.submit({**_request("colocated"), "placement": "sideways"})
+    bad_reference = _request("colocated")
+    bad_reference["axes"]["x"]["reference"]["params"] = {"offset_um": 45.0}
+    done = client.wait(client.submit(bad_reference)["job"], timeout_s=60)
+    assert done["status"] == "failed" and "offset_um" in done["error"]
+    unknown_axis = _request("colocated")
+    unknown_axis["axes"] = {"z": unknown_axis["axes"]["x"]}
+    done = client.wait(client.submit(unknown_axis)["job"], timeout_s=60)
+    assert done["status"] == "failed" and "axes.z" in done["error"]
