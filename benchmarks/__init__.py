@@ -14,7 +14,7 @@ from pathlib import Path
 
 from services.settings import Settings
 
-BENCHMARKS = {"stage": "benchmarks.stage", "ident": "benchmarks.ident"}
+BENCHMARKS = {"stage": "benchmarks.stage", "ident": "benchmarks.ident", "tracking": "benchmarks.tracking"}
 
 
 def machine() -> str:

@@ -20,11 +20,11 @@ class Controller(Protocol):
 
     def step(self, y: float, r: float) -> float: ...
 
-    # Optional: ``start_reference()``. A controller that knows the whole reference in
-    # advance (preview) and indexes it by its own sample counter is told here that the
-    # run proper starts with the next step (k = 0), e.g. after pre-positioning, during
-    # which it is stepped with the constant set-point as r. Executors call it, when the
-    # controller has it, right before the step of k = 0.
+    # Optional, for controllers that know the whole reference in advance (preview):
+    # ``hold()`` — pre-positioning starts: track the constant set-point given as r;
+    # ``start_reference()`` — the run proper starts with the next step (k = 0).
+    # Every runner (piezolab.control.tracking, the stage executor, the remote loop)
+    # calls them through tracking.begin_hold / begin_reference.
 
     def to_json(self) -> dict[str, Any]: ...
 
@@ -48,9 +48,3 @@ def controller_from_json(data: dict[str, Any]) -> Controller:
         raise ValueError(f"controller.type: unknown controller {kind!r}; known: {sorted(CONTROLLER_TYPES)}")
     return CONTROLLER_TYPES[kind](data)
 
-
-def start_reference(starters: list) -> None:
-    """Call each ``start_reference`` hook (None for controllers without one): k = 0 is next."""
-    for start in starters:
-        if start is not None:
-            start()

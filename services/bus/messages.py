@@ -107,8 +107,9 @@ class LoopRunRequest(Message):
     preposition: dict[str, float] | None = Field(
         None, description="Per loop axis, the set-point r(0) − offset (µm) to settle at before the reference starts.")
     preposition_band_um: float = Field(0.01, gt=0, description="Settled: within ± this of the set-point …")
-    preposition_hold_samples: int = Field(30, ge=1, description="… for this many samples (1 ms at 30 kHz).")
-    preposition_max_samples: int = Field(15_000, ge=1, description="Fault if not settled within this many samples.")
+    preposition_hold_samples: int = Field(30, ge=1, description="… for the last this many samples (1 ms at 30 kHz).")
+    preposition_max_samples: int = Field(15_000, ge=0, description="Start the reference anyway after this many "
+                                         "samples (summary.preposition_state = timeout).")
 
 
 class LoopOpenRequest(Message):
@@ -138,6 +139,8 @@ class LoopSummary(Message):
     aborted: bool = False
     safe_ramp_samples: int = 0
     preposition_samples: int = Field(0, description="Rows before the run proper (pre-positioning, not scored).")
+    preposition_state: Literal["none", "settled", "timeout", "moving"] = Field(
+        "none", description="How pre-positioning ended: settled, or timeout (the reference started anyway).")
 
 
 class Progress(Message):

@@ -10,8 +10,7 @@ import numpy as np
 import zenoh
 
 from piezolab.control import Controller, controller_from_json
-from piezolab.control.base import start_reference
-from piezolab.control.preposition import PrePositioner
+from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
 from services.bus import frames, keys
 from services.bus.rpc import RemoteError, error_from
 from services.bus.messages import (
@@ -179,19 +178,25 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
     axes = [axis for axis in stage_axes if axis in loops]  # the executor's order
     refs = {axis: np.asarray(reference[axis], dtype=np.float64) for axis in axes}
     n_samples = len(refs[axes[0]])
-    prepositioner = (PrePositioner([float(preposition[axis]) for axis in axes], preposition_band_um,
-                                   preposition_hold_samples, preposition_max_samples)
+    prepositioner = (PrePositioner([float(preposition[axis]) for axis in axes], band_um=preposition_band_um,
+                                   hold_samples=preposition_hold_samples, max_samples=preposition_max_samples)
                      if preposition is not None else None)
     used = {axis: [] for axis in axes}
+    holding = prepositioner is not None
+    for controller in (loops.values() if holding else ()):
+        begin_hold(controller)
     loop = client.open_loop(axes, lease=lease, watchdog_ms=watchdog_ms, reset=reset)
     try:
         measured = loop.measured
         k = 0
         while k < n_samples:
-            holding = prepositioner is not None and prepositioner.step([measured[axis] for axis in axes])
-            row = {axis: prepositioner.targets[i] if holding else float(refs[axis][k]) for i, axis in enumerate(axes)}
+            if holding and prepositioner.update(np.array([measured[axis] for axis in axes])):
+                holding = False  # settled (or timed out): this instant is k = 0
             if k == 0 and not holding:
-                start_reference([getattr(loops[axis], "start_reference", None) for axis in axes])
+                for controller in loops.values():
+                    begin_reference(controller)
+            row = {axis: float(prepositioner.targets[i]) if holding else float(refs[axis][k])
+                   for i, axis in enumerate(axes)}
             commands = {axis: loops[axis].step(measured[axis], row[axis]) for axis in axes}
             measured = loop.step(commands)
             for axis in axes:
@@ -202,7 +207,9 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
     columns = dict(recording.columns)
     for axis in axes:
         columns[f"{axis}.reference"] = np.asarray(used[axis][: recording.summary.n_samples])
-    summary = recording.summary.model_copy(update={"preposition_samples": prepositioner.length if prepositioner else 0})
+    summary = recording.summary.model_copy(update={
+        "preposition_samples": prepositioner.samples if prepositioner else 0,
+        "preposition_state": prepositioner.state if prepositioner else "none"})
     return Recording(columns, summary)
 
 

@@ -19,8 +19,7 @@ from typing import Callable
 import numpy as np
 
 from piezolab.control import Controller
-from piezolab.control.base import start_reference
-from piezolab.control.preposition import PrePositioner
+from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
 from services.stage.driver import StageDriver
 from services.stage.safety import CommandFault, CommandGuard
 
@@ -50,6 +49,7 @@ class Outcome:
     aborted: bool = False
     safe_ramp_samples: int = 0
     preposition_samples: int = 0
+    preposition_state: str = "none"
 
 
 @dataclass
@@ -244,7 +244,6 @@ class Executor:
         """
         loop_axes = [self.axes.index(axis) for axis in controllers]
         steppers = [controllers[axis].step for axis in controllers]
-        starters = [getattr(controllers[axis], "start_reference", None) for axis in controllers]
         reference = np.asarray(reference, dtype=np.float64)
         self._begin("loop/run", reset)
         recorder = Recorder(self._loop_column_names(loop_axes, include_internal, True), capacity=len(reference))
@@ -255,20 +254,21 @@ class Executor:
         sent = published = 0
         total = len(reference)
         k = 0  # index into the reference (the run proper)
-        targets = np.array(preposition.targets if preposition else [], dtype=np.float64)
+        targets = preposition.targets if preposition is not None else None
+        holding = preposition is not None
+        for controller in (controllers.values() if holding else ()):
+            begin_hold(controller)
         while k < total:
             if self._abort.is_set():
                 aborted = True
                 break
             y = self.driver.measure()
-            try:
-                holding = preposition is not None and preposition.step([float(y[i]) for i in loop_axes])
-            except TimeoutError as error:
-                fault = str(error)
-                break
-            row = targets if holding else reference[k]
+            if holding and preposition.update(y[loop_axes]):
+                holding = False  # settled (or timed out): this instant is k = 0
             if k == 0 and not holding:
-                start_reference(starters)
+                for controller in controllers.values():
+                    begin_reference(controller)
+            row = targets if holding else reference[k]
             for column, axis_index in enumerate(loop_axes):
                 command[axis_index] = steppers[column](float(y[axis_index]), float(row[column]))
             try:
@@ -292,7 +292,8 @@ class Executor:
         ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
         self._end(fault)
         return Outcome(recorder.length, saturated, fault=fault, aborted=aborted, safe_ramp_samples=ramp,
-                       preposition_samples=preposition.length if preposition else 0)
+                       preposition_samples=preposition.samples if preposition else 0,
+                       preposition_state=preposition.state if preposition else "none")
 
     def _loop_column_names(self, loop_axes: list[int], include_internal: bool, with_reference: bool) -> list[str]:
         """Column order of :meth:`_apply_row`'s records."""

@@ -18,7 +18,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from piezolab.control import CONTROLLER_TYPES, controller_from_json
-from piezolab.control.preposition import PrePositioner
+from piezolab.control.tracking import PrePositioner
 from services.bus import frames, keys, rpc
 from services.bus.rpc import RequestError
 from services.bus.rpc import invalid as _invalid
@@ -278,8 +278,10 @@ class StageService:
             if sorted(request.preposition) != sorted(axes):
                 raise RequestError("invalid", f"preposition: need one set-point per loop axis {axes}, got "
                                    f"{sorted(request.preposition)}", field="preposition")
-            preposition = PrePositioner([request.preposition[axis] for axis in axes], request.preposition_band_um,
-                                        request.preposition_hold_samples, request.preposition_max_samples)
+            preposition = PrePositioner([request.preposition[axis] for axis in axes],
+                                        band_um=request.preposition_band_um,
+                                        hold_samples=request.preposition_hold_samples,
+                                        max_samples=request.preposition_max_samples)
         lease = self._enter(request.lease, "loop/run")
         try:
             self._stream_result(query, keys.STAGE_LOOP_RUN, lease, lambda on_chunk: self.executor.run_colocated(

@@ -34,19 +34,25 @@ def test_preposition_then_reference_bit_for_bit_in_both_placements(stage):
     remote = run_remote_loop(stage, {"x": controller}, {"x": reference}, watchdog_ms=5_000, **kwargs)
     n_pre = colocated.summary.preposition_samples
     assert n_pre > 30 and remote.summary.preposition_samples == n_pre
+    assert colocated.summary.preposition_state == remote.summary.preposition_state == "settled"
     assert colocated.summary.n_samples == n_pre + len(reference) == remote.summary.n_samples
     for name in ("x.reference", "x.command", "x.applied", "x.measured", "x.position"):
         assert colocated.columns[name].tobytes() == remote.columns[name].tobytes(), name
     ref_column = colocated.columns["x.reference"]
     assert np.all(ref_column[:n_pre] == target)
     assert ref_column[n_pre:].tobytes() == reference.tobytes()
-    # Settled: the last millisecond before k = 0 is inside ±10 nm of the set-point.
-    assert np.all(np.abs(colocated.columns["x.measured"][n_pre - 30:n_pre] - target) <= 0.01)
+    # Settled: the 30 measurements up to and including k = 0's are inside ±10 nm of the set-point.
+    assert np.all(np.abs(colocated.columns["x.measured"][n_pre - 29:n_pre + 1] - target) <= 0.01)
+    assert abs(colocated.columns["x.measured"][n_pre - 30] - target) > 0.01
 
 
-def test_a_preposition_that_never_settles_is_a_fault(stage):
+def test_a_preposition_that_never_settles_times_out_and_says_so(stage):
     reference = np.full(100, 20.0)
-    recording = stage.run_colocated({"x": {"type": "pid", "kp": 0.0, "ki": 0.0}}, {"x": reference}, reset=True,
-                                    preposition={"x": 20.0}, preposition_max_samples=300)
-    assert recording.summary.fault and "pre-positioning" in recording.summary.fault
-    stage.abort()  # clears the latched fault for the next test
+    controller = {"type": "pid", "kp": 0.0, "ki": 0.0}
+    kwargs = dict(reset=True, preposition={"x": 20.0}, preposition_max_samples=300)
+    colocated = stage.run_colocated({"x": controller}, {"x": reference}, **kwargs)
+    remote = run_remote_loop(stage, {"x": controller}, {"x": reference}, watchdog_ms=5_000, **kwargs)
+    for recording in (colocated, remote):
+        assert recording.summary.preposition_state == "timeout"
+        assert recording.summary.preposition_samples == 300
+        assert recording.summary.n_samples == 300 + len(reference)

@@ -1,0 +1,120 @@
+"""Inverse-model feedforward plus PID (XT 5.2, after its ref. [9]).
+
+.. math::
+
+    u(k) = G_c[r](k) + K_p e(k) + K_i \\sum_{j \\le k} e(j) + K_d [e(k) - e(k-1)],
+    \\qquad e = r - y
+
+G_c = L̂2⁻¹ Ĥ⁻¹ L̂1⁻¹ is the same inverse chain as the IMC's
+(:class:`~piezolab.control.imc.InverseChain`), run open loop on the reference: with the
+whole ``reference`` it aims at r(k + ``preview_samples``) (default: the model's delay,
+so the feedforward alone does not lag); without one, or in :meth:`hold` mode, on the r
+passed to :meth:`step`. The PID acts on the current error, gains per sample as
+:class:`~piezolab.control.pid.PID`. The sum is clamped to [``u_min``, ``u_max``]; the
+integral only moves while unclamped or towards unclamping (conditional integration).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from piezolab.control.base import register_controller
+from piezolab.control.imc import InverseChain, as_sandwich_model, resolve_preview
+
+__all__ = ["FeedforwardPID"]
+
+_FIELDS = ("model", "kp", "ki", "kd", "preview", "reference", "u_min", "u_max")
+
+
+@register_controller("ff_pid")
+class FeedforwardPID:
+    """u = G_c(r) + PID(r − y); ``model`` a :class:`SandwichModel` (or JSON) with Ĥ⁻¹."""
+
+    def __init__(self, model, *, kp: float, ki: float = 0.0, kd: float = 0.0, preview="delay", reference=None,
+                 u_min: float = 0.0, u_max: float = 10.0) -> None:
+        self.model = as_sandwich_model(model)
+        for name, value in (("kp", kp), ("ki", ki), ("kd", kd), ("u_min", u_min), ("u_max", u_max)):
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise ValueError(f"ff_pid.{name}: must be a finite number, got {value!r}")
+        if not u_min < u_max:
+            raise ValueError(f"ff_pid.u_min: must be below u_max={u_max}, got {u_min}")
+        self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
+        self.u_min, self.u_max = float(u_min), float(u_max)
+        self._gc = InverseChain(self.model)
+        self.delay = self._gc.delay
+        self.preview = preview
+        self.preview_samples = resolve_preview(preview, self.delay)
+        self.reference = None if reference is None else np.array(reference, dtype=np.float64)
+        if self.reference is not None and (self.reference.ndim != 1 or len(self.reference) < 1
+                                           or not np.all(np.isfinite(self.reference))):
+            raise ValueError("ff_pid.reference: a finite, non-empty 1-D array (µm) is required")
+        self.reset()
+
+    def reset(self) -> None:
+        self._gc.reset()
+        self._integral = 0.0
+        self._previous_error = None
+        self._k = 0
+        self._tracking = self.reference is not None
+        self.last_feedforward = 0.0
+
+    def hold(self) -> None:
+        """From the next step on, take the r passed to :meth:`step` as held constant (no preview)."""
+        self._tracking = False
+
+    def start_reference(self) -> None:
+        """From the next step on, follow ``reference`` from its sample 0 (with preview)."""
+        if self.reference is None:
+            raise ValueError("ff_pid.start_reference: the controller has no reference")
+        self._tracking, self._k = True, 0
+
+    def step(self, y: float, r: float) -> float:
+        if self._tracking:
+            ref = self.reference
+            i = self._k + self.preview_samples
+            ahead = ref[i] if i < ref.shape[0] else ref[-1]
+            self._k += 1
+        else:
+            ahead = r
+        u_ff = self._gc.step(ahead)
+        error = r - y
+        derivative = 0.0 if self._previous_error is None else error - self._previous_error
+        self._previous_error = error
+        integral = self._integral + error
+        u = u_ff + self.kp * error + self.ki * integral + self.kd * derivative
+        if u > self.u_max:
+            u = self.u_max
+            if error < 0:
+                self._integral = integral
+        elif u < self.u_min:
+            u = self.u_min
+            if error > 0:
+                self._integral = integral
+        elif u != u:
+            raise FloatingPointError("ff_pid: the inverse model returned NaN")
+        else:
+            self._integral = integral
+        self.last_feedforward = u_ff
+        return u
+
+    def to_json(self) -> dict[str, Any]:
+        return {"type": "ff_pid", "model": self.model.to_json(), "kp": self.kp, "ki": self.ki, "kd": self.kd,
+                "preview": self.preview, "preview_samples": self.preview_samples, "delay": self.delay,
+                "reference": None if self.reference is None else self.reference.tolist(),
+                "u_min": self.u_min, "u_max": self.u_max}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> "FeedforwardPID":
+        fields = {key: value for key, value in data.items() if key not in ("type", "preview_samples", "delay")}
+        unknown = set(fields) - set(_FIELDS)
+        if unknown:
+            raise ValueError(f"ff_pid: unknown fields {sorted(unknown)}")
+        out = cls(**fields)
+        for derived in ("preview_samples", "delay"):
+            if derived in data and data[derived] != getattr(out, derived):
+                raise ValueError(f"ff_pid.{derived}: {data[derived]!r} does not match the model and preview "
+                                 f"({getattr(out, derived)!r})")
+        return out

@@ -1,0 +1,194 @@
+"""Tracking experiments in simulation: pre-positioning, then the reference (PLANT.md).
+
+A run with an initial offset first brings each controlled axis to r(0) − offset with the
+same controller on that constant target and holds it there until every axis has been
+within ±``band_um`` for ``hold_s`` (measured output, consecutive samples); then the
+reference starts at k = 0. The pre-positioning samples are recorded, not scored.
+
+The loop, for all axes together (axes without a controller hold 0 V)::
+
+    y = plant.measure(); u[axis] = controller.step(y[axis], r[axis]); plant.run(u[None, :])
+
+:class:`PrePositioner` is the state machine alone — targets, band, hold, time-out —
+independent of any plant, so the stage's executor can run the same logic. Controllers
+that preview a stored reference (IMC, ff-PID) are switched with their optional
+``hold()`` (pre-positioning: r is held constant) and ``start_reference()`` (the reference
+begins) methods; controllers without them (PID) just see the r passed to ``step``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["PrePositioner", "TrackingRecord", "begin_reference", "begin_hold", "run_tracking"]
+
+SIGNALS = ("reference", "command", "applied", "measured", "position")
+
+
+class PrePositioner:
+    """Per-axis settle detection on a constant target; feed it y(k) once per sample.
+
+    ``update(measured)`` returns True when pre-positioning is over at this instant —
+    every axis has been within ±``band_um`` of its target for the last ``hold_samples``
+    samples (this one included): ``state`` "settled"; or ``max_samples`` samples have
+    been spent: "timeout". Then no pre-positioning command is sent for this instant:
+    the reference starts here. ``samples`` counts the pre-positioning samples so far.
+    """
+
+    __slots__ = ("targets", "band_um", "hold_samples", "max_samples", "samples", "state", "_in_band")
+
+    def __init__(self, targets: Sequence[float], *, band_um: float = 0.01, hold_samples: int = 30,
+                 max_samples: int = 15000) -> None:
+        self.targets = np.array(targets, dtype=np.float64).reshape(-1)
+        if not np.all(np.isfinite(self.targets)):
+            raise ValueError(f"PrePositioner.targets: must be finite, got {targets!r}")
+        if not band_um > 0:
+            raise ValueError(f"PrePositioner.band_um: must be > 0, got {band_um!r}")
+        if int(hold_samples) != hold_samples or hold_samples < 1:
+            raise ValueError(f"PrePositioner.hold_samples: must be an integer >= 1, got {hold_samples!r}")
+        if int(max_samples) != max_samples or max_samples < 0:
+            raise ValueError(f"PrePositioner.max_samples: must be an integer >= 0, got {max_samples!r}")
+        self.band_um, self.hold_samples, self.max_samples = float(band_um), int(hold_samples), int(max_samples)
+        self._in_band = np.zeros(len(self.targets), dtype=np.int64)
+        self.samples = 0
+        self.state = "moving"
+
+    @property
+    def done(self) -> bool:
+        return self.state != "moving"
+
+    def update(self, measured) -> bool:
+        if self.done:
+            return True
+        inside = np.abs(np.asarray(measured, dtype=np.float64) - self.targets) <= self.band_um
+        self._in_band = np.where(inside, self._in_band + 1, 0)
+        if np.all(self._in_band >= self.hold_samples):
+            self.state = "settled"
+        elif self.samples >= self.max_samples:
+            self.state = "timeout"
+        else:
+            self.samples += 1
+            return False
+        return True
+
+
+def begin_hold(controller) -> None:
+    """Put a previewing controller into hold mode (no-op for the others)."""
+    hold = getattr(controller, "hold", None)
+    if callable(hold):
+        hold()
+
+
+def begin_reference(controller) -> None:
+    """Start a previewing controller's stored reference at its sample 0 (no-op for the others)."""
+    start = getattr(controller, "start_reference", None)
+    if callable(start) and getattr(controller, "reference", None) is not None:
+        start()
+
+
+@dataclass
+class TrackingRecord:
+    """One tracking run: ``columns["<axis>.<signal>"]`` over pre-positioning and tracking.
+
+    Signals: reference (the pre-positioning target, then r), command (what the
+    controller returned, V), applied (clamped, quantised, V), measured and position
+    (noise-free, simulation only) in µm. Scoring starts at row ``start``
+    (= ``preposition_samples``).
+    """
+
+    columns: dict[str, np.ndarray]
+    axes: tuple[str, ...]
+    controlled: tuple[str, ...]
+    start: int
+    preposition_samples: int
+    preposition_state: str  # "settled", "timeout" or "none" (no offset)
+    fs: float
+    spec: dict[str, Any] = field(default_factory=dict)
+
+    def scored(self, axis: str, signal: str) -> np.ndarray:
+        """The column from the start of the reference on."""
+        return self.columns[f"{axis}.{signal}"][self.start:]
+
+    @property
+    def n_samples(self) -> int:
+        return len(next(iter(self.columns.values()))) if self.columns else 0
+
+
+def run_tracking(plant, controllers: Mapping[str, Any], references: Mapping[str, np.ndarray], *,
+                 initial_offset_um: float | None = 3.0, band_um: float = 0.01, hold_s: float = 1e-3,
+                 max_preposition_s: float = 0.5) -> TrackingRecord:
+    """Run ``controllers`` (axis → controller) on ``plant`` tracking ``references`` (axis → µm).
+
+    The plant is used from its current state (a fresh plant is at rest); each controller
+    is reset first. ``initial_offset_um`` None (or 0 with nothing to settle) skips
+    pre-positioning; otherwise each axis is brought to r(0) − offset and held until
+    settled (``band_um``, ``hold_s``) or ``max_preposition_s`` has passed.
+    """
+    axes = tuple(plant.axes)
+    controlled = tuple(controllers)
+    unknown = [a for a in controlled if a not in axes]
+    if unknown:
+        raise ValueError(f"controllers: unknown axes {unknown}; the plant has {list(axes)}")
+    missing = [a for a in controlled if a not in references]
+    if missing:
+        raise ValueError(f"references: no reference for the controlled axes {missing}")
+    refs = {a: np.asarray(references[a], dtype=np.float64) for a in controlled}
+    lengths = {len(r) for r in refs.values()}
+    if len(lengths) > 1 or 0 in lengths or any(r.ndim != 1 for r in refs.values()):
+        raise ValueError(f"references: 1-D arrays of one common, non-zero length are required, got {sorted(lengths)}")
+    n = lengths.pop() if lengths else 0
+    fs = float(plant.fs)
+    index = [axes.index(a) for a in controlled]
+    steppers = [controllers[a].step for a in controlled]
+    for a in controlled:
+        controllers[a].reset()
+
+    pre = None
+    if initial_offset_um is not None:
+        targets = [float(refs[a][0]) - float(initial_offset_um) for a in controlled]
+        pre = PrePositioner(targets, band_um=band_um, hold_samples=max(1, round(hold_s * fs)),
+                            max_samples=round(max_preposition_s * fs))
+        for a in controlled:
+            begin_hold(controllers[a])
+    capacity = n + (pre.max_samples + 1 if pre is not None else 0)
+    cols = {f"{a}.{s}": np.zeros(capacity) for a in axes for s in SIGNALS}
+    views = [[cols[f"{a}.{s}"] for s in SIGNALS] for a in axes]
+    u = np.zeros((1, len(axes)))
+    row = 0
+
+    def one_sample(targets_now) -> None:
+        nonlocal row
+        y = plant.measure()
+        for j, (i, stepper) in enumerate(zip(index, steppers)):
+            u[0, i] = stepper(float(y[i]), targets_now[j])
+        record = plant.run(u).columns
+        for i, a in enumerate(axes):
+            v = views[i]
+            v[1][row] = record[f"{a}.command"][0]
+            v[2][row] = record[f"{a}.applied"][0]
+            v[3][row] = record[f"{a}.measured"][0]
+            v[4][row] = record[f"{a}.position"][0]
+        for j, i in enumerate(index):
+            views[i][0][row] = targets_now[j]
+        row += 1
+
+    if pre is not None:
+        held = pre.targets.tolist()
+        while not pre.update(plant.measure()[index]):
+            one_sample(held)
+        for a in controlled:
+            begin_reference(controllers[a])
+    start = row
+    ref_rows = [refs[a] for a in controlled]
+    for k in range(n):
+        one_sample([r[k] for r in ref_rows])
+    cols = {name: values[:row].copy() for name, values in cols.items()}
+    spec = {"plant": getattr(plant, "name", type(plant).__name__), "seed": getattr(plant, "seed", None),
+            "initial_offset_um": initial_offset_um, "band_um": band_um, "hold_s": hold_s,
+            "max_preposition_s": max_preposition_s,
+            "controllers": {a: controllers[a].to_json()["type"] for a in controlled},
+            "preview_samples": {a: int(getattr(controllers[a], "preview_samples", 0)) for a in controlled}}
+    return TrackingRecord(cols, axes, controlled, start, start, pre.state if pre is not None else "none", fs, spec)
