@@ -56,3 +56,26 @@ def test_a_preposition_that_never_settles_times_out_and_says_so(stage):
         assert recording.summary.preposition_state == "timeout"
         assert recording.summary.preposition_samples == 300
         assert recording.summary.n_samples == 300 + len(reference)
+
+
+def test_the_sandwich_imc_with_preview_is_the_same_in_both_placements(stage):
+    from piezolab.control.imc import IMCController
+    from piezolab.models import LTIModel, SandwichModel
+    from piezolab.models.hysteresis_models import BoucWenHysteresis
+    from piezolab.plants.xt_stage import XT_AXES
+
+    a = XT_AXES["x"]
+    h = BoucWenHysteresis(a.d, a.alpha, a.beta, a.gamma)
+    model = SandwichModel(LTIModel((0.0, a.b1), (1.0, -a.a1, -a.a2)), h,
+                          LTIModel((0.0, a.e1, a.e2), (1.0, -a.c1, -a.c2)), h.inverse())
+    reference = design("xt_reference", {"n_samples": 1500}, 30000.0).samples
+    controller = IMCController(model, a_f=0.355, n=1, reference=reference).to_json()
+    kwargs = dict(reset=True, preposition={"x": float(reference[0]) - 3.0})
+    colocated = stage.run_colocated({"x": controller}, {"x": reference}, **kwargs)
+    remote = run_remote_loop(stage, {"x": controller}, {"x": reference}, watchdog_ms=5_000, **kwargs)
+    assert colocated.summary.preposition_state == "settled"
+    for name in ("x.reference", "x.command", "x.applied", "x.measured"):
+        assert colocated.columns[name].tobytes() == remote.columns[name].tobytes(), name
+    start = colocated.summary.preposition_samples
+    error = colocated.columns["x.reference"][start + 300:] - colocated.columns["x.measured"][start + 300:]
+    assert np.max(np.abs(error)) < 0.05  # tracks on the stage, through the executor, with preview
