@@ -30,7 +30,8 @@ class TrackingRequest(Strict):
     stage: str
     placement: Placement = "colocated"
     axes: dict[str, AxisTracking] = Field(min_length=1)
-    ident: str = Field("ident1", description="Identification service the model ids refer to.")
+    ident: str | None = Field(None, description="Identification service the model ids refer to "
+                                                "(default: the control service's ident_id setting).")
     name: str = ""
     watchdog_ms: float | None = Field(None, gt=0, description="Remote placement: the stage's watchdog for this run.")
 

@@ -14,7 +14,7 @@ from services.settings import Settings
 def serve_control(settings: Settings) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     session = open_session(settings)
-    service = ControlService(session, settings.control_id, settings.data_dir)
+    service = ControlService(session, settings.control_id, settings.data_dir, ident_id=settings.ident_id)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -42,11 +42,11 @@ def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: Ident
 
 
 def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Callable[[float, str], None],
-                 owner: str) -> tuple[Recording, dict[str, Any]]:
+                 owner: str, default_ident: str = "ident1") -> tuple[Recording, dict[str, Any]]:
     stage = StageClient(session, request.stage)
     info = stage.info()
     refs = references(request, info)
-    ident = IdentClient(session, request.ident) if any(
+    ident = IdentClient(session, request.ident or default_ident) if any(
         isinstance(a.controller.get("model"), str) for a in request.axes.values()) else None
     specs = {axis: resolve_controller(a.controller, refs[axis], ident) for axis, a in request.axes.items()}
     preposition = {axis: float(refs[axis][0]) - a.initial_offset_um

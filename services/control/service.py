@@ -26,8 +26,9 @@ ROLE = "control"
 
 
 class ControlService:
-    def __init__(self, session: zenoh.Session, service_id: str, data_dir: Path) -> None:
+    def __init__(self, session: zenoh.Session, service_id: str, data_dir: Path, *, ident_id: str = "ident1") -> None:
         self.session = session
+        self.ident_id = ident_id
         self.service_id = keys.check_id(service_id)
         self.runs_dir = Path(data_dir) / "control" / service_id / "runs"
         self.runs_dir.mkdir(parents=True, exist_ok=True)
@@ -69,7 +70,8 @@ class ControlService:
     def _run(self, job: Job, progress: Callable[[float, str], None]) -> dict[str, Any]:
         spec, job_id = job.spec, job.id
         request = TrackingRequest.model_validate(spec)
-        recording, result = run_tracking(self.session, request, progress, owner=f"control:{self.service_id}:{job_id}")
+        recording, result = run_tracking(self.session, request, progress, owner=f"control:{self.service_id}:{job_id}",
+                                         default_ident=self.ident_id)
         buffer = io.BytesIO()
         np.savez(buffer, **{name.replace(".", "__"): values for name, values in recording.columns.items()})
         atomic_write(self.runs_dir / f"{job_id}.npz", buffer.getvalue())

@@ -77,3 +77,44 @@ def test_bad_requests_are_refused_naming_the_field(stack):
     unknown_axis["axes"] = {"z": unknown_axis["axes"]["x"]}
     done = client.wait(client.submit(unknown_axis)["job"], timeout_s=60)
     assert done["status"] == "failed" and "axes.z" in done["error"]
+
+
+def test_an_imc_built_from_an_identified_model_id(tmp_path):
+    """The operator's path: records → ident job → model id → control run with the IMC."""
+    import warnings
+
+    from benchmarks.ident import make_records
+    from services.ident.client import IdentClient
+
+    warnings.simplefilter("ignore")
+    settings = Settings(zenoh_port=free_port(), data_dir=tmp_path, stage_id="imc1", ident_id="idn", control_id="ctn")
+    with stage_process(settings):
+        ident_process = start_service("ident", settings, ready_line="ident idn ready")
+        control_process = start_service("control", settings, ready_line="control ctn ready")
+        session = open_session(settings, listen=False)
+        try:
+            ident, control = IdentClient(session, "idn"), ControlClient(session, "ctn")
+            deadline = time.monotonic() + 20
+            while "imc1" not in list_stages(session, timeout_s=0.5):
+                assert time.monotonic() < deadline
+            records = make_records()
+            ids = {name: ident.put_dataset(records[name].u, records[name].y, 30000.0, name=name)["id"]
+                   for name in ("degenerated", "swept_sine")}
+            done = ident.wait(ident.submit({"method": "sandwich", "options": {"family": "bw"},
+                                            "datasets": {"degenerate": ids["degenerated"],
+                                                         "sweep": ids["swept_sine"]}})["job"], timeout_s=300)
+            assert done["status"] == "succeeded", done
+            model_id = done["result"]["model_id"]
+            run = control.wait(control.submit({
+                "stage": "imc1", "axes": {"x": {
+                    "controller": {"type": "imc", "model": model_id, "a_f": 0.355, "n": 1, "reference": "auto"},
+                    "reference": {"type": "xt_reference", "params": {}}, "initial_offset_um": 3.0}}})["job"],
+                timeout_s=300)
+            assert run["status"] == "succeeded", run
+            metrics = run["result"]["metrics"]["x"]
+            assert metrics["max_err_um"] < 0.05 and metrics["settle_ms"] is not None and metrics["settle_ms"] < 3.0
+            assert run["result"]["summary"]["preposition_state"] == "settled"
+        finally:
+            session.close()
+            stop_process(control_process)
+            stop_process(ident_process)
