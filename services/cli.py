@@ -4,6 +4,7 @@
     piezolab stage     serve one stage on the bus
     piezolab ident     serve the identification service (datasets, jobs, models)
     piezolab control   serve the control service (tracking runs on a stage)
+    piezolab backend   serve the REST API
     piezolab stages    list the stages on the bus
     piezolab router    a Zenoh router for a stack spread over several hosts
     piezolab bench N   run benchmark N, write benchmarks/results/N.json
@@ -69,6 +70,12 @@ def cmd_control(args: argparse.Namespace) -> int:
     from services.control.run import serve_control
 
     return serve_control(_settings(args))
+
+
+def cmd_backend(args: argparse.Namespace) -> int:
+    from backend.run import serve_backend
+
+    return serve_backend(_settings(args))
 
 
 def cmd_stages(args: argparse.Namespace) -> int:
@@ -175,6 +182,9 @@ def build_parser() -> argparse.ArgumentParser:
     control = commands.add_parser("control", help="serve the control service (tracking runs) on the bus")
     control.set_defaults(run=cmd_control)
 
+    backend = commands.add_parser("backend", help="serve the REST API (FastAPI, uvicorn)")
+    backend.set_defaults(run=cmd_backend)
+
     stages = commands.add_parser("stages", help="list the stages on the bus")
     stages.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
     stages.add_argument("--json", action="store_true", help="print their info as JSON")
@@ -189,7 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", default="benchmarks/results", help="directory for NAME.json")
     bench.set_defaults(run=cmd_bench)
 
-    for sub in (up, stage, ident, control, stages, router, bench):
+    for sub in (up, stage, ident, control, backend, stages, router, bench):
         _add_settings_flags(sub)
     return parser
 

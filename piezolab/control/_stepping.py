@@ -25,7 +25,8 @@ from numba import njit
 
 from piezolab.hysteresis import pi_inverse_parameters
 from piezolab.models.hysteresis_models import (BoucWenHysteresis, BoucWenInverse, ExpandedInputNNHysteresis,
-                                               GeneralizedPIHysteresis, GeneralizedPIInverse)
+                                               GeneralizedPIHysteresis, GeneralizedPIInverse,
+                                               bouc_wen_inverse_increment)
 from piezolab.models.lti import LTIModel
 from piezolab.plants._kernels import bouc_wen_step
 
@@ -62,34 +63,8 @@ def _bouc_wen_inverse_step(p, s, w2):
     target = w2 - v
     if target == 0.0:
         return x
-    lo, f_lo = 0.0, -target
-    hi = target / d
-    f_hi = d * hi - (bouc_wen_step(h, hi, alpha_d, beta, gamma) - h) - target
-    grow = 0
-    while f_hi * f_lo > 0.0 and grow < 200:
-        lo, f_lo = hi, f_hi
-        hi = hi * 2.0
-        f_hi = d * hi - (bouc_wen_step(h, hi, alpha_d, beta, gamma) - h) - target
-        grow += 1
-    side = 0
-    mid = hi
-    for _ in range(200):
-        mid = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
-        f_mid = d * mid - (bouc_wen_step(h, mid, alpha_d, beta, gamma) - h) - target
-        if f_mid == 0.0 or abs(hi - lo) <= 1e-15 * (abs(x) + abs(mid) + 1e-300):
-            break
-        if f_mid * f_hi > 0.0:
-            hi, f_hi = mid, f_mid
-            if side == -1:
-                f_lo *= 0.5
-            side = -1
-        else:
-            lo, f_lo = mid, f_mid
-            if side == 1:
-                f_hi *= 0.5
-            side = 1
-    h = bouc_wen_step(h, mid, alpha_d, beta, gamma)
-    x += mid
+    step, h = bouc_wen_inverse_increment(x, h, target, d, alpha_d, beta, gamma)
+    x += step
     s[0], s[1], s[2] = x, h, d * x - h
     return x
 

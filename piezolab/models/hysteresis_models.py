@@ -140,9 +140,43 @@ class BoucWenHysteresis:
 
 
 @njit(cache=True)
+def bouc_wen_inverse_increment(x, h, target, d, alpha_d, beta, gamma):
+    """One sample of Ĥ⁻¹ for Bouc–Wen: the increment Δw1 with d·Δw1 − (h[Δw1] − h) = target
+    (a monotone scalar equation), bracketed and solved by the Illinois variant of regula
+    falsi; returns (Δw1, the new h). Shared by the block form below and the controllers'
+    per-sample form (piezolab.control._stepping), so both agree bit for bit."""
+    lo, f_lo = 0.0, -target
+    hi = target / d
+    f_hi = d * hi - (bouc_wen_step(h, hi, alpha_d, beta, gamma) - h) - target
+    grow = 0
+    while f_hi * f_lo > 0.0 and grow < 200:
+        lo, f_lo = hi, f_hi
+        hi = hi * 2.0
+        f_hi = d * hi - (bouc_wen_step(h, hi, alpha_d, beta, gamma) - h) - target
+        grow += 1
+    side = 0
+    mid = hi
+    for _ in range(200):
+        mid = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+        f_mid = d * mid - (bouc_wen_step(h, mid, alpha_d, beta, gamma) - h) - target
+        if f_mid == 0.0 or abs(hi - lo) <= 1e-15 * (abs(x) + abs(mid) + 1e-300):
+            break
+        if f_mid * f_hi > 0.0:
+            hi, f_hi = mid, f_mid
+            if side == -1:
+                f_lo *= 0.5
+            side = -1
+        else:
+            lo, f_lo = mid, f_mid
+            if side == 1:
+                f_hi *= 0.5
+            side = 1
+    return mid, bouc_wen_step(h, mid, alpha_d, beta, gamma)
+
+
+@njit(cache=True)
 def _bouc_wen_inverse_kernel(w2, d, alpha_d, beta, gamma):
-    """w1 with d·w1 − h[w1] = w2 sample by sample: per step a monotone scalar equation in Δw1,
-    bracketed and solved by the Illinois variant of regula falsi."""
+    """w1 with d·w1 − h[w1] = w2 sample by sample (:func:`bouc_wen_inverse_increment`)."""
     n = w2.shape[0]
     out = np.empty(n)
     x, h, v = 0.0, 0.0, 0.0  # rest: w1 = h = w2 = 0
@@ -151,35 +185,8 @@ def _bouc_wen_inverse_kernel(w2, d, alpha_d, beta, gamma):
         if target == 0.0:
             out[k] = x
             continue
-        lo, f_lo = 0.0, -target
-        step = target / d
-        hi = step
-        f_hi = d * hi - (bouc_wen_step(h, hi, alpha_d, beta, gamma) - h) - target
-        grow = 0
-        while f_hi * f_lo > 0.0 and grow < 200:
-            lo, f_lo = hi, f_hi
-            hi = hi * 2.0
-            f_hi = d * hi - (bouc_wen_step(h, hi, alpha_d, beta, gamma) - h) - target
-            grow += 1
-        side = 0
-        mid = hi
-        for _ in range(200):
-            mid = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
-            f_mid = d * mid - (bouc_wen_step(h, mid, alpha_d, beta, gamma) - h) - target
-            if f_mid == 0.0 or abs(hi - lo) <= 1e-15 * (abs(x) + abs(mid) + 1e-300):
-                break
-            if f_mid * f_hi > 0.0:
-                hi, f_hi = mid, f_mid
-                if side == -1:
-                    f_lo *= 0.5
-                side = -1
-            else:
-                lo, f_lo = mid, f_mid
-                if side == 1:
-                    f_hi *= 0.5
-                side = 1
-        h = bouc_wen_step(h, mid, alpha_d, beta, gamma)
-        x += mid
+        step, h = bouc_wen_inverse_increment(x, h, target, d, alpha_d, beta, gamma)
+        x += step
         v = d * x - h
         out[k] = x
     return out

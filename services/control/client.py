@@ -8,7 +8,8 @@ from typing import Any
 import zenoh
 
 from services.bus import keys, rpc
-from services.control.messages import JobRef, TrackingRequest
+from services.control.messages import TrackingRequest
+from services.job_service import JobRef
 from services.jobs import TERMINAL
 
 

@@ -34,7 +34,3 @@ class TrackingRequest(Strict):
                                                 "(default: the control service's ident_id setting).")
     name: str = ""
     watchdog_ms: float | None = Field(None, gt=0, description="Remote placement: the stage's watchdog for this run.")
-
-
-class JobRef(Strict):
-    job: str

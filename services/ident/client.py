@@ -10,7 +10,8 @@ import zenoh
 
 from services.bus import frames, keys, rpc
 from services.jobs import TERMINAL
-from services.ident.messages import DatasetImport, IdRef, JobRef, JobRequest
+from services.ident.messages import DatasetImport, IdRef, JobRequest
+from services.job_service import JobRef
 
 
 

@@ -33,9 +33,6 @@ class JobRequest(Strict):
         return self
 
 
-class JobRef(Strict):
-    job: str
-
 
 class IdRef(Strict):
     id: str
