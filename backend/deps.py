@@ -1,0 +1,22 @@
+"""Typed dependencies: the settings and the one Zenoh session, both held by the app."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import zenoh
+from fastapi import Depends, Request
+
+from services.settings import Settings
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_session(request: Request) -> zenoh.Session:
+    return request.app.state.session
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+SessionDep = Annotated[zenoh.Session, Depends(get_session)]

@@ -1,0 +1,26 @@
+"""``piezolab backend``: serve the API with uvicorn on ``settings.bind:settings.http_port``."""
+
+from __future__ import annotations
+
+import uvicorn
+
+from backend.app import create_app
+from services.settings import Settings
+
+
+class _Server(uvicorn.Server):
+    """Says "backend ready at …" once the socket listens (and the lifespan has opened the bus)."""
+
+    async def startup(self, sockets=None) -> None:
+        await super().startup(sockets=sockets)
+        if self.should_exit or not self.servers:
+            return
+        host, port = self.servers[0].sockets[0].getsockname()[:2]
+        print(f"backend ready at http://{host}:{port}/api/", flush=True)
+
+
+def serve_backend(settings: Settings) -> int:
+    config = uvicorn.Config(create_app(settings), host=settings.bind, port=settings.http_port,
+                            log_level="info", lifespan="on")
+    _Server(config).run()
+    return 0
