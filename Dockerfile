@@ -5,5 +5,6 @@ COPY pyproject.toml README.md ./
 COPY piezolab ./piezolab
 COPY services ./services
 COPY benchmarks ./benchmarks
+COPY backend ./backend
 RUN pip install --no-cache-dir .
 ENTRYPOINT []

@@ -63,5 +63,19 @@ services:
       PIEZOLAB_CONTROL_ID: "control1"
       PIEZOLAB_DATA_DIR: "/data"
 
+  backend:
+    <<: *piezolab
+    command: ["piezolab", "backend"]
+    depends_on: [router]
+    volumes: ["piezolab-data:/data"]
+    ports:
+      - "8600:8600"
+    environment:
+      PIEZOLAB_ZENOH_MODE: "client"
+      PIEZOLAB_ZENOH_CONNECT: "tcp/router:7447"
+      PIEZOLAB_BIND: "0.0.0.0"
+      PIEZOLAB_HTTP_PORT: "8600"
+      PIEZOLAB_DATA_DIR: "/data"
+
 volumes:
   piezolab-data:

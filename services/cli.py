@@ -1,6 +1,6 @@
 """``piezolab`` command line: one subcommand per process role, plus tools.
 
-    piezolab up        the whole stack on this machine (stage, ident and control services; backend later)
+    piezolab up        the whole stack on this machine (stage, ident, control services and the backend)
     piezolab stage     serve one stage on the bus
     piezolab ident     serve the identification service (datasets, jobs, models)
     piezolab control   serve the control service (tracking runs on a stage)
@@ -133,7 +133,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     children: dict[str, subprocess.Popen] = {}
     try:
         for role, ready in (("stage", f"stage {settings.stage_id} ready"), ("ident", f"ident {settings.ident_id} ready"),
-                            ("control", f"control {settings.control_id} ready")):
+                            ("control", f"control {settings.control_id} ready"), ("backend", "backend ready at")):
             children[role] = start_service(role, settings, ready_line=ready, echo=True)
             if stop.is_set():
                 return 0
@@ -142,7 +142,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         print(f"  stage:    {settings.stage_id} (simulated {settings.plant}); list it with: piezolab stages")
         print(f"  ident:    {settings.ident_id} (identification jobs)")
         print(f"  control:  {settings.control_id} (tracking runs)")
-        print(f"  console:  http://{settings.bind}:{settings.http_port}/   (backend: not in this build yet)")
+        print(f"  REST API: http://{settings.bind}:{settings.http_port}/api/docs   (OpenAPI at /api/openapi.json)")
+        print(f"  console:  http://{settings.bind}:{settings.http_port}/   (browser console: not in this build yet)")
         print(f"  viser:    http://{settings.bind}:{settings.viser_port}/   (panels: not in this build yet)")
         print("Ctrl-C stops the stack.", flush=True)
         while not stop.wait(0.2):

@@ -59,5 +59,5 @@ def test_services_reach_each_other_through_the_router():
 
 def test_the_image_copies_every_package_the_console_script_needs():
     dockerfile = (ROOT / "Dockerfile").read_text()
-    for package in ("piezolab", "services", "benchmarks"):
+    for package in ("piezolab", "services", "benchmarks", "backend"):
         assert f"COPY {package} " in dockerfile, package

@@ -1,6 +1,8 @@
 """Several hosts (client mode through a router) and two stacks side by side on one machine."""
 
+import json
 import time
+import urllib.request
 
 import numpy as np
 import zenoh
@@ -61,6 +63,9 @@ def test_two_stacks_side_by_side_do_not_see_each_other(tmp_path):
             finally:
                 session.close()
             assert settings.data_dir.is_dir()
+            with urllib.request.urlopen(f"http://127.0.0.1:{settings.http_port}/api/health", timeout=10) as reply:
+                health = json.loads(reply.read())
+            assert health["status"] == "ok" and health["bus"]["endpoint"].endswith(f":{settings.zenoh_port}")
     finally:
         for _, process in stacks:
             stop_process(process)
