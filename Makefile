@@ -25,6 +25,8 @@ test: setup
 
 bench: setup
 	$(BIN)/piezolab bench stage
+	$(BIN)/piezolab bench ident
+	$(BIN)/piezolab bench tracking
 
 clean-venv:
 	rm -rf $(VENV)
