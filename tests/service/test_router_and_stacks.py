@@ -5,7 +5,6 @@ import time
 import urllib.request
 
 import numpy as np
-import zenoh
 
 from services.bus.config import open_session
 from services.launch import free_port, stage_process, start_service, stop_process

@@ -5,7 +5,6 @@ import time
 import numpy as np
 import pytest
 
-from piezolab.control import PID
 from piezolab.signals import design
 from services.bus.config import open_session
 from services.launch import free_port, stage_process
