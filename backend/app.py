@@ -9,7 +9,7 @@ from fastapi import FastAPI
 
 from backend import __version__
 from backend.errors import ERROR_RESPONSES, install_error_handlers
-from backend.routes import health, signals, stages
+from backend.routes import datasets, health, models, signals, stages
 from services.bus.config import open_session
 from services.settings import Settings
 
@@ -29,6 +29,6 @@ def create_app(settings: Settings) -> FastAPI:
                   openapi_url="/api/openapi.json", docs_url="/api/docs", redoc_url=None)
     app.state.settings = settings
     install_error_handlers(app)
-    for module in (health, stages, signals):
+    for module in (health, stages, signals, datasets, models):
         app.include_router(module.router, prefix="/api")
     return app

@@ -17,10 +17,14 @@ from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from piezolab.signals import SignalValidationError
+from services.bus.rpc import RemoteError
 
 # Fields of a signal request that are not parameters: their paths stay as they are.
 _REQUEST_FIELDS = {"type", "fs", "stage", "axis", "max_points"}
 _STATUS_CODES = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 409: "busy", 422: "validation_error"}
+# Error replies of a service on the bus (services/bus/rpc.py) -> (HTTP status, API code).
+REMOTE_STATUSES = {"invalid": (422, "validation_error"), "not_found": (404, "not_found"), "busy": (409, "busy")}
+_NO_ANSWER = "no service answered"
 
 
 class FieldErrorBody(BaseModel):
@@ -65,6 +69,18 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorBody, "description": "Not found"},
     422: {"model": ErrorBody, "description": "Invalid request (fields name the paths)"},
 }
+
+
+def remote_error(error: RemoteError) -> ApiError:
+    """A service's error reply as an API error: invalid -> 422 naming its field, not_found -> 404, busy -> 409.
+
+    A query nobody answered (the service is not on the bus) is 503; any other code is 502.
+    """
+    if error.code == "not_found" and error.field is None and str(error.reply.message).startswith(_NO_ANSWER):
+        return ApiError(503, "unavailable", error.reply.message)
+    status, code = REMOTE_STATUSES.get(error.code, (502, "upstream_error"))
+    fields = [FieldErrorBody(field=error.field, message=error.reply.message, limit=error.limit)] if error.field else []
+    return ApiError(status, code, error.reply.message, fields)
 
 
 def _response(status_code: int, code: str, message: str, fields: list[FieldErrorBody] = ()) -> JSONResponse:

@@ -1,0 +1,171 @@
+"""``/api/models``: identification jobs on the ident service, their models, and free-run simulation.
+
+A model's id is the ident job's id. Job statuses map to ``queued``, ``running``, ``ready``
+(succeeded) and ``failed`` (failed, or cancelled with error ``"cancelled"``); a ready model
+carries its JSON and the validation metrics from the ident service's model record.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from fastapi import APIRouter, Request, Response
+from pydantic import BaseModel, ConfigDict, Field
+
+from backend.deps import SessionDep, SettingsDep
+from backend.errors import ApiError, FieldErrorBody, NotFound
+from backend.routes.datasets import ident_call
+from piezolab.identify.procedure import simulate_json
+from services.ident.messages import DatasetRefs, IdRef, JobRequest, Method
+from services.job_service import JobRef
+
+router = APIRouter(prefix="/models", tags=["models"])
+
+FAMILIES = ("auto", "nn", "gpi", "bw")
+ModelStatus = Literal["queued", "running", "ready", "failed"]
+_STATUS = {"queued": "queued", "running": "running", "succeeded": "ready", "failed": "failed", "cancelled": "failed"}
+
+
+class ModelCreate(BaseModel):
+    """The body of ``POST /api/models`` (the ident service's JobRequest, checked here so 422s name fields)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    method: Method
+    datasets: DatasetRefs
+    validation: str | None = Field(None, description="Dataset scored after the fit (free-run simulation).")
+    options: dict[str, Any] = Field(default_factory=dict,
+                                    description="Estimator settings; the sandwich's family: auto, nn, gpi or bw.")
+    name: str = Field("", max_length=200)
+
+
+class ModelAccepted(BaseModel):
+    id: str
+    status: ModelStatus
+
+
+class ModelPublic(BaseModel):
+    id: str
+    method: str | None = Field(description="Identification method (null only if the backend lost track of it).")
+    status: ModelStatus
+    progress: float = 0.0
+    error: str | None = None
+    metrics: dict[str, Any] | None = None
+    model: dict[str, Any] | None = Field(None, description="The serialised model (GET of one ready model only).")
+
+
+class ModelsPublic(BaseModel):
+    data: list[ModelPublic]
+    count: int
+
+
+class SimulateRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    u: list[float] = Field(description="Input samples (V), at the model's sample rate.")
+
+
+class SimulatePublic(BaseModel):
+    y: list[float]
+
+
+def _invalid(field: str, message: str, status_code: int = 422) -> ApiError:
+    return ApiError(status_code, "validation_error", f"{field}: {message}", [FieldErrorBody(field=field, message=message)])
+
+
+def _methods(request: Request) -> dict[str, str]:
+    """Job id -> method of the jobs this backend submitted (the job status does not carry it)."""
+    state = request.app.state
+    if not hasattr(state, "model_methods"):
+        state.model_methods = {}
+    return state.model_methods
+
+
+def _job(session, settings, job_id: str) -> dict[str, Any]:
+    try:
+        return ident_call(session, settings, "jobs/status", JobRef(job=job_id))
+    except ApiError as error:
+        if error.status_code == 404:
+            raise NotFound(f"model {job_id!r} not found") from None
+        raise
+
+
+def _public(job: dict[str, Any], method: str | None, record: dict[str, Any] | None = None,
+            with_model: bool = False) -> ModelPublic:
+    status = _STATUS.get(job["status"], "failed")
+    result = job.get("result") or {}
+    error = "cancelled" if job["status"] == "cancelled" else job.get("error")
+    metrics = (record or {}).get("metrics") or result.get("metrics")
+    return ModelPublic(id=job["job"], method=(record or {}).get("method", method), status=status,
+                       progress=job.get("progress", 0.0), error=error if status == "failed" else None,
+                       metrics=metrics if status == "ready" else None,
+                       model=(record or {}).get("model") if with_model and status == "ready" else None)
+
+
+def _record(session, settings, job: dict[str, Any]) -> dict[str, Any] | None:
+    model_id = (job.get("result") or {}).get("model_id")
+    if job["status"] != "succeeded" or not model_id:
+        return None
+    return ident_call(session, settings, "models/get", IdRef(id=model_id))
+
+
+@router.post("", response_model=ModelAccepted, status_code=202)
+def create_model(body: ModelCreate, request: Request, response: Response, session: SessionDep,
+                 settings: SettingsDep) -> ModelAccepted:
+    """Queue an identification job; poll ``GET /api/models/{id}`` until it is ready or failed."""
+    if body.method == "sandwich" and not body.datasets.degenerate:
+        raise _invalid("datasets.degenerate", "a sandwich needs the degenerated (step-1) record as well as the sweep")
+    family = body.options.get("family")
+    if family is not None and family not in FAMILIES:
+        raise _invalid("options.family", f"unknown family {family!r}; known: {', '.join(FAMILIES)}")
+    job_request = JobRequest.model_validate(body.model_dump())
+    try:
+        job = ident_call(session, settings, "jobs/submit", job_request)
+    except ApiError as error:
+        if error.status_code == 404 and error.fields:  # a referenced dataset that does not exist
+            error.status_code, error.code = 422, "validation_error"
+        raise
+    _methods(request)[job["job"]] = body.method
+    response.headers["Location"] = f"/api/models/{job['job']}"
+    return ModelAccepted(id=job["job"], status=_STATUS.get(job["status"], "failed"))
+
+
+@router.get("", response_model=ModelsPublic)
+def read_models(request: Request, session: SessionDep, settings: SettingsDep) -> ModelsPublic:
+    jobs = ident_call(session, settings, "jobs/list")["data"]
+    records = {record["id"]: record for record in ident_call(session, settings, "models/list")["data"]}
+    methods = _methods(request)
+    data = []
+    for job in jobs:
+        record = records.get((job.get("result") or {}).get("model_id"))
+        data.append(_public(job, methods.get(job["job"]), record))
+    return ModelsPublic(data=data, count=len(data))
+
+
+@router.get("/{model_id}", response_model=ModelPublic)
+def read_model(model_id: str, request: Request, session: SessionDep, settings: SettingsDep) -> ModelPublic:
+    job = _job(session, settings, model_id)
+    return _public(job, _methods(request).get(model_id), _record(session, settings, job), with_model=True)
+
+
+@router.post("/{model_id}/simulate", response_model=SimulatePublic)
+def simulate_model(model_id: str, body: SimulateRequest, session: SessionDep, settings: SettingsDep) -> SimulatePublic:
+    """Free-run simulation of a ready model: ``y`` has one sample per sample of ``u``."""
+    if not body.u:
+        raise _invalid("u", "is empty; give at least one sample")
+    if len(body.u) > settings.max_samples:
+        raise _invalid("u", f"has {len(body.u)} samples; the limit is {settings.max_samples}")
+    u = np.asarray(body.u, dtype=np.float64)
+    bad = np.flatnonzero(~np.isfinite(u))
+    if bad.size:
+        raise _invalid("u", f"sample {int(bad[0])} is {body.u[int(bad[0])]!r}; every sample must be finite")
+    job = _job(session, settings, model_id)
+    if job["status"] != "succeeded":
+        raise ApiError(409, "not_ready", f"model {model_id!r} is {_STATUS.get(job['status'], 'failed')}, not ready")
+    record = _record(session, settings, job)
+    y = np.asarray(simulate_json(record["model"], u), dtype=np.float64)
+    if not np.all(np.isfinite(y)):
+        raise ApiError(422, "validation_error", "u: the simulation diverged (non-finite output)",
+                       [FieldErrorBody(field="u", message="the simulation diverged")])
+    return SimulatePublic(y=y.tolist())
