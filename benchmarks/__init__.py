@@ -14,7 +14,8 @@ from pathlib import Path
 
 from services.settings import Settings
 
-BENCHMARKS = {"stage": "benchmarks.stage", "ident": "benchmarks.ident", "tracking": "benchmarks.tracking"}
+BENCHMARKS = {"stage": "benchmarks.stage", "ident": "benchmarks.ident", "tracking": "benchmarks.tracking",
+              "loop": "benchmarks.loop"}
 
 
 def machine() -> str:

@@ -1,0 +1,118 @@
+"""``piezolab bench loop``: closed-loop samples per second of the sandwich IMC on ``xt-stage`` X.
+
+Fields (a contract): ``colocated_samples_per_s`` (controller and plant in the stage
+process, ``loop/run``), ``remote_samples_per_s`` (lockstep, one Zenoh message per sample
+from this process), and, in the same run, ``transport_roundtrips_per_s``: a bare
+one-message ping-pong between this process and a second one with the same bus settings
+— the ceiling for the remote placement. Targets (issue 4): colocated ≥ 300 000,
+remote ≥ 0.8 × transport.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from benchmarks.ident import make_records
+from benchmarks.tracking import identify_models
+from piezolab.control.imc import IMCController
+from piezolab.signals import design
+from services.bus.config import open_session
+from services.launch import free_port, settings_env, stage_process
+from services.settings import Settings
+from services.stage.client import StageClient, list_stages, run_remote_loop
+
+FS = 30000.0
+COLOCATED_SAMPLES = 30_000
+REMOTE_SAMPLES = 3_000
+PINGS = 3_000
+TARGETS = {"colocated_samples_per_s": 300_000, "remote_over_transport": 0.8}
+
+# The second process of the ping-pong: a queryable that answers every query with its payload.
+_ECHO = """
+import sys
+from services.bus.config import open_session
+from services.settings import load_settings
+session = open_session(load_settings())
+q = session.declare_queryable("piezolab/bench/echo", lambda query: query.reply("piezolab/bench/echo", query.payload))
+print("echo ready", flush=True)
+sys.stdin.read()  # until the benchmark closes our stdin
+q.undeclare()
+session.close()
+"""
+
+
+def _transport_roundtrips(settings: Settings) -> float:
+    process = subprocess.Popen([sys.executable, "-c", _ECHO], env=settings_env(settings), stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, text=True)
+    try:
+        assert process.stdout.readline().strip() == "echo ready"
+        session = open_session(settings, listen=False)
+        try:
+            querier = session.declare_querier("piezolab/bench/echo")
+            payload = np.zeros(2).tobytes()
+            deadline = time.monotonic() + 10
+            while not list(querier.get(payload=payload)):  # wait until the peers have met
+                assert time.monotonic() < deadline, "echo process never answered"
+            for _ in range(200):
+                list(querier.get(payload=payload))
+            start = time.perf_counter()
+            for _ in range(PINGS):
+                list(querier.get(payload=payload))
+            return PINGS / (time.perf_counter() - start)
+        finally:
+            session.close()
+    finally:
+        process.stdin.close()
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def run(settings: Settings) -> dict:
+    model = identify_models(make_records(settings.seed), hammerstein=False)["sandwich"]
+    reference = design("xt_reference", {"n_samples": COLOCATED_SAMPLES}, FS).samples
+    controller = IMCController(model, a_f=0.355, n=1, reference=reference).to_json()
+    short = reference[:REMOTE_SAMPLES]
+    short_controller = IMCController(model, a_f=0.355, n=1, reference=short).to_json()
+    bench_settings = settings.model_copy(update={"zenoh_port": free_port(), "zenoh_mode": "peer", "stage_id": "loop"})
+    with stage_process(bench_settings):
+        session = open_session(bench_settings, listen=False)
+        try:
+            deadline = time.monotonic() + 20
+            while "loop" not in list_stages(session, timeout_s=0.5):
+                assert time.monotonic() < deadline, "stage never appeared"
+            stage = StageClient(session, "loop")
+            stage.run_colocated({"x": short_controller}, {"x": short}, reset=True)  # warm-up (JIT, links)
+            start = time.perf_counter()
+            colocated = stage.run_colocated({"x": controller}, {"x": reference}, reset=True)
+            colocated_rate = colocated.summary.n_samples / (time.perf_counter() - start)
+            start = time.perf_counter()
+            remote = run_remote_loop(stage, {"x": short_controller}, {"x": short}, reset=True, watchdog_ms=5_000)
+            remote_rate = remote.summary.n_samples / (time.perf_counter() - start)
+        finally:
+            session.close()
+    transport = _transport_roundtrips(bench_settings.model_copy(update={"zenoh_port": free_port()}))
+    return {
+        "colocated_samples_per_s": round(colocated_rate),
+        "remote_samples_per_s": round(remote_rate),
+        "transport_roundtrips_per_s": round(transport),
+        "remote_over_transport": round(remote_rate / transport, 3),
+        "samples": {"colocated": COLOCATED_SAMPLES, "remote": REMOTE_SAMPLES, "pings": PINGS},
+        "controller": "sandwich IMC (a_F 0.355, n 1, two-DOF, preview 2), model from bench ident's procedure",
+        "targets": TARGETS,
+    }
+
+
+def table(result: dict) -> str:
+    return "\n".join([
+        f"colocated_samples_per_s     {result['colocated_samples_per_s']:>10,}   target ≥ {TARGETS['colocated_samples_per_s']:,}",
+        f"remote_samples_per_s        {result['remote_samples_per_s']:>10,}",
+        f"transport_roundtrips_per_s  {result['transport_roundtrips_per_s']:>10,}   "
+        f"remote/transport {result['remote_over_transport']:.3f} (target ≥ {TARGETS['remote_over_transport']})",
+    ])
