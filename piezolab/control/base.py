@@ -48,3 +48,37 @@ def controller_from_json(data: dict[str, Any]) -> Controller:
         raise ValueError(f"controller.type: unknown controller {kind!r}; known: {sorted(CONTROLLER_TYPES)}")
     return CONTROLLER_TYPES[kind](data)
 
+
+
+class PreviewReference:
+    """Mixin of controllers that know the reference in advance and look ``preview_samples`` ahead.
+
+    The class sets ``reference`` (1-D array or None) and ``preview_samples``; a controller
+    name for messages in ``_preview_name``. Until :meth:`start_reference` (or after
+    :meth:`hold`) the r given to ``step`` is taken as held constant.
+    """
+
+    _preview_name = "controller"
+
+    def _reset_preview(self) -> None:
+        self._k = 0
+        self._tracking = self.reference is not None
+
+    def hold(self) -> None:
+        """From the next step on, take the r passed to ``step`` as held constant (no preview)."""
+        self._tracking = False
+
+    def start_reference(self) -> None:
+        """From the next step on, follow ``reference`` from its sample 0 (with preview)."""
+        if self.reference is None:
+            raise ValueError(f"{self._preview_name}.start_reference: the controller has no reference")
+        self._tracking, self._k = True, 0
+
+    def _ahead(self, r: float) -> float:
+        """r(k + preview) from the stored reference (its last value past the end), or r when holding."""
+        if not self._tracking:
+            return r
+        ref = self.reference
+        i = self._k + self.preview_samples
+        self._k += 1
+        return ref[i] if i < ref.shape[0] else ref[-1]

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from piezolab.control.base import register_controller
+from piezolab.control.base import PreviewReference, register_controller
 from piezolab.control.imc import InverseChain, as_sandwich_model, resolve_preview
 
 __all__ = ["FeedforwardPID"]
@@ -30,8 +30,10 @@ _FIELDS = ("model", "kp", "ki", "kd", "preview", "reference", "u_min", "u_max")
 
 
 @register_controller("ff_pid")
-class FeedforwardPID:
+class FeedforwardPID(PreviewReference):
     """u = G_c(r) + PID(r − y); ``model`` a :class:`SandwichModel` (or JSON) with Ĥ⁻¹."""
+
+    _preview_name = "ff_pid"
 
     def __init__(self, model, *, kp: float, ki: float = 0.0, kd: float = 0.0, preview="delay", reference=None,
                  u_min: float = 0.0, u_max: float = 10.0) -> None:
@@ -57,28 +59,11 @@ class FeedforwardPID:
         self._gc.reset()
         self._integral = 0.0
         self._previous_error = None
-        self._k = 0
-        self._tracking = self.reference is not None
+        self._reset_preview()
         self.last_feedforward = 0.0
 
-    def hold(self) -> None:
-        """From the next step on, take the r passed to :meth:`step` as held constant (no preview)."""
-        self._tracking = False
-
-    def start_reference(self) -> None:
-        """From the next step on, follow ``reference`` from its sample 0 (with preview)."""
-        if self.reference is None:
-            raise ValueError("ff_pid.start_reference: the controller has no reference")
-        self._tracking, self._k = True, 0
-
     def step(self, y: float, r: float) -> float:
-        if self._tracking:
-            ref = self.reference
-            i = self._k + self.preview_samples
-            ahead = ref[i] if i < ref.shape[0] else ref[-1]
-            self._k += 1
-        else:
-            ahead = r
+        ahead = self._ahead(r)
         u_ff = self._gc.step(ahead)
         error = r - y
         derivative = 0.0 if self._previous_error is None else error - self._previous_error

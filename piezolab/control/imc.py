@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from piezolab.control._stepping import LTIBlock, block_for, solve_input
-from piezolab.control.base import register_controller
+from piezolab.control.base import PreviewReference, register_controller
 from piezolab.control.imc_filter import imc_filter
 from piezolab.models import model_from_json
 from piezolab.models.lti import LTIModel
@@ -205,7 +205,7 @@ class InverseChain:
 
 
 @register_controller("imc")
-class IMCController:
+class IMCController(PreviewReference):
     """XT's IMC on one axis; see the module docstring.
 
     ``model``: a :class:`SandwichModel` (or its JSON) with Ĥ⁻¹. ``a_f``, ``n``: F.
@@ -213,6 +213,8 @@ class IMCController:
     ``reference``: the whole reference (µm) for the preview; sample k of it is used at
     the k-th :meth:`step` after :meth:`reset` or :meth:`start_reference`.
     """
+
+    _preview_name = "imc"
 
     def __init__(self, model, *, a_f: float = 0.355, n: int = 1, form: str = "two_dof", preview="delay",
                  reference=None, filter_start: str = "steady", u_min: float = 0.0, u_max: float = 10.0) -> None:
@@ -251,32 +253,15 @@ class IMCController:
         self._filter.reset()
         self._yp = 0.0
         self._first = self.filter_start == "steady"
-        self._k = 0
-        self._tracking = self.reference is not None
+        self._reset_preview()
         self.last_d_m = 0.0
         self.saturated = 0
-
-    def hold(self) -> None:
-        """From the next step on, take the r passed to :meth:`step` as held constant (no preview)."""
-        self._tracking = False
-
-    def start_reference(self) -> None:
-        """From the next step on, follow ``reference`` from its sample 0 (with preview)."""
-        if self.reference is None:
-            raise ValueError("imc.start_reference: the controller has no reference")
-        self._tracking, self._k = True, 0
 
     # ------------------------------------------------------------------ running
 
     def step(self, y: float, r: float) -> float:
         d_m = y - self._yp
-        if self._tracking:
-            ref = self.reference
-            i = self._k + self.preview_samples
-            ahead = ref[i] if i < ref.shape[0] else ref[-1]
-            self._k += 1
-        else:
-            ahead = r
+        ahead = self._ahead(r)
         f = self._filter
         if self._two_dof:
             if self._first:
