@@ -39,6 +39,21 @@ def register_controller(type_name: str) -> Callable[[type], type]:
     return decorate
 
 
+def from_json_checked(cls: type, data: dict[str, Any], name: str, fields: tuple[str, ...],
+                      derived: tuple[str, ...] = ()) -> Any:
+    """``cls(**fields of data)``, refusing unknown fields and ``derived`` values (written by
+    ``to_json`` for readers) that do not match what the rebuilt controller derives."""
+    given = {key: value for key, value in data.items() if key not in ("type", *derived)}
+    unknown = set(given) - set(fields)
+    if unknown:
+        raise ValueError(f"{name}: unknown fields {sorted(unknown)}")
+    out = cls(**given)
+    for key in derived:
+        if key in data and data[key] != getattr(out, key):
+            raise ValueError(f"{name}.{key}: {data[key]!r} does not match the model and preview ({getattr(out, key)!r})")
+    return out
+
+
 def controller_from_json(data: dict[str, Any]) -> Controller:
     """Rebuild a controller from :meth:`Controller.to_json` output."""
     if not isinstance(data, dict) or "type" not in data:

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from piezolab.control.base import PreviewReference, register_controller
+from piezolab.control.base import PreviewReference, from_json_checked, register_controller
 from piezolab.control.imc import InverseChain, as_sandwich_model, resolve_preview
 
 __all__ = ["FeedforwardPID"]
@@ -93,13 +93,4 @@ class FeedforwardPID(PreviewReference):
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> "FeedforwardPID":
-        fields = {key: value for key, value in data.items() if key not in ("type", "preview_samples", "delay")}
-        unknown = set(fields) - set(_FIELDS)
-        if unknown:
-            raise ValueError(f"ff_pid: unknown fields {sorted(unknown)}")
-        out = cls(**fields)
-        for derived in ("preview_samples", "delay"):
-            if derived in data and data[derived] != getattr(out, derived):
-                raise ValueError(f"ff_pid.{derived}: {data[derived]!r} does not match the model and preview "
-                                 f"({getattr(out, derived)!r})")
-        return out
+        return from_json_checked(cls, data, "ff_pid", _FIELDS, derived=("preview_samples", "delay"))

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from piezolab.control._stepping import LTIBlock, block_for, solve_input
-from piezolab.control.base import PreviewReference, register_controller
+from piezolab.control.base import PreviewReference, from_json_checked, register_controller
 from piezolab.control.imc_filter import imc_filter
 from piezolab.models import model_from_json
 from piezolab.models.lti import LTIModel
@@ -295,13 +295,4 @@ class IMCController(PreviewReference):
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> "IMCController":
-        fields = {key: value for key, value in data.items() if key not in ("type", "preview_samples", "delay")}
-        unknown = set(fields) - set(_FIELDS)
-        if unknown:
-            raise ValueError(f"imc: unknown fields {sorted(unknown)}")
-        out = cls(**fields)
-        for derived in ("preview_samples", "delay"):
-            if derived in data and data[derived] != getattr(out, derived):
-                raise ValueError(f"imc.{derived}: {data[derived]!r} does not match the model and preview "
-                                 f"({getattr(out, derived)!r})")
-        return out
+        return from_json_checked(cls, data, "imc", _FIELDS, derived=("preview_samples", "delay"))

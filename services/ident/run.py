@@ -2,24 +2,11 @@
 
 from __future__ import annotations
 
-import logging
-import signal
-import threading
-
-from services.bus.config import open_session
 from services.ident.service import IdentService
+from services.serve import serve_until_stopped
 from services.settings import Settings
 
 
 def serve_ident(settings: Settings, service_id: str) -> int:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    session = open_session(settings)
-    service = IdentService(session, service_id, settings.data_dir)
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    print(f"ident {service_id} ready", flush=True)
-    stop.wait()
-    service.close()
-    session.close()
-    return 0
+    return serve_until_stopped(settings, lambda session: IdentService(session, service_id, settings.data_dir),
+                               f"ident {service_id} ready")

@@ -1,0 +1,28 @@
+"""Run one bus service until SIGINT/SIGTERM: the common body of ``piezolab stage|ident|control``."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from typing import Any, Callable
+
+import zenoh
+
+from services.bus.config import open_session
+from services.settings import Settings
+
+
+def serve_until_stopped(settings: Settings, make_service: Callable[[zenoh.Session], Any], ready_line: str) -> int:
+    """Open the session, build the service, print ``ready_line`` (what launchers wait for), block, close."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    session = open_session(settings)
+    service = make_service(session)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    print(ready_line, flush=True)
+    stop.wait()
+    service.close()
+    session.close()
+    return 0
