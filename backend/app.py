@@ -10,6 +10,7 @@ from fastapi import FastAPI
 from backend import __version__
 from backend.errors import ERROR_RESPONSES, install_error_handlers
 from backend.routes import datasets, health, models, signals, stages
+from backend.routes import console
 from services.bus.config import open_session
 from services.settings import Settings
 
@@ -31,4 +32,5 @@ def create_app(settings: Settings) -> FastAPI:
     install_error_handlers(app)
     for module in (health, stages, signals, datasets, models):
         app.include_router(module.router, prefix="/api")
+    console.mount(app)  # the browser console at / (after the API routes, which it must not shadow)
     return app
