@@ -1,0 +1,151 @@
+// The XY trajectory of a two-axis stage: y against x with equal axis scales (one µm is
+// the same length on both axes, so a circle looks round), drawn on a canvas.
+
+import type { Column } from "./decimate";
+
+export interface XYSeries {
+  label: string;
+  color: string;
+  dash?: number[];
+  x: Column;
+  y: Column;
+}
+
+const MARGIN = { left: 56, right: 12, top: 28, bottom: 40 };
+
+/** Round tick step for a span: 1, 2 or 5 times a power of ten, about ``count`` ticks. */
+function tickStep(span: number, count: number): number {
+  const raw = span / Math.max(1, count);
+  const power = Math.pow(10, Math.floor(Math.log10(raw)));
+  const m = raw / power;
+  return (m < 1.5 ? 1 : m < 3.5 ? 2 : m < 7.5 ? 5 : 10) * power;
+}
+
+export class XYPlot {
+  readonly element: HTMLDivElement;
+  private canvas: HTMLCanvasElement;
+  private series: XYSeries[] = [];
+  private observer: ResizeObserver;
+  pointsDrawn = 0;
+
+  constructor(container: HTMLElement, readonly title: string, private readonly size = 360) {
+    this.element = document.createElement("div");
+    this.element.className = "plot xy";
+    this.element.dataset.plot = title;
+    this.canvas = document.createElement("canvas");
+    this.element.append(this.canvas);
+    container.append(this.element);
+    this.observer = new ResizeObserver(() => this.draw());
+    this.observer.observe(this.element);
+  }
+
+  setData(series: XYSeries[]): void {
+    this.series = series;
+    this.draw();
+  }
+
+  destroy(): void {
+    this.observer.disconnect();
+    this.element.remove();
+  }
+
+  private draw(): void {
+    const width = Math.min(Math.max(260, this.element.clientWidth || this.size), 640);
+    const height = Math.min(width, this.size + MARGIN.top + MARGIN.bottom);
+    const ratio = window.devicePixelRatio || 1;
+    this.canvas.width = Math.round(width * ratio);
+    this.canvas.height = Math.round(height * ratio);
+    this.canvas.style.width = `${width}px`;
+    this.canvas.style.height = `${height}px`;
+    const ctx = this.canvas.getContext("2d");
+    if (!ctx) return;
+    ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+    ctx.clearRect(0, 0, width, height);
+    ctx.font = "12px system-ui, sans-serif";
+    ctx.fillStyle = "#222";
+    ctx.fillText(this.title, MARGIN.left, 16);
+
+    // Decimate each path for display only. A path is kept by plain strides, not the
+    // min/max envelope of the time plots: that would pair the x and y extremes of
+    // different samples and draw points the stage never visited.
+    const maxPoints = 4000;
+    const paths = this.series.map((s) => {
+      const n = Math.min(s.x.length, s.y.length);
+      const step = Math.max(1, Math.ceil(n / maxPoints));
+      const xs: number[] = [], ys: number[] = [];
+      for (let i = 0; i < n; i += step) {
+        const x = s.x[i], y = s.y[i];
+        if (x === null || y === null || !Number.isFinite(x) || !Number.isFinite(y)) continue;
+        xs.push(x); ys.push(y);
+      }
+      return { spec: s, xs, ys };
+    });
+    this.pointsDrawn = paths.reduce((total, p) => total + p.xs.length, 0);
+    this.element.dataset.points = String(this.pointsDrawn);
+    let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
+    for (const p of paths) {
+      for (const v of p.xs) { x0 = Math.min(x0, v); x1 = Math.max(x1, v); }
+      for (const v of p.ys) { y0 = Math.min(y0, v); y1 = Math.max(y1, v); }
+    }
+    const plotW = width - MARGIN.left - MARGIN.right;
+    const plotH = height - MARGIN.top - MARGIN.bottom;
+    if (!Number.isFinite(x0)) {
+      ctx.fillStyle = "#888";
+      ctx.fillText("no samples yet", MARGIN.left + 10, MARGIN.top + 20);
+      return;
+    }
+    // Equal scales: one µm/pixel on both axes, the larger span decides, the other is centred.
+    const span = Math.max(x1 - x0, y1 - y0, 1e-9) * 1.08;
+    const scale = Math.min(plotW, plotH) / span;
+    const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
+    const halfW = plotW / scale / 2, halfH = plotH / scale / 2;
+    const px = (x: number) => MARGIN.left + (x - (cx - halfW)) * scale;
+    const py = (y: number) => MARGIN.top + plotH - (y - (cy - halfH)) * scale;
+
+    // Grid and ticks (the same step on both axes).
+    const step = tickStep(Math.max(2 * halfW, 2 * halfH), 6);
+    ctx.strokeStyle = "#e4e4e4";
+    ctx.fillStyle = "#555";
+    ctx.lineWidth = 1;
+    ctx.setLineDash([]);
+    for (let v = Math.ceil((cx - halfW) / step) * step; v <= cx + halfW; v += step) {
+      ctx.beginPath(); ctx.moveTo(px(v), MARGIN.top); ctx.lineTo(px(v), MARGIN.top + plotH); ctx.stroke();
+      ctx.fillText(String(Number(v.toPrecision(6))), px(v) - 10, MARGIN.top + plotH + 14);
+    }
+    for (let v = Math.ceil((cy - halfH) / step) * step; v <= cy + halfH; v += step) {
+      ctx.beginPath(); ctx.moveTo(MARGIN.left, py(v)); ctx.lineTo(MARGIN.left + plotW, py(v)); ctx.stroke();
+      ctx.fillText(String(Number(v.toPrecision(6))), 4, py(v) + 4);
+    }
+    ctx.strokeStyle = "#999";
+    ctx.strokeRect(MARGIN.left, MARGIN.top, plotW, plotH);
+    ctx.fillStyle = "#333";
+    ctx.fillText("x (µm)", MARGIN.left + plotW / 2 - 16, height - 6);
+    ctx.save();
+    ctx.translate(12, MARGIN.top + plotH / 2 + 16);
+    ctx.rotate(-Math.PI / 2);
+    ctx.fillText("y (µm)", 0, 0);
+    ctx.restore();
+
+    // The paths, clipped to the plot area, and a legend.
+    ctx.save();
+    ctx.beginPath(); ctx.rect(MARGIN.left, MARGIN.top, plotW, plotH); ctx.clip();
+    for (const p of paths) {
+      ctx.strokeStyle = p.spec.color;
+      ctx.lineWidth = 1.25;
+      ctx.setLineDash(p.spec.dash ?? []);
+      ctx.beginPath();
+      p.xs.forEach((x, i) => (i === 0 ? ctx.moveTo(px(x), py(p.ys[i])) : ctx.lineTo(px(x), py(p.ys[i]))));
+      ctx.stroke();
+    }
+    ctx.restore();
+    ctx.setLineDash([]);
+    let lx = MARGIN.left + 120;
+    for (const p of paths) {
+      ctx.strokeStyle = p.spec.color;
+      ctx.beginPath(); ctx.moveTo(lx, 12); ctx.lineTo(lx + 18, 12); ctx.stroke();
+      ctx.fillStyle = "#333";
+      ctx.fillText(p.spec.label, lx + 22, 16);
+      lx += 40 + ctx.measureText(p.spec.label).width;
+    }
+  }
+}

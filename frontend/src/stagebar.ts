@@ -1,0 +1,87 @@
+// The header's stage picker and its always-visible stop button, which aborts the run
+// that is running on the chosen stage (POST /api/runs/{id}/abort).
+
+import { get, post } from "./api";
+import { h, showError, errorBox } from "./dom";
+import { onRunChange } from "./events";
+import type { Listing, Run, Stage } from "./types";
+
+const KEY = "piezolab.stage";
+let stages: Stage[] = [];
+const changeListeners = new Set<(stage: string) => void>();
+
+export function currentStage(): string {
+  return localStorage.getItem(KEY) ?? stages[0]?.id ?? "";
+}
+
+export function knownStages(): Stage[] {
+  return stages;
+}
+
+export function onStageChange(listener: (stage: string) => void): () => void {
+  changeListeners.add(listener);
+  return () => changeListeners.delete(listener);
+}
+
+function setStage(id: string): void {
+  localStorage.setItem(KEY, id);
+  changeListeners.forEach((listener) => listener(id));
+}
+
+export async function refreshStages(): Promise<Stage[]> {
+  stages = (await get<Listing<Stage>>("/api/stages")).data;
+  return stages;
+}
+
+/** The running run on ``stage``, if any. */
+export async function runningRun(stage: string): Promise<Run | undefined> {
+  const runs = await get<Listing<Run>>(`/api/runs?stage=${encodeURIComponent(stage)}&status=running`);
+  return runs.data.find((run) => run.stage === stage && run.status === "running");
+}
+
+export function mountStagebar(root: HTMLElement, banner: HTMLElement): void {
+  const picker = h("select", { id: "current-stage", "aria-label": "stage" });
+  const stop = h("button", { id: "stop", class: "stop", title: "Abort the run that is running on this stage" }, "■ STOP");
+  const state = h("span", { id: "stage-state", class: "muted" });
+  const problem = errorBox();
+  root.append(h("label", {}, "Stage ", picker), state, stop);
+  banner.append(problem);
+
+  const render = () => {
+    const chosen = currentStage();
+    picker.replaceChildren(...stages.map((s) => h("option", { value: s.id, selected: s.id === chosen }, s.id)));
+    if (!stages.length) picker.append(h("option", { value: "" }, "no stage online"));
+    const stage = stages.find((s) => s.id === chosen);
+    state.textContent = stage ? (stage.busy ? "busy" : "idle") : "";
+  };
+  picker.addEventListener("change", () => { setStage(picker.value); render(); });
+
+  stop.addEventListener("click", async () => {
+    showError(problem, null);
+    const stage = currentStage();
+    try {
+      const run = await runningRun(stage);
+      if (!run) {
+        state.textContent = `nothing is running on ${stage}`;
+        return;
+      }
+      await post<Run>(`/api/runs/${run.id}/abort`);
+      state.textContent = `aborting ${run.id}`;
+    } catch (error) {
+      showError(problem, error);
+    }
+  });
+
+  const load = async () => {
+    try {
+      await refreshStages();
+      showError(problem, null);
+    } catch (error) {
+      showError(problem, error);
+    }
+    render();
+  };
+  onRunChange(() => void load());
+  void load();
+  window.setInterval(() => void load(), 10_000);
+}
