@@ -8,6 +8,7 @@
     piezolab stages    list the stages on the bus
     piezolab router    a Zenoh router for a stack spread over several hosts
     piezolab bench N   run benchmark N (stage, ident, tracking), write benchmarks/results/N.json
+    piezolab batch F   submit batch spec F (experiments/*.toml) over REST, wait, write its report
 
 Every subcommand takes the settings flags below; each flag has a ``PIEZOLAB_*``
 environment variable of the same name (services/settings.py).
@@ -167,6 +168,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_batch(args: argparse.Namespace) -> int:
+    from experiments.batch import ApiError, run_batch_file
+    from experiments.specs import SpecError
+
+    try:
+        return run_batch_file(args.file, url=args.url, token=args.token, report_dir=args.report_dir,
+                              wait=not args.no_wait)
+    except (SpecError, ApiError, ConnectionError) as error:
+        print(f"piezolab batch: {error}", file=sys.stderr)
+        return 2
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="piezolab", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -199,6 +212,14 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="print the result JSON as the last stdout line")
     bench.add_argument("--out", default="benchmarks/results", help="directory for NAME.json")
     bench.set_defaults(run=cmd_bench)
+
+    batch = commands.add_parser("batch", help="submit a batch spec over REST, show progress, write its report")
+    batch.add_argument("file", help="batch spec (TOML), e.g. experiments/xt2013-tracking.toml")
+    batch.add_argument("--url", default="http://127.0.0.1:8600", help="the backend's base URL")
+    batch.add_argument("--token", default=None, help="bearer token (needed when the backend listens beyond loopback)")
+    batch.add_argument("--report-dir", default="var/reports", help="reports go to REPORT_DIR/<batch name>/")
+    batch.add_argument("--no-wait", action="store_true", help="submit, print the run ids and return")
+    batch.set_defaults(run=cmd_batch)
 
     for sub in (up, stage, ident, control, backend, stages, router, bench):
         _add_settings_flags(sub)
