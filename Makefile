@@ -5,9 +5,16 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test setup bench clean-venv
+.PHONY: run test setup bench reproduce clean-venv
 
-setup: $(STAMP)
+# The browser console: npm packages from frontend/package-lock.json, built into frontend/dist.
+NODE_STAMP := frontend/node_modules/.installed
+CONSOLE    := frontend/dist/index.html
+CONSOLE_SOURCES := $(shell find frontend/src frontend/tools -type f 2>/dev/null) frontend/tsconfig.json
+# Debian's chromium drives the browser tests (tests/browser); pip's playwright brings no browser.
+CHROMIUM   := /usr/bin/chromium
+
+setup: $(STAMP) $(CONSOLE)
 
 # Reinstall when the package list can change: the editable install maps each top-level package.
 $(STAMP): pyproject.toml $(wildcard */__init__.py)
@@ -17,16 +24,34 @@ $(STAMP): pyproject.toml $(wildcard */__init__.py)
 	$(BIN)/python -m pip install --quiet -e ".[test]"
 	@touch $(STAMP)
 
+# npm ci installs exactly the lock file's versions (and only from the registry).
+$(NODE_STAMP): frontend/package-lock.json frontend/package.json
+	cd frontend && npm ci --no-audit --no-fund
+	@touch $(NODE_STAMP)
+
+$(CONSOLE): $(NODE_STAMP) $(CONSOLE_SOURCES)
+	cd frontend && npm run build
+
+$(CHROMIUM):
+	@if [ "$$(id -u)" -eq 0 ]; then sudo=; else sudo=sudo; fi; \
+	  $$sudo env DEBIAN_FRONTEND=noninteractive apt-get update -q && \
+	  $$sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium
+
 run: setup
 	$(BIN)/piezolab up
 
-test: setup
+test: setup $(CHROMIUM)
 	$(BIN)/python -m pytest
 
 bench: setup
 	$(BIN)/piezolab bench stage
 	$(BIN)/piezolab bench ident
 	$(BIN)/piezolab bench tracking
+
+# The papers' three batches on a stack of its own (free ports, plus a cc-actuator stage):
+# var/reports/<batch>/index.html, report.json, table.md.
+reproduce: setup
+	$(BIN)/python -m experiments.reproduce
 
 clean-venv:
 	rm -rf $(VENV)
