@@ -121,7 +121,11 @@ def _gpi_inverse_step(coefs, scale, r_inv, w_inv, p_inv, y, w2):
 
 @njit(cache=True)
 def _nn_step(x, backlash, r, op_w, op_y, prev, xh, ph, x_mean, x_scale, w_hidden, b_hidden, w_out, c, oh, bias):
-    """One sample of :class:`ExpandedInputNNHysteresis` in free run (state: op_y, prev, xh, ph, oh)."""
+    """One sample of :class:`ExpandedInputNNHysteresis` in free run (state: op_y, prev, xh, ph, oh).
+
+    ``w_hidden`` is the (n_hidden, 2(m+1)) weight matrix flattened row by row, so the
+    block's arrays can also live in one flat buffer (:mod:`piezolab.control._compiled`).
+    """
     psi = 0.0
     if backlash:
         step = x - prev[0]
@@ -140,11 +144,12 @@ def _nn_step(x, backlash, r, op_w, op_y, prev, xh, ph, x_mean, x_scale, w_hidden
         ph[i] = ph[i - 1]
     xh[0], ph[0] = x, psi
     f = bias
+    row = 2 * m1
     for h in range(b_hidden.shape[0]):
         act = b_hidden[h]
         for i in range(m1):
-            act += w_hidden[h, i] * ((xh[i] - x_mean[i]) / x_scale[i])
-            act += w_hidden[h, m1 + i] * ((ph[i] - x_mean[m1 + i]) / x_scale[m1 + i])
+            act += w_hidden[h * row + i] * ((xh[i] - x_mean[i]) / x_scale[i])
+            act += w_hidden[h * row + m1 + i] * ((ph[i] - x_mean[m1 + i]) / x_scale[m1 + i])
         f += w_out[h] * math.tanh(act)
     o = f
     n = oh.shape[0]
@@ -266,7 +271,7 @@ class _NNBlock(_Block):
         states = (np.zeros(len(model.thresholds)), np.zeros(1), np.zeros(m1), np.zeros(m1), np.zeros(model.n))
         self._init_states(*states)
         self.args = (f(model.thresholds), f(model.op_weights), states[0], states[1], states[2], states[3],
-                     f(model.x_mean), f(model.x_scale), f(np.asarray(model.w_hidden).reshape(len(model.b_hidden), -1)),
+                     f(model.x_mean), f(model.x_scale), f(np.asarray(model.w_hidden).reshape(-1)),
                      f(model.b_hidden), f(model.w_out), f(model.c), states[4])
 
     def step(self, x: float) -> float:

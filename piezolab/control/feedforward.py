@@ -34,6 +34,7 @@ class FeedforwardPID(PreviewReference):
     """u = G_c(r) + PID(r − y); ``model`` a :class:`SandwichModel` (or JSON) with Ĥ⁻¹."""
 
     _preview_name = "ff_pid"
+    NAN_MESSAGE = "ff_pid: the inverse model returned NaN"
 
     def __init__(self, model, *, kp: float, ki: float = 0.0, kd: float = 0.0, preview="delay", reference=None,
                  u_min: float = 0.0, u_max: float = 10.0) -> None:
@@ -79,7 +80,7 @@ class FeedforwardPID(PreviewReference):
             if error > 0:
                 self._integral = integral
         elif u != u:
-            raise FloatingPointError("ff_pid: the inverse model returned NaN")
+            raise FloatingPointError(self.NAN_MESSAGE)
         else:
             self._integral = integral
         self.last_feedforward = u_ff

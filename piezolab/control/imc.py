@@ -215,6 +215,7 @@ class IMCController(PreviewReference):
     """
 
     _preview_name = "imc"
+    NAN_MESSAGE = "imc: the inverse model returned NaN"
 
     def __init__(self, model, *, a_f: float = 0.355, n: int = 1, form: str = "two_dof", preview="delay",
                  reference=None, filter_start: str = "steady", u_min: float = 0.0, u_max: float = 10.0) -> None:
@@ -280,7 +281,7 @@ class IMCController(PreviewReference):
             gc.back_calculate(u)
             self.saturated += 1
         elif u != u:
-            raise FloatingPointError("imc: the inverse model returned NaN")
+            raise FloatingPointError(self.NAN_MESSAGE)
         self._yp = self._gp.step(u)
         self.last_d_m = d_m
         return u

@@ -71,6 +71,14 @@ class SimulatedStageDriver:
         self.plant.run(np.zeros((2, len(self.info.axes))))
         self.plant.reset()
 
+    @property
+    def compiled_plant(self):
+        """The plant, for the executor's compiled co-located loop (which steps its kernel in place).
+
+        Real drivers have no such attribute: their loops are stepped from Python.
+        """
+        return self.plant
+
     def measure(self) -> np.ndarray:
         return self.plant.measure()
 

@@ -2,7 +2,11 @@
 
 All three paths end in the same two driver calls (``measure`` / ``apply``), after the
 :class:`~services.stage.safety.CommandGuard`, so a trajectory is the same bit for bit
-whichever path produced it (DESIGN.md, "Roles and where the 30 kHz loop runs").
+whichever path produced it (DESIGN.md, "Roles and where the 30 kHz loop runs"). The one
+exception keeps that promise by construction: on a simulated stage a co-located loop
+runs compiled (:class:`~piezolab.control.compiled.CompiledLoop`: the plant's kernel, the
+same clamp and the controllers' kernels in one numba loop), checked bit for bit against
+the Python loop by tests/unit/test_compiled_loop.py.
 
 The executor is transport-free: the service feeds it decoded requests and passes
 callbacks that publish telemetry and progress.
@@ -19,12 +23,17 @@ from typing import Callable
 import numpy as np
 
 from piezolab.control import Controller
+from piezolab.control._compiled import COMMAND_FAULT, CONTROLLER_FAULT
+from piezolab.control.compiled import CompiledLoop, compiled_form, plant_kind, warm_up
 from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
 from services.stage.driver import StageDriver
 from services.stage.safety import CommandFault, CommandGuard
 
 Columns = dict[str, np.ndarray]
 BlockSink = Callable[[Columns, int], None]
+# A compiled co-located loop checks for an abort between blocks of this many samples
+# (33 ms of stage time at 30 kHz; a few ms of wall time).
+COMPILED_BLOCK_SAMPLES = 1000
 
 
 class Busy(RuntimeError):
@@ -75,15 +84,66 @@ class Recorder:
         self._data = np.empty((len(names), max(capacity, 1)))
         self.length = 0
 
-    def append(self, values: list[float]) -> None:
-        if self.length == self._data.shape[1]:
+    @property
+    def buffer(self) -> np.ndarray:
+        """The (n_names, capacity) storage; a compiled loop writes columns ``length…`` in place."""
+        return self._data
+
+    def reserve(self, n: int) -> None:
+        """Make room for ``n`` more rows."""
+        while self.length + n > self._data.shape[1]:
             self._data = np.concatenate([self._data, np.empty_like(self._data)], axis=1)
+
+    def append(self, values: list[float]) -> None:
+        self.reserve(1)
         self._data[:, self.length] = values
         self.length += 1
 
     def columns(self, start: int = 0, stop: int | None = None) -> Columns:
         stop = self.length if stop is None else stop
         return {name: self._data[i, start:stop].copy() for i, name in enumerate(self.names)}
+
+
+class _RecordStream:
+    """Hands a growing loop record out as telemetry blocks and reply chunks.
+
+    Both co-located loops call :meth:`emit` after each step (a sample, or a compiled
+    block): every telemetry frame holds ``telemetry_block`` rows and every chunk
+    ``chunk_samples`` rows, whichever loop recorded them; :meth:`finish` sends the rest.
+    """
+
+    def __init__(self, recorder: Recorder, telemetry_block: int, chunk_samples: int, on_chunk: BlockSink,
+                 on_telemetry: BlockSink, on_progress: Callable[[int], None]) -> None:
+        self.recorder = recorder
+        self.telemetry_block, self.chunk_samples = telemetry_block, chunk_samples
+        self.on_chunk, self.on_telemetry, self.on_progress = on_chunk, on_telemetry, on_progress
+        self.published = self.sent = 0
+
+    def emit(self, k_after: Callable[[int], int]) -> None:
+        """Send what is complete; ``k_after(rows)`` is the reference index once ``rows`` rows are recorded."""
+        recorder = self.recorder
+        while recorder.length - self.published >= self.telemetry_block:
+            stop = self.published + self.telemetry_block
+            self.on_telemetry(recorder.columns(self.published, stop), self.published)
+            self.published = stop
+        while recorder.length - self.sent >= self.chunk_samples:
+            stop = self.sent + self.chunk_samples
+            self.on_chunk(recorder.columns(self.sent, stop), self.sent)
+            self.sent = stop
+            self.on_progress(k_after(stop))
+
+    def finish(self, k: int) -> None:
+        recorder = self.recorder
+        if recorder.length > self.published:
+            self.on_telemetry(recorder.columns(self.published), self.published)
+        if recorder.length > self.sent:
+            self.on_chunk(recorder.columns(self.sent), self.sent)
+        self.on_progress(k)
+
+
+def controller_fault(axis: str, error: Exception) -> str:
+    """The fault of a loop whose controller failed (the loop ends; the stage goes safe)."""
+    return f"controller {axis}: {error}: axis goes to its safe state"
 
 
 class Executor:
@@ -97,8 +157,13 @@ class Executor:
         on_telemetry: BlockSink | None = None,
         on_progress: Callable[[str, int, int], None] | None = None,
         on_event: Callable[[str, str], None] | None = None,
+        compiled_loops: bool = True,
     ) -> None:
         self.driver = driver
+        self.compiled_loops = compiled_loops  # False: always step co-located controllers from Python
+        plant = getattr(driver, "compiled_plant", None)
+        if compiled_loops and plant_kind(plant) is not None:
+            warm_up(type(plant))  # compile now, not inside the first loop/run
         self.info = driver.info
         self.axes = driver.info.axes
         self.guard = CommandGuard(self.axes, driver.info.input_range)
@@ -241,27 +306,50 @@ class Executor:
         tracks its targets until settled (PLANT.md), then the reference from k = 0; the
         record holds both parts and :attr:`Outcome.preposition_samples` says where the run
         proper starts.
+
+        On a simulated stage, with controllers that have a compiled form
+        (:mod:`piezolab.control.compiled`), the loop runs compiled, block by block
+        (abort checked between blocks of :data:`COMPILED_BLOCK_SAMPLES`); otherwise it
+        steps the controllers from Python through :meth:`_apply_row`. Both give the same
+        record bit for bit.
         """
         loop_axes = [self.axes.index(axis) for axis in controllers]
-        steppers = [controllers[axis].step for axis in controllers]
         reference = np.asarray(reference, dtype=np.float64)
         self._begin("loop/run", reset)
         recorder = Recorder(self._loop_column_names(loop_axes, include_internal, True), capacity=len(reference))
-        command = self.last_applied.copy()
         saturated = {self.axes[i]: 0 for i in loop_axes}  # as the remote loop reports: its axes only
-        fault = None
-        aborted = False
-        sent = published = 0
         total = len(reference)
-        k = 0  # index into the reference (the run proper)
+        stream = _RecordStream(recorder, telemetry_block, chunk_samples, on_chunk, self._on_telemetry,
+                               lambda done: self._on_progress("loop/run", done, total))
+        if preposition is not None:
+            for controller in controllers.values():
+                begin_hold(controller)
+        compiled = self._compiled_loop(controllers, loop_axes, reference, recorder.names, preposition)
+        if compiled is not None:
+            fault, aborted, k = self._run_compiled(compiled, list(controllers), recorder, saturated, stream, preposition)
+        else:
+            fault, aborted, k = self._run_stepped(controllers, loop_axes, reference, include_internal, preposition,
+                                                  recorder, saturated, stream)
+        stream.finish(k)
+        ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
+        self._end(fault)
+        return Outcome(recorder.length, saturated, fault=fault, aborted=aborted, safe_ramp_samples=ramp,
+                       preposition_samples=preposition.samples if preposition else 0,
+                       preposition_state=preposition.state if preposition else "none")
+
+    def _run_stepped(self, controllers, loop_axes, reference, include_internal, preposition, recorder, saturated,
+                     stream) -> tuple[str | None, bool, int]:
+        """The co-located loop in Python, one sample at a time: (fault, aborted, k)."""
+        steppers = [controllers[axis].step for axis in controllers]
+        names = list(controllers)
+        command = self.last_applied.copy()
         targets = preposition.targets if preposition is not None else None
         holding = preposition is not None
-        for controller in (controllers.values() if holding else ()):
-            begin_hold(controller)
+        total = len(reference)
+        k = 0  # index into the reference (the run proper)
         while k < total:
             if self._abort.is_set():
-                aborted = True
-                break
+                return None, True, k
             y = self.driver.measure()
             if holding and preposition.update(y[loop_axes]):
                 holding = False  # settled (or timed out): this instant is k = 0
@@ -270,30 +358,58 @@ class Executor:
                     begin_reference(controller)
             row = targets if holding else reference[k]
             for column, axis_index in enumerate(loop_axes):
-                command[axis_index] = steppers[column](float(y[axis_index]), float(row[column]))
+                try:
+                    command[axis_index] = steppers[column](float(y[axis_index]), float(row[column]))
+                except ArithmeticError as error:  # e.g. an inverse model that returned NaN
+                    return controller_fault(names[column], error), False, k
             try:
                 self._apply_row(command, row, loop_axes, recorder, saturated, include_internal)
             except CommandFault as error:
-                fault = str(error)
-                break
+                return str(error), False, k
             k += 0 if holding else 1
-            if recorder.length - published >= telemetry_block:
-                self._on_telemetry(recorder.columns(published), published)
-                published = recorder.length
-            if recorder.length - sent >= chunk_samples:
-                on_chunk(recorder.columns(sent), sent)
-                sent = recorder.length
-                self._on_progress("loop/run", k, total)
-        if recorder.length > published:
-            self._on_telemetry(recorder.columns(published), published)
-        if recorder.length > sent:
-            on_chunk(recorder.columns(sent), sent)
-        self._on_progress("loop/run", k, total)
-        ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
-        self._end(fault)
-        return Outcome(recorder.length, saturated, fault=fault, aborted=aborted, safe_ramp_samples=ramp,
-                       preposition_samples=preposition.samples if preposition else 0,
-                       preposition_state=preposition.state if preposition else "none")
+            stream.emit(lambda rows: k)
+        return None, False, k
+
+    def _compiled_loop(self, controllers, loop_axes, reference, names, preposition) -> CompiledLoop | None:
+        """The compiled form of this loop, or None (real driver, or a controller without one)."""
+        plant = getattr(self.driver, "compiled_plant", None) if self.compiled_loops else None
+        if plant is None or plant_kind(plant) is None:
+            return None
+        forms = [compiled_form(controller) for controller in controllers.values()]
+        if any(form is None for form in forms):
+            return None
+        return CompiledLoop(plant, loop_axes, forms, reference, input_range=(self.guard.low, self.guard.high),
+                            command=self.last_applied, record_names=names, preposition=preposition)
+
+    def _run_compiled(self, loop: CompiledLoop, names, recorder, saturated, stream, preposition) -> tuple[str | None, bool, int]:
+        """The co-located loop compiled, :data:`COMPILED_BLOCK_SAMPLES` at a time: (fault, aborted, k)."""
+        fault = None
+        counted = loop.guard_counts.copy()
+
+        def k_after(rows: int) -> int:  # the pre-positioning rows come first
+            return rows - min(rows, preposition.samples) if preposition is not None else rows
+
+        while not loop.done:
+            if self._abort.is_set():
+                return None, True, loop.k
+            recorder.reserve(COMPILED_BLOCK_SAMPLES)
+            rows, status, axis, value = loop.run(recorder.buffer, recorder.length, COMPILED_BLOCK_SAMPLES)
+            recorder.length += rows
+            if rows:
+                self.last_applied = loop.last_applied.copy()
+            counts = loop.guard_counts - counted
+            counted = loop.guard_counts.copy()
+            self.guard.count({a: int(n) for a, n in zip(self.axes, counts)})
+            for axis_name in saturated:
+                saturated[axis_name] += int(counts[self.axes.index(axis_name)])
+            if status == COMMAND_FAULT:
+                fault = str(CommandFault(self.axes[axis], 0, value))
+            elif status == CONTROLLER_FAULT:
+                fault = controller_fault(names[axis], FloatingPointError(loop.controllers[axis].fault_message))
+            stream.emit(k_after)
+            if fault:
+                break
+        return fault, False, loop.k
 
     def _loop_column_names(self, loop_axes: list[int], include_internal: bool, with_reference: bool) -> list[str]:
         """Column order of :meth:`_apply_row`'s records."""

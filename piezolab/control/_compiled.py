@@ -1,0 +1,428 @@
+"""numba kernels of the compiled closed loop: plant, rated-range clamp and controllers in one loop.
+
+The co-located executor's per-sample Python loop (``y = measure(); u = step(y, r);
+check; apply``) costs microseconds a sample; :func:`closed_loop` runs the same loop in
+machine code, block by block, with the same arithmetic in the same order, so it gives
+the same trajectory bit for bit (tests/unit/test_compiled_loop.py). The controllers'
+Python classes stay the reference implementation; the kernels here mirror them line by
+line, so change both together.
+
+**A compiled controller** (built by :mod:`piezolab.control.compiled`) is ``N_FLOAT_SLOTS``
+float64 arrays and ``N_INT_SLOTS`` int64 arrays; the controllers of all loop axes are
+concatenated into one tuple of each (axis c's slot s is at ``c * N_FLOAT_SLOTS + s``), so
+one kernel serves any mix of controller types on the axes. The slots an IMC uses:
+
+- ``F_*``: the filter F (b, a, z); ``P1_*``, ``PH_*``, ``P2_*``: Ĝ_p = L̂2′ Ĥ L̂1′;
+  ``C2_*``, ``CH_*``, ``C1_*``: G_c = L̂1⁻¹ Ĥ⁻¹ L̂2⁻¹ with saved copies of the states
+  (``*_ZS``, ``CH_SS``) for the back-calculation at clamped samples;
+- ``REF`` the stored reference, ``CFG`` constants, ``ST`` float state, ``I_CFG`` integer
+  constants, ``I_ST`` integer state (``IST_*``).
+
+A PID uses only ``CFG`` = [kp, ki, kd, bias, u_min, u_max], ``ST`` = [I, e_prev] and
+``I_ST``; a feedforward-PID the G_c slots, ``REF``, ``CFG`` = [kp, ki, kd, u_min, u_max]
+and ``ST`` = [I, e_prev, u_ff, s2, s1].
+
+**Hysteresis blocks** are (kind, P, S, L): constants, state, sizes, one flat array each
+(see :func:`_hysteresis_step` for the layouts), stepped with the kernels of
+:mod:`piezolab.control._stepping` on views of P and S.
+
+Cache caveat: numba's on-disk cache notices edits to this file only. The kernels called
+here from :mod:`piezolab.control._stepping`, :mod:`piezolab.plants._kernels` and
+:mod:`piezolab.models.hysteresis_models` are compiled into these; after editing one of
+those, touch this file (the bit-for-bit tests fail on a stale kernel).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from piezolab.control._stepping import (_bouc_wen_forward_step, _bouc_wen_inverse_step, _gpi_forward_step,
+                                        _gpi_inverse_step, _lti_step, _nn_step)
+from piezolab.plants._kernels import cc_run, xt_run
+
+# controller kinds
+PID, IMC, FF_PID = 1, 2, 3
+# hysteresis block kinds
+BW_FORWARD, BW_INVERSE, GPI_FORWARD, GPI_INVERSE, NN = 1, 2, 3, 4, 5
+# plant kernels
+XT_PLANT, CC_PLANT = 0, 1
+
+# float slots of one controller
+(F_B, F_A, F_Z,
+ P1_B, P1_A, P1_Z, PH_P, PH_S, P2_B, P2_A, P2_Z,
+ C2_B, C2_A, C2_Z, C2_ZS, CH_P, CH_S, CH_SS, C1_B, C1_A, C1_Z, C1_ZS,
+ REF, CFG, ST) = range(25)
+N_FLOAT_SLOTS = 25
+# int slots of one controller
+I_CFG, I_ST, PH_L, CH_L = range(4)
+N_INT_SLOTS = 4
+# I_CFG entries (IMC, ff-PID)
+ICFG_PREVIEW, ICFG_TWO_DOF, ICFG_H_KIND, ICFG_H_INV_KIND = 0, 1, 2, 3
+# I_ST entries: IST_FLAG is the IMC's "first step" and the PIDs' "has a previous error"
+IST_FLAG, IST_TRACKING, IST_K, IST_SATURATED, IST_HAS_REF = 0, 1, 2, 3, 4
+N_INT_STATE = 5
+# the loop's progress array (kept between blocks)
+LOOP_K, LOOP_HOLDING, LOOP_PRE_SAMPLES, LOOP_PRE_STATE = 0, 1, 2, 3
+PRE_MOVING, PRE_SETTLED, PRE_TIMEOUT = 0, 1, 2
+# closed_loop's status
+OK, COMMAND_FAULT, CONTROLLER_FAULT = 0, 1, 2
+# record sources other than a row of the plant's output
+SOURCE_REFERENCE, SOURCE_COMMAND = -1, -2
+
+
+# --------------------------------------------------------------------------- blocks
+
+
+@njit(cache=True)
+def _hysteresis_step(kind, p, s, lay, x):
+    """One sample of a hysteresis block (forward or inverse) in its flat form.
+
+    BW (both ways): p = [d, α·d, β, γ], s = [w1 or x, h, v]. GPI forward: lay = [n_r, n_c],
+    p = [linear, scale, r, w, coefs]; inverse: p = [scale, p′₀, r′, w′, coefs]; s = the
+    play outputs. NN: lay = [backlash, n_r, m+1, n_hidden, n], p = [bias, r, op_w, x_mean,
+    x_scale, w_hidden (row by row), b_hidden, w_out, c], s = [op_y, prev, xh, ph, oh].
+    """
+    if kind == BW_FORWARD:
+        return _bouc_wen_forward_step(p, s, x)
+    if kind == BW_INVERSE:
+        return _bouc_wen_inverse_step(p, s, x)
+    if kind == GPI_FORWARD or kind == GPI_INVERSE:
+        nr, nc = lay[0], lay[1]
+        r, w, coefs = p[2:2 + nr], p[2 + nr:2 + 2 * nr], p[2 + 2 * nr:2 + 2 * nr + nc]
+        if kind == GPI_FORWARD:
+            return _gpi_forward_step(r, w, p[0], coefs, p[1], s, x)
+        return _gpi_inverse_step(coefs, p[0], r, w, p[1], s, x)
+    backlash, nr, m1, nh, n = lay[0], lay[1], lay[2], lay[3], lay[4]
+    a = 1
+    r, op_w = p[a:a + nr], p[a + nr:a + 2 * nr]
+    a += 2 * nr
+    x_mean, x_scale = p[a:a + 2 * m1], p[a + 2 * m1:a + 4 * m1]
+    a += 4 * m1
+    w_hidden = p[a:a + nh * 2 * m1]
+    a += nh * 2 * m1
+    b_hidden, w_out, c = p[a:a + nh], p[a + nh:a + 2 * nh], p[a + 2 * nh:a + 2 * nh + n]
+    op_y, prev, xh, ph, oh = s[:nr], s[nr:nr + 1], s[nr + 1:nr + 1 + m1], s[nr + 1 + m1:nr + 1 + 2 * m1], \
+        s[nr + 1 + 2 * m1:nr + 1 + 2 * m1 + n]
+    return _nn_step(x, backlash != 0, r, op_w, op_y, prev, xh, ph, x_mean, x_scale, w_hidden, b_hidden, w_out, c,
+                    oh, p[0])
+
+
+@njit(cache=True)
+def _trial(kind, p, s, saved, lay, x, target):
+    s[:] = saved
+    return _hysteresis_step(kind, p, s, lay, x) - target
+
+
+@njit(cache=True)
+def _solve_input(kind, p, s, saved, lay, target, x0, y0):
+    """:func:`piezolab.control._stepping.solve_input` (slope 1, tol 1e−13) on a flat block."""
+    slope, tol = 1.0, 1e-13
+    lo, f_lo = x0, y0 - target
+    if f_lo == 0.0:
+        _trial(kind, p, s, saved, lay, x0, target)
+        return x0
+    step = -f_lo / slope
+    hi = x0 + step
+    f_hi = _trial(kind, p, s, saved, lay, hi, target)
+    bracketed = False
+    for _ in range(60):
+        if f_hi * f_lo <= 0.0:
+            bracketed = True
+            break
+        lo, f_lo = hi, f_hi
+        step *= 2.0
+        hi = x0 + step
+        f_hi = _trial(kind, p, s, saved, lay, hi, target)
+    if not bracketed:
+        _trial(kind, p, s, saved, lay, hi, target)
+        return hi
+    side, mid = 0, hi
+    for _ in range(200):
+        if f_hi == 0.0:
+            mid = hi
+            break
+        mid = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+        f_mid = _trial(kind, p, s, saved, lay, mid, target)
+        if f_mid == 0.0 or abs(hi - lo) <= tol * (1.0 + abs(mid)):
+            break
+        if f_mid * f_hi > 0.0:
+            hi, f_hi = mid, f_mid
+            if side == -1:
+                f_lo *= 0.5
+            side = -1
+        else:
+            lo, f_lo = mid, f_mid
+            if side == 1:
+                f_hi *= 0.5
+            side = 1
+    _trial(kind, p, s, saved, lay, mid, target)
+    return mid
+
+
+@njit(cache=True)
+def _set_steady(b, a, z, gain, x):
+    """:meth:`LTIBlock.set_steady` (``gain`` = its static gain, computed once in Python)."""
+    y = gain * x
+    last = b.shape[0] - 1
+    z[last - 1] = x * b[last] - y * a[last]
+    for i in range(last - 2, -1, -1):
+        z[i] = z[i + 1] + x * b[i + 1] - y * a[i + 1]
+
+
+@njit(cache=True)
+def _ahead(ref, ist, preview, r):
+    """:meth:`PreviewReference._ahead`."""
+    if ist[IST_TRACKING] == 0:
+        return r
+    i = ist[IST_K] + preview
+    ist[IST_K] += 1
+    return ref[i] if i < ref.shape[0] else ref[ref.shape[0] - 1]
+
+
+@njit(cache=True)
+def _inverse_chain_step(F, I, o, q, target, st, j):
+    """:meth:`InverseChain.step`; s2, s1 go to st[j], st[j + 1]."""
+    F[o + C2_ZS][:] = F[o + C2_Z]
+    F[o + CH_SS][:] = F[o + CH_S]
+    F[o + C1_ZS][:] = F[o + C1_Z]
+    s2 = _lti_step(F[o + C2_B], F[o + C2_A], F[o + C2_Z], target)
+    s1 = _hysteresis_step(I[q + I_CFG][ICFG_H_INV_KIND], F[o + CH_P], F[o + CH_S], I[q + CH_L], s2)
+    st[j], st[j + 1] = s2, s1
+    return _lti_step(F[o + C1_B], F[o + C1_A], F[o + C1_Z], s1)
+
+
+@njit(cache=True)
+def _back_calculate(F, I, o, q, u, st, j):
+    """:meth:`InverseChain.back_calculate`: redo the last step so that it returns u."""
+    z1 = F[o + C1_Z]
+    z1[:] = F[o + C1_ZS]
+    s1 = (u - z1[0]) / F[o + C1_B][0]
+    _lti_step(F[o + C1_B], F[o + C1_A], z1, s1)
+    s2 = _solve_input(I[q + I_CFG][ICFG_H_INV_KIND], F[o + CH_P], F[o + CH_S], F[o + CH_SS], I[q + CH_L],
+                      s1, st[j], st[j + 1])
+    z2 = F[o + C2_Z]
+    z2[:] = F[o + C2_ZS]
+    target = (s2 - z2[0]) / F[o + C2_B][0]
+    _lti_step(F[o + C2_B], F[o + C2_A], z2, target)
+
+
+@njit(cache=True)
+def _model_chain_step(F, I, o, q, u):
+    """:meth:`ModelChain.step`: Ĝ_p with u(k), returning the model's y(k + 1)."""
+    w1 = _lti_step(F[o + P1_B], F[o + P1_A], F[o + P1_Z], u)
+    w2 = _hysteresis_step(I[q + I_CFG][ICFG_H_KIND], F[o + PH_P], F[o + PH_S], I[q + PH_L], w1)
+    return _lti_step(F[o + P2_B], F[o + P2_A], F[o + P2_Z], w2)
+
+
+# --------------------------------------------------------------------------- controllers
+
+
+@njit(cache=True)
+def _pid_step(cfg, st, ist, y, r):
+    """:meth:`PID.step` (docs/stage-protocol.md §14 gives the order of operations)."""
+    error = r - y
+    derivative = 0.0 if ist[IST_FLAG] == 0 else error - st[1]
+    st[1] = error
+    ist[IST_FLAG] = 1
+    integral = st[0] + error
+    u = cfg[3] + cfg[0] * error + cfg[1] * integral + cfg[2] * derivative
+    if u > cfg[5]:
+        u = cfg[5]
+        if error < 0:
+            st[0] = integral
+    elif u < cfg[4]:
+        u = cfg[4]
+        if error > 0:
+            st[0] = integral
+    else:
+        st[0] = integral
+    return u
+
+
+@njit(cache=True)
+def _imc_step(F, I, o, q, y, r):
+    """:meth:`IMCController.step`; (u, False) where the Python class raises (NaN from G_c)."""
+    cfg, st, icfg, ist = F[o + CFG], F[o + ST], I[q + I_CFG], I[q + I_ST]
+    d_m = y - st[0]
+    ahead = _ahead(F[o + REF], ist, icfg[ICFG_PREVIEW], r)
+    fb, fa, fz = F[o + F_B], F[o + F_A], F[o + F_Z]
+    if icfg[ICFG_TWO_DOF] == 1:
+        if ist[IST_FLAG] == 1:
+            _set_steady(fb, fa, fz, cfg[2], d_m)
+        target = ahead - _lti_step(fb, fa, fz, d_m)
+    else:
+        x = ahead - d_m
+        if ist[IST_FLAG] == 1:
+            _set_steady(fb, fa, fz, cfg[2], x)
+        target = _lti_step(fb, fa, fz, x)
+    ist[IST_FLAG] = 0
+    u = _inverse_chain_step(F, I, o, q, target, st, 2)
+    u_min, u_max = cfg[0], cfg[1]
+    if u > u_max or u < u_min:
+        u = u_max if u > u_max else u_min
+        _back_calculate(F, I, o, q, u, st, 2)
+        ist[IST_SATURATED] += 1
+    elif u != u:
+        return u, False
+    st[0] = _model_chain_step(F, I, o, q, u)
+    st[1] = d_m
+    return u, True
+
+
+@njit(cache=True)
+def _ff_pid_step(F, I, o, q, y, r):
+    """:meth:`FeedforwardPID.step`; (u, False) where the Python class raises."""
+    cfg, st, icfg, ist = F[o + CFG], F[o + ST], I[q + I_CFG], I[q + I_ST]
+    ahead = _ahead(F[o + REF], ist, icfg[ICFG_PREVIEW], r)
+    u_ff = _inverse_chain_step(F, I, o, q, ahead, st, 3)
+    error = r - y
+    derivative = 0.0 if ist[IST_FLAG] == 0 else error - st[1]
+    st[1] = error
+    ist[IST_FLAG] = 1
+    integral = st[0] + error
+    u = u_ff + cfg[0] * error + cfg[1] * integral + cfg[2] * derivative
+    if u > cfg[4]:
+        u = cfg[4]
+        if error < 0:
+            st[0] = integral
+    elif u < cfg[3]:
+        u = cfg[3]
+        if error > 0:
+            st[0] = integral
+    elif u != u:
+        return u, False
+    else:
+        st[0] = integral
+    st[2] = u_ff
+    return u, True
+
+
+@njit(cache=True)
+def controller_step(kind, F, I, c, y, r):
+    """u(k) of loop axis c's controller for y(k), r(k); False: the controller failed (NaN)."""
+    o, q = c * N_FLOAT_SLOTS, c * N_INT_SLOTS
+    if kind == PID:
+        return _pid_step(F[o + CFG], F[o + ST], I[q + I_ST], y, r), True
+    if kind == IMC:
+        return _imc_step(F, I, o, q, y, r)
+    return _ff_pid_step(F, I, o, q, y, r)
+
+
+@njit(cache=True)
+def _start_reference(I, c):
+    """:func:`tracking.begin_reference`: follow the stored reference from its sample 0."""
+    ist = I[c * N_INT_SLOTS + I_ST]
+    if ist[IST_HAS_REF] == 1:
+        ist[IST_TRACKING] = 1
+        ist[IST_K] = 0
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+@njit(cache=True)
+def _preposition_update(state, meas_index, loop_axes, targets, band, hold_samples, max_samples, in_band, progress):
+    """:meth:`PrePositioner.update` on y(k) of the loop axes; True when pre-positioning is over."""
+    if progress[LOOP_PRE_STATE] != PRE_MOVING:
+        return True
+    settled = True
+    for c in range(loop_axes.shape[0]):
+        if abs(state[loop_axes[c], meas_index] - targets[c]) <= band:
+            in_band[c] += 1
+        else:
+            in_band[c] = 0
+        if in_band[c] < hold_samples:
+            settled = False
+    if settled:
+        progress[LOOP_PRE_STATE] = PRE_SETTLED
+    elif progress[LOOP_PRE_SAMPLES] >= max_samples:
+        progress[LOOP_PRE_STATE] = PRE_TIMEOUT
+    else:
+        progress[LOOP_PRE_SAMPLES] += 1
+        return False
+    return True
+
+
+@njit(cache=True)
+def closed_loop(plant_kind, params, state, noise, noise_pos, sat_call, sat_total, meas_index,
+                low, high, loop_axes, command, last_applied, guard_counts,
+                kinds, F, I, reference, progress, targets, band, hold_samples, max_samples, in_band,
+                record, row0, sources, source_axes, r_used, u1, out1, max_rows):
+    """Run up to ``max_rows`` samples of the co-located loop; return (rows, status, axis, value).
+
+    Per sample, as the executor's Python loop: y(k) = the plant's measurement; while
+    pre-positioning, the :class:`PrePositioner` update (``targets``, ``band``, …,
+    ``in_band``, ``progress``); at k = 0 the controllers start their stored references;
+    u(k) = controller_step per loop axis (``command`` holds every axis: the others keep
+    their last command); the whole row checked (non-finite: status ``COMMAND_FAULT`` with
+    the stage axis and value, nothing applied) and clamped to [low, high] (``guard_counts``
+    per stage axis); the plant kernel applies it (``u1``/``out1``: one-row buffers); the
+    record row goes to column ``row0 + rows`` of ``record`` (row m: the plant's output row
+    ``sources[m]``, or the reference / requested command of loop axis ``source_axes[m]``).
+    Stops at the end of the reference, after ``max_rows`` samples or at a fault
+    (``CONTROLLER_FAULT``: loop axis c's controller returned NaN).
+    """
+    na = state.shape[0]
+    n_loop = loop_axes.shape[0]
+    total = reference.shape[0]
+    k = progress[LOOP_K]
+    holding = progress[LOOP_HOLDING] == 1
+    rows = 0
+    status, fault_axis, fault_value = OK, -1, 0.0
+    while rows < max_rows and k < total:
+        if holding and _preposition_update(state, meas_index, loop_axes, targets, band, hold_samples, max_samples,
+                                           in_band, progress):
+            holding = False  # settled (or timed out): this instant is k = 0
+        if k == 0 and not holding:
+            for c in range(n_loop):
+                _start_reference(I, c)
+        for c in range(n_loop):
+            j = loop_axes[c]
+            r = targets[c] if holding else reference[k, c]
+            r_used[c] = r
+            u, ok = controller_step(kinds[c], F, I, c, state[j, meas_index], r)
+            if not ok:
+                status, fault_axis, fault_value = CONTROLLER_FAULT, c, u
+                break
+            command[j] = u
+        if status != OK:
+            break
+        for j in range(na):
+            if not math.isfinite(command[j]):
+                status, fault_axis, fault_value = COMMAND_FAULT, j, command[j]
+                break
+        if status != OK:
+            break
+        for j in range(na):
+            value = command[j]
+            clamped = value  # np.clip: kept unless strictly outside the range
+            if clamped < low:
+                clamped = low
+            if clamped > high:
+                clamped = high
+            if clamped != value:
+                guard_counts[j] += 1
+            u1[0, j] = clamped
+        if plant_kind == XT_PLANT:
+            xt_run(u1, params, state, noise, noise_pos + rows, out1, sat_call, sat_total)
+        else:
+            cc_run(u1, params, state, noise, noise_pos + rows, out1, sat_call, sat_total)
+        for j in range(na):
+            last_applied[j] = u1[0, j]
+        column = row0 + rows
+        for m in range(sources.shape[0]):
+            source = sources[m]
+            if source == SOURCE_REFERENCE:
+                record[m, column] = r_used[source_axes[m]]
+            elif source == SOURCE_COMMAND:
+                record[m, column] = command[loop_axes[source_axes[m]]]
+            else:
+                record[m, column] = out1[source, 0]
+        rows += 1
+        if not holding:
+            k += 1
+    progress[LOOP_K] = k
+    progress[LOOP_HOLDING] = 1 if holding else 0
+    return rows, status, fault_axis, fault_value

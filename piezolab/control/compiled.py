@@ -1,0 +1,266 @@
+"""Compiled forms of the controllers, and the compiled co-located loop that runs them.
+
+:func:`compiled_form` packs a controller's constants and current state into the flat
+arrays the kernels of :mod:`piezolab.control._compiled` step (a snapshot: the Python
+object does not follow the compiled run). Controllers with a compiled form: ``pid``,
+``imc`` (sandwich or Hammerstein model; Ĥ and Ĥ⁻¹ of the Bouc–Wen, generalised-PI and
+expanded-input NN families) and ``ff_pid``. Others (``compound``) return None, and the
+stage executor steps them from Python.
+
+:class:`CompiledLoop` is the co-located loop of the stage executor — plant, rated-range
+clamp, pre-positioning, controllers — in one numba loop, run block by block so that the
+executor can check for an abort, publish telemetry and stream the record in between.
+It reaches into the plant's kernel, parameters, state and noise buffer (the
+:class:`~piezolab.plants.base.Plant` machinery), which is why it only runs on the
+reference plants of :mod:`piezolab.plants`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from piezolab.control import _compiled as K
+from piezolab.control._stepping import LTIBlock, _BoucWenBlock, _bouc_wen_forward_step, _GPIBlock, _NNBlock
+from piezolab.control.feedforward import FeedforwardPID
+from piezolab.control.imc import IMCController, InverseChain
+from piezolab.control.pid import PID
+from piezolab.control.tracking import PrePositioner
+from piezolab.plants import _kernels as plant_kernels
+from piezolab.plants.base import Plant
+
+__all__ = ["CompiledController", "CompiledLoop", "compiled_form", "plant_kind"]
+
+_EMPTY_F = np.zeros(0)
+_PRE_STATES = {K.PRE_MOVING: "moving", K.PRE_SETTLED: "settled", K.PRE_TIMEOUT: "timeout"}
+
+
+@dataclass
+class CompiledController:
+    """One controller as the kernels see it: its kind and ``N_FLOAT_SLOTS`` / ``N_INT_SLOTS`` arrays."""
+
+    kind: int
+    floats: list[np.ndarray]
+    ints: list[np.ndarray]
+    fault_message: str  # what the Python class raises where the kernel reports a controller fault
+
+
+def _f(values) -> np.ndarray:
+    return np.array(values, dtype=np.float64).reshape(-1)
+
+
+def _i(values) -> np.ndarray:
+    return np.array(values, dtype=np.int64).reshape(-1)
+
+
+def _slots() -> tuple[list[np.ndarray], list[np.ndarray]]:
+    return [_EMPTY_F] * K.N_FLOAT_SLOTS, [np.zeros(0, dtype=np.int64)] * K.N_INT_SLOTS
+
+
+def _hysteresis(block) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """(kind, P, S, L) of a per-sample hysteresis block, state copied (layouts: ``_hysteresis_step``)."""
+    if isinstance(block, _BoucWenBlock):
+        kind = K.BW_FORWARD if block._kernel is _bouc_wen_forward_step else K.BW_INVERSE
+        return kind, _f(block.p), _f(block.s), _i([0])
+    if isinstance(block, _GPIBlock):
+        m = block.model
+        if block.inverse:
+            head = [m.v_scale, block.p_inv]
+        else:
+            head = [m.linear, m.v_scale]
+        p = np.concatenate([_f(head), _f(block.r), _f(block.w), _f(block.coefs)])
+        return (K.GPI_INVERSE if block.inverse else K.GPI_FORWARD), p, _f(block.y), _i([len(block.r), len(block.coefs)])
+    if isinstance(block, _NNBlock):
+        (r, op_w, op_y, prev, xh, ph, x_mean, x_scale, w_hidden, b_hidden, w_out, c, oh) = block.args
+        p = np.concatenate([_f([block.bias]), r, op_w, x_mean, x_scale, w_hidden, b_hidden, w_out, c])
+        s = np.concatenate([op_y, prev, xh, ph, oh])
+        lay = _i([int(block.backlash), len(r), len(xh), len(b_hidden), len(oh)])
+        return K.NN, p, s, lay
+    raise TypeError(f"no compiled form for the hysteresis block {type(block).__name__}")
+
+
+def _lti(block: LTIBlock, floats: list[np.ndarray], b: int, a: int, z: int, saved: int | None = None) -> None:
+    floats[b], floats[a], floats[z] = _f(block.b), _f(block.a), _f(block.z)
+    if saved is not None:
+        floats[saved] = np.zeros_like(floats[z])
+
+
+def _inverse_chain(gc: InverseChain, floats: list[np.ndarray], ints: list[np.ndarray]) -> int:
+    _lti(gc.l2_inv, floats, K.C2_B, K.C2_A, K.C2_Z, K.C2_ZS)
+    _lti(gc.l1_inv, floats, K.C1_B, K.C1_A, K.C1_Z, K.C1_ZS)
+    kind, p, s, lay = _hysteresis(gc.h_inv)
+    floats[K.CH_P], floats[K.CH_S], floats[K.CH_SS] = p, s, np.zeros_like(s)
+    ints[K.CH_L] = lay
+    return kind
+
+
+def _preview_state(controller, flag: int, saturated: int = 0) -> np.ndarray:
+    has_reference = controller.reference is not None
+    return _i([flag, int(controller._tracking), controller._k, saturated, int(has_reference)])
+
+
+def _pid(pid: PID) -> CompiledController:
+    floats, ints = _slots()
+    floats[K.CFG] = _f([pid.kp, pid.ki, pid.kd, pid.bias, pid.u_min, pid.u_max])
+    previous = pid._previous_error
+    floats[K.ST] = _f([pid._integral, 0.0 if previous is None else previous])
+    ints[K.I_ST] = _i([0 if previous is None else 1, 0, 0, 0, 0])
+    return CompiledController(K.PID, floats, ints, "")
+
+
+def _imc(imc: IMCController) -> CompiledController:
+    floats, ints = _slots()
+    _lti(imc._filter, floats, K.F_B, K.F_A, K.F_Z)
+    gp = imc._gp
+    _lti(gp.l1, floats, K.P1_B, K.P1_A, K.P1_Z)
+    _lti(gp.l2, floats, K.P2_B, K.P2_A, K.P2_Z)
+    h_kind, floats[K.PH_P], floats[K.PH_S], ints[K.PH_L] = _hysteresis(gp.h)
+    h_inv_kind = _inverse_chain(imc._gc, floats, ints)
+    floats[K.REF] = _f(imc.reference) if imc.reference is not None else _f([0.0])
+    floats[K.CFG] = _f([imc.u_min, imc.u_max, imc._filter.static_gain])
+    floats[K.ST] = _f([imc._yp, imc.last_d_m, imc._gc._s2, imc._gc._s1])
+    ints[K.I_CFG] = _i([imc.preview_samples, int(imc._two_dof), h_kind, h_inv_kind])
+    ints[K.I_ST] = _preview_state(imc, int(imc._first), imc.saturated)
+    return CompiledController(K.IMC, floats, ints, IMCController.NAN_MESSAGE)
+
+
+def _ff_pid(ff: FeedforwardPID) -> CompiledController:
+    floats, ints = _slots()
+    h_inv_kind = _inverse_chain(ff._gc, floats, ints)
+    floats[K.REF] = _f(ff.reference) if ff.reference is not None else _f([0.0])
+    floats[K.CFG] = _f([ff.kp, ff.ki, ff.kd, ff.u_min, ff.u_max])
+    previous = ff._previous_error
+    floats[K.ST] = _f([ff._integral, 0.0 if previous is None else previous, ff.last_feedforward,
+                       ff._gc._s2, ff._gc._s1])
+    ints[K.I_CFG] = _i([ff.preview_samples, 0, 0, h_inv_kind])
+    ints[K.I_ST] = _preview_state(ff, 0 if previous is None else 1)
+    return CompiledController(K.FF_PID, floats, ints, FeedforwardPID.NAN_MESSAGE)
+
+
+_PACKERS = {PID: _pid, IMCController: _imc, FeedforwardPID: _ff_pid}
+
+
+def compiled_form(controller) -> CompiledController | None:
+    """The controller's compiled form (its current state included), or None if it has none."""
+    pack = _PACKERS.get(type(controller))
+    if pack is None:
+        return None
+    try:
+        return pack(controller)
+    except TypeError:  # a model block without a compiled form
+        return None
+
+
+def plant_kind(plant) -> int | None:
+    """Which plant kernel the compiled loop calls for ``plant`` (None: not a reference plant)."""
+    if not isinstance(plant, Plant):
+        return None
+    return {plant_kernels.xt_run: K.XT_PLANT, plant_kernels.cc_run: K.CC_PLANT}.get(plant._kernel)
+
+
+class CompiledLoop:
+    """The co-located loop on a reference ``plant``, compiled; see :func:`~piezolab.control._compiled.closed_loop`.
+
+    ``loop_axes``: the plant's axis index of each controlled axis (in the order of
+    ``controllers`` and of the columns of ``reference``, (n, n_loop) µm); ``command``: the
+    row of commands the loop starts from (axes without a controller keep theirs);
+    ``record_names``: the record's rows, ``<axis>.reference``, ``<axis>.command`` (as
+    requested) or any column of the plant's output. With ``preposition`` the loop first
+    settles on its targets (:class:`PrePositioner` semantics; its counters are updated).
+    """
+
+    def __init__(self, plant: Plant, loop_axes: list[int], controllers: list[CompiledController],
+                 reference: np.ndarray, *, input_range: tuple[float, float], command: np.ndarray,
+                 record_names: list[str], preposition: PrePositioner | None = None) -> None:
+        kind = plant_kind(plant)
+        if kind is None:
+            raise TypeError(f"CompiledLoop: {type(plant).__name__} is not a reference plant")
+        self.plant, self.plant_kind = plant, kind
+        self.controllers = controllers
+        self.loop_axes = _i(loop_axes)
+        self.reference = np.ascontiguousarray(reference, dtype=np.float64).reshape(-1, len(loop_axes))
+        self.low, self.high = float(input_range[0]), float(input_range[1])
+        self.command = _f(command)
+        self.last_applied = self.command.copy()
+        self.guard_counts = np.zeros(len(plant.axes), dtype=np.int64)
+        self.kinds = _i([c.kind for c in controllers])
+        self.floats = tuple(a for c in controllers for a in c.floats)
+        self.ints = tuple(a for c in controllers for a in c.ints)
+        self.preposition = preposition
+        n_loop = len(loop_axes)
+        if preposition is not None:
+            self.targets = _f(preposition.targets)
+            self.in_band = preposition._in_band.astype(np.int64).copy()
+            pre = (preposition.band_um, preposition.hold_samples, preposition.max_samples)
+            state = {v: k for k, v in _PRE_STATES.items()}[preposition.state]
+            self.progress = _i([0, 0 if preposition.done else 1, preposition.samples, state])
+        else:
+            self.targets, self.in_band = np.zeros(n_loop), np.zeros(n_loop, dtype=np.int64)
+            pre = (1.0, 1, 0)
+            self.progress = _i([0, 0, 0, K.PRE_SETTLED])
+        self.band, self.hold_samples, self.max_samples = float(pre[0]), int(pre[1]), int(pre[2])
+        axes = list(plant.axes)
+        loop_names = [axes[j] for j in loop_axes]
+        sources, source_axes = [], []
+        for name in record_names:
+            axis, signal = name.split(".", 1)
+            if signal == "reference":
+                sources.append(K.SOURCE_REFERENCE)
+            elif signal == "command":
+                sources.append(K.SOURCE_COMMAND)
+            else:
+                sources.append(plant.columns.index(name))
+            source_axes.append(loop_names.index(axis) if axis in loop_names else 0)
+        self.sources, self.source_axes = _i(sources), _i(source_axes)
+        self.r_used = np.zeros(n_loop)
+        self.u1 = np.zeros((1, len(axes)))
+        self.out1 = np.zeros((len(plant.columns), 1))
+
+    @property
+    def k(self) -> int:
+        """Index into the reference of the next sample (the run proper)."""
+        return int(self.progress[K.LOOP_K])
+
+    @property
+    def done(self) -> bool:
+        return self.k >= len(self.reference)
+
+    def run(self, record: np.ndarray, row0: int, max_rows: int) -> tuple[int, int, int, float]:
+        """Up to ``max_rows`` samples into columns ``row0…`` of ``record``: (rows, status, axis, value).
+
+        status ``OK``; ``COMMAND_FAULT``: stage axis ``axis``'s command ``value`` is not
+        finite (not applied); ``CONTROLLER_FAULT``: loop axis ``axis``'s controller failed.
+        """
+        plant = self.plant
+        if plant._noise_pos + max_rows > plant._noise.shape[1]:
+            plant._ensure_noise(max_rows)
+        rows, status, axis, value = K.closed_loop(
+            self.plant_kind, plant._params, plant._state, plant._noise, plant._noise_pos, plant._sat_call,
+            plant._sat_total, plant._meas_index, self.low, self.high, self.loop_axes, self.command,
+            self.last_applied, self.guard_counts, self.kinds, self.floats, self.ints, self.reference, self.progress,
+            self.targets, self.band, self.hold_samples, self.max_samples, self.in_band, record, row0, self.sources,
+            self.source_axes, self.r_used, self.u1, self.out1, max_rows)
+        plant._noise_pos += rows
+        pre = self.preposition
+        if pre is not None:
+            pre.samples = int(self.progress[K.LOOP_PRE_SAMPLES])
+            pre.state = _PRE_STATES[int(self.progress[K.LOOP_PRE_STATE])]
+            pre._in_band[:] = self.in_band
+        return int(rows), int(status), int(axis), float(value)
+
+
+def warm_up(plant_type: type[Plant]) -> None:
+    """Compile (or load from numba's cache) the loop kernel for 1…n_axes loop axes.
+
+    Runs a few samples of a PID loop on a throwaway plant of ``plant_type``, so that the
+    first real loop does not wait for the compiler (~20 s on a cold cache).
+    """
+    plant = plant_type()
+    n_axes = len(plant.axes)
+    for n_loop in range(1, n_axes + 1):
+        loop_axes = list(range(n_loop))
+        names = [f"{plant.axes[j]}.{signal}" for j in loop_axes for signal in ("reference", "command", "measured")]
+        loop = CompiledLoop(plant, loop_axes, [_pid(PID(kp=0.0)) for _ in loop_axes], np.zeros((2, n_loop)),
+                            input_range=plant.input_range, command=np.zeros(n_axes), record_names=names)
+        loop.run(np.zeros((len(names), 2)), 0, 2)

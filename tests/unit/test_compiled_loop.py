@@ -1,0 +1,170 @@
+"""The compiled co-located loop gives the Python loop's record bit for bit (services/stage/executor.py).
+
+Each case runs the same loop twice on the real simulated driver — once compiled
+(piezolab.control.compiled.CompiledLoop), once stepped from Python (``compiled_loops=False``)
+— and compares every recorded column, the telemetry frames, the outcome and the guard's
+counters byte for byte.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from piezolab.control import PID, FeedforwardPID, IMCController
+from piezolab.control.compiled import compiled_form
+from piezolab.control.compound import CompoundController
+from piezolab.control.tracking import PrePositioner
+from piezolab.models import LTIModel, SandwichModel
+from piezolab.models.hysteresis_models import BoucWenHysteresis, ExpandedInputNNHysteresis, GeneralizedPIHysteresis
+from piezolab.plants.xt_stage import XT_AXES
+from piezolab.signals import design
+from services.stage.driver import SimulatedStageDriver
+from services.stage.executor import Executor
+
+FS = 30000.0
+REFERENCE = design("xt_reference", {"n_samples": 2500}, FS).samples
+
+
+def _sandwich(h, h_inverse) -> SandwichModel:
+    a = XT_AXES["x"]
+    return SandwichModel(LTIModel((0.0, a.b1), (1.0, -a.a1, -a.a2)), h,
+                         LTIModel((0.0, a.e1, a.e2), (1.0, -a.c1, -a.c2)), h_inverse)
+
+
+def _bouc_wen_model() -> SandwichModel:
+    a = XT_AXES["x"]
+    h = BoucWenHysteresis(a.d, a.alpha, a.beta, a.gamma)
+    return _sandwich(h, h.inverse())
+
+
+def _gpi_model() -> SandwichModel:
+    h = GeneralizedPIHysteresis((0.3, 0.9, 1.8), (0.2, 0.1, 0.05), 3.5, (0.02, -0.003), 5.0)
+    return _sandwich(h, h.inverse())
+
+
+def _network(operator: str, seed: int) -> ExpandedInputNNHysteresis:
+    rng = np.random.default_rng(seed)
+    m, nh = 2, 5
+    return ExpandedInputNNHysteresis(
+        operator, (0.0, 0.4, 0.8), (0.7, 0.2, 0.1), m, 2, tuple([2.0] * 6), tuple([1.5] * 6),
+        tuple(tuple(rng.standard_normal(6) * 0.5) for _ in range(nh)), tuple(rng.standard_normal(nh) * 0.1),
+        tuple(np.abs(rng.standard_normal(nh)) + 0.5), (0.3, -0.1), 0.05)
+
+
+def _nn_model() -> SandwichModel:
+    return _sandwich(_network("play", 1), _network("backlash_inverse", 2))
+
+
+def _run(compiled: bool, controllers, reference, plant="xt-stage", **kwargs):
+    telemetry, chunks = [], []
+    executor = Executor(SimulatedStageDriver(plant, seed=0), compiled_loops=compiled,
+                        on_telemetry=lambda columns, start: telemetry.append((start, columns)))
+    outcome = executor.run_colocated(controllers, reference, reset=True,
+                                     on_chunk=lambda columns, start: chunks.append((start, columns)), **kwargs)
+    return executor, outcome, telemetry, chunks
+
+
+def _assert_same(make_controllers, reference, compiled=True, **kwargs):
+    """Run compiled and stepped with fresh controllers from ``make_controllers()``; compare everything."""
+    controllers = make_controllers()
+    assert all((compiled_form(c) is not None) == compiled for c in controllers.values())
+    pre = kwargs.pop("preposition", None)
+    a = _run(True, controllers, reference, preposition=pre() if pre else None, **kwargs)
+    b = _run(False, make_controllers(), reference, preposition=pre() if pre else None, **kwargs)
+    (ex_a, out_a, tel_a, chunks_a), (ex_b, out_b, tel_b, chunks_b) = a, b
+    assert out_a == out_b
+    assert [start for start, _ in chunks_a] == [start for start, _ in chunks_b]
+    for (_, ca), (_, cb) in zip(chunks_a, chunks_b):
+        assert list(ca) == list(cb)
+        for name in ca:
+            assert ca[name].tobytes() == cb[name].tobytes(), name
+    assert len(tel_a) == len(tel_b) and [s for s, _ in tel_a] == [s for s, _ in tel_b]
+    for (_, ta), (_, tb) in zip(tel_a, tel_b):
+        for name in ta:
+            assert ta[name].tobytes() == tb[name].tobytes(), name
+    assert ex_a.guard.saturation_counts == ex_b.guard.saturation_counts
+    assert ex_a.last_applied.tobytes() == ex_b.last_applied.tobytes()
+    assert ex_a.driver.plant.saturation_counts == ex_b.driver.plant.saturation_counts
+    assert ex_a.driver.measure().tobytes() == ex_b.driver.measure().tobytes()
+    return out_a, chunks_a
+
+
+def _columns(chunks):
+    return {name: np.concatenate([c[name] for _, c in chunks]) for name in chunks[0][1]}
+
+
+def test_pid_with_prepositioning_and_a_clamped_stretch_is_bit_for_bit():
+    # Limits wider than the rated 0–10 V: the step to 56 µm (beyond the stroke) drives the command past 10 V, so the
+    # stage's clamp (not the PID's) acts.
+    reference = np.concatenate([np.full(1000, 20.0), np.full(800, 56.0), np.full(1200, 30.0)])[:, None]
+    outcome, chunks = _assert_same(lambda: {"x": PID(kp=0.02, ki=0.02, kd=0.01, u_min=-5.0, u_max=20.0)}, reference,
+                                   preposition=lambda: PrePositioner([15.0], max_samples=20_000),
+                                   chunk_samples=700, telemetry_block=30)
+    assert outcome.preposition_state == "settled" and outcome.preposition_samples > 30
+    assert outcome.saturated["x"] > 10  # the clamp was exercised
+    columns = _columns(chunks)
+    assert np.any(columns["x.command"] > 10.0) and np.all(columns["x.applied"] <= 10.0)
+
+
+@pytest.mark.parametrize("model", [_bouc_wen_model, _gpi_model, _nn_model], ids=["bouc_wen", "gpi", "nn"])
+@pytest.mark.parametrize("form", ["two_dof", "one_dof"])
+def test_sandwich_imc_with_preview_and_prepositioning_is_bit_for_bit(model, form):
+    sandwich = model()
+    # The reference leaves the stroke for a while, so the IMC clamps and back-calculates.
+    reference = REFERENCE.copy()
+    reference[1200:1400] = 48.0
+    make = lambda: {"x": IMCController(sandwich, a_f=0.355, n=2, form=form, reference=reference)}  # noqa: E731
+    outcome, chunks = _assert_same(make, reference[:, None],
+                                   preposition=lambda: PrePositioner([float(reference[0]) - 3.0], max_samples=3000))
+    assert outcome.preposition_samples > 0
+    command = _columns(chunks)["x.command"]
+    assert np.any((command == 10.0) | (command == 0.0))  # clamped samples, back-calculated alike
+
+
+def test_imc_tracks_and_the_fused_record_is_the_python_one_on_the_true_model():
+    make = lambda: {"x": IMCController(_bouc_wen_model(), a_f=0.355, n=1, reference=REFERENCE)}  # noqa: E731
+    _, chunks = _assert_same(make, REFERENCE[:, None], preposition=lambda: PrePositioner([float(REFERENCE[0]) - 3.0]))
+    columns = _columns(chunks)
+    assert np.max(np.abs(columns["x.reference"][-1500:] - columns["x.measured"][-1500:])) < 0.05
+
+
+def test_two_axes_with_different_controllers_and_feedforward_pid():
+    model = _bouc_wen_model()
+
+    def make():
+        return {"y": PID(kp=0.05, ki=0.02), "x": FeedforwardPID(model, kp=0.1, ki=0.01, reference=REFERENCE)}
+
+    reference = np.column_stack([np.full(len(REFERENCE), 12.0), REFERENCE])
+    _assert_same(make, reference, preposition=lambda: PrePositioner([11.0, float(REFERENCE[0]) - 2.0]),
+                 include_internal=False)
+
+
+def test_a_non_finite_command_faults_alike_and_goes_safe():
+    reference = np.full(3000, 20.0)
+    reference[1700] = np.nan  # the PID's error, then its command, is NaN at k = 1700
+    outcome, chunks = _assert_same(lambda: {"x": PID(kp=0.05, ki=0.02)}, reference[:, None])
+    assert outcome.fault and "x[0] = nan" in outcome.fault and outcome.n_samples == 1700
+    assert outcome.safe_ramp_samples > 0 and sum(len(c["x.command"]) for _, c in chunks) == 1700
+
+
+def test_an_abort_stops_the_compiled_loop_between_blocks():
+    executor = Executor(SimulatedStageDriver("xt-stage", seed=0))
+    outcome = executor.run_colocated({"x": PID(kp=0.05, ki=0.02)}, np.full((10_000, 1), 20.0), reset=True,
+                                     chunk_samples=1000, on_chunk=lambda columns, start: executor.abort("test"))
+    assert outcome.aborted and outcome.n_samples == 1000
+    assert outcome.safe_ramp_samples > 0 and executor.last_applied.tolist() == [0.0, 0.0]
+
+
+def test_the_cc_actuator_runs_compiled_too():
+    reference = np.full(2000, 8.0)[:, None]
+    _assert_same(lambda: {"x": PID(kp=0.5, ki=0.05)}, reference, plant="cc-actuator",
+                 preposition=lambda: PrePositioner([5.0], max_samples=1000))
+
+
+def test_controllers_without_a_compiled_form_are_stepped_from_python():
+    # The compound controller has no compiled form: both executors step it from Python, alike.
+    reference = REFERENCE[:1500]
+    assert compiled_form(CompoundController(reference=reference)) is None
+    _assert_same(lambda: {"x": CompoundController(reference=reference)}, reference[:, None], compiled=False,
+                 plant="cc-actuator")
