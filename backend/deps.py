@@ -1,4 +1,4 @@
-"""Typed dependencies: the settings and the one Zenoh session, both held by the app."""
+"""Typed dependencies: the settings, the one Zenoh session and the run manager, all held by the app."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from typing import Annotated
 import zenoh
 from fastapi import Depends, Request
 
+from backend.runs.manager import RunManager
 from services.settings import Settings
 
 
@@ -20,3 +21,10 @@ def get_session(request: Request) -> zenoh.Session:
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[zenoh.Session, Depends(get_session)]
+
+
+def get_runs(request: Request) -> RunManager:
+    return request.app.state.runs
+
+
+RunsDep = Annotated[RunManager, Depends(get_runs)]

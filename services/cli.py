@@ -32,7 +32,7 @@ _SETTINGS_FLAGS = {
     "--data-dir": "data_dir", "--bind": "bind", "--http-port": "http_port", "--viser-port": "viser_port",
     "--zenoh-port": "zenoh_port", "--zenoh-mode": "zenoh_mode", "--zenoh-connect": "zenoh_connect",
     "--zenoh-config": "zenoh_config", "--stage-id": "stage_id", "--ident-id": "ident_id", "--control-id": "control_id", "--plant": "plant", "--seed": "seed",
-    "--watchdog-ms": "watchdog_ms", "--max-samples": "max_samples",
+    "--watchdog-ms": "watchdog_ms", "--max-samples": "max_samples", "--api-token": "api_token",
 }
 
 

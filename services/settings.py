@@ -41,6 +41,8 @@ class Settings(BaseSettings):
     seed: int = Field(0, description="Seed of the simulated plant's noise.")
     watchdog_ms: float = Field(50.0, gt=0, description="Closed-loop watchdog: safe state after this long without a command.")
     max_samples: int = Field(10_000_000, gt=0, description="Longest waveform accepted, in samples.")
+    api_token: str | None = Field(None, min_length=16, description="Bearer token of mutating REST requests when the "
+                                  "backend listens beyond loopback (generated into <data_dir>/api-token if unset).")
 
     @field_validator("zenoh_connect", mode="before")
     @classmethod

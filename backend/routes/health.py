@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import Literal
 
-from fastapi import APIRouter
-from pydantic import BaseModel
+from fastapi import APIRouter, Request
+from pydantic import BaseModel, Field
 
 from backend import __version__
+from backend.auth import is_loopback
 from backend.deps import SettingsDep
 from services.settings import ZenohMode
 
@@ -23,8 +24,11 @@ class HealthPublic(BaseModel):
     status: Literal["ok"] = "ok"
     version: str
     bus: BusPublic
+    panels_url: str | None = Field(None, description="The viser panels of this backend, when they run.")
+    auth: bool = Field(description="Mutating requests need a bearer token (the backend listens beyond loopback).")
 
 
 @router.get("/health", response_model=HealthPublic)
-def read_health(settings: SettingsDep) -> HealthPublic:
-    return HealthPublic(version=__version__, bus=BusPublic(mode=settings.zenoh_mode, endpoint=settings.zenoh_endpoint))
+def read_health(request: Request, settings: SettingsDep) -> HealthPublic:
+    return HealthPublic(version=__version__, bus=BusPublic(mode=settings.zenoh_mode, endpoint=settings.zenoh_endpoint),
+                        panels_url=request.app.state.panels_url, auth=not is_loopback(settings.bind))

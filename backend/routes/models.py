@@ -3,6 +3,8 @@
 A model's id is the ident job's id. Job statuses map to ``queued``, ``running``, ``ready``
 (succeeded) and ``failed`` (failed, or cancelled with error ``"cancelled"``); a ready model
 carries its JSON and the validation metrics from the ident service's model record.
+The run store remembers each job's method and, once ready, the id of the stored model, so
+models stay readable after the ident service (whose jobs live in memory) restarts.
 """
 
 from __future__ import annotations
@@ -74,20 +76,12 @@ def _invalid(field: str, message: str, status_code: int = 422) -> ApiError:
     return ApiError(status_code, "validation_error", f"{field}: {message}", [FieldErrorBody(field=field, message=message)])
 
 
-def _methods(request: Request) -> dict[str, str]:
-    """Job id -> method of the jobs this backend submitted (the job status does not carry it)."""
-    state = request.app.state
-    if not hasattr(state, "model_methods"):
-        state.model_methods = {}
-    return state.model_methods
-
-
-def _job(session, settings, job_id: str) -> dict[str, Any]:
+def _job(session, settings, job_id: str) -> dict[str, Any] | None:
     try:
         return ident_call(session, settings, "jobs/status", JobRef(job=job_id))
     except ApiError as error:
         if error.status_code == 404:
-            raise NotFound(f"model {job_id!r} not found") from None
+            return None
         raise
 
 
@@ -103,11 +97,30 @@ def _public(job: dict[str, Any], method: str | None, record: dict[str, Any] | No
                        model=(record or {}).get("model") if with_model and status == "ready" else None)
 
 
-def _record(session, settings, job: dict[str, Any]) -> dict[str, Any] | None:
-    model_id = (job.get("result") or {}).get("model_id")
-    if job["status"] != "succeeded" or not model_id:
+def _stored_public(model_id: str, known: dict[str, Any], record: dict[str, Any], with_model: bool) -> ModelPublic:
+    """A model whose job the ident service no longer holds (it restarted): ready, from its stored record."""
+    return ModelPublic(id=model_id, method=record.get("method", known["method"]), status="ready", progress=1.0,
+                       metrics=record.get("metrics"), model=record.get("model") if with_model else None)
+
+
+def _record(session, settings, store, job: dict[str, Any]) -> dict[str, Any] | None:
+    model_ref = (job.get("result") or {}).get("model_id")
+    if job["status"] != "succeeded" or not model_ref:
         return None
-    return ident_call(session, settings, "models/get", IdRef(id=model_id))
+    if store.model(job["job"]) is not None:
+        store.set_model_ref(job["job"], model_ref)
+    return ident_call(session, settings, "models/get", IdRef(id=model_ref))
+
+
+def model_public(session, settings, store, model_id: str, with_model: bool = False) -> ModelPublic:
+    known = store.model(model_id)
+    job = _job(session, settings, model_id)
+    if job is None:
+        if known and known["model_ref"]:
+            record = ident_call(session, settings, "models/get", IdRef(id=known["model_ref"]))
+            return _stored_public(model_id, known, record, with_model)
+        raise NotFound(f"model {model_id!r} not found")
+    return _public(job, known["method"] if known else None, _record(session, settings, store, job), with_model)
 
 
 @router.post("", response_model=ModelAccepted, status_code=202)
@@ -126,31 +139,37 @@ def create_model(body: ModelCreate, request: Request, response: Response, sessio
         if error.status_code == 404 and error.fields:  # a referenced dataset that does not exist
             error.status_code, error.code = 422, "validation_error"
         raise
-    _methods(request)[job["job"]] = body.method
+    request.app.state.store.add_model(job["job"], body.method, name=body.name)
     response.headers["Location"] = f"/api/models/{job['job']}"
     return ModelAccepted(id=job["job"], status=_STATUS.get(job["status"], "failed"))
 
 
 @router.get("", response_model=ModelsPublic)
 def read_models(request: Request, session: SessionDep, settings: SettingsDep) -> ModelsPublic:
+    """Every model: the ident service's jobs, and the stored models of jobs it no longer holds."""
+    store = request.app.state.store
     jobs = ident_call(session, settings, "jobs/list")["data"]
     records = {record["id"]: record for record in ident_call(session, settings, "models/list")["data"]}
-    methods = _methods(request)
     data = []
     for job in jobs:
+        known = store.model(job["job"])
         record = records.get((job.get("result") or {}).get("model_id"))
-        data.append(_public(job, methods.get(job["job"]), record))
+        data.append(_public(job, known["method"] if known else None, record))
+    seen = {job["job"] for job in jobs}
+    for known in store.models():
+        if known["id"] not in seen and known["model_ref"] in records:
+            data.append(_stored_public(known["id"], known, records[known["model_ref"]], with_model=False))
     return ModelsPublic(data=data, count=len(data))
 
 
 @router.get("/{model_id}", response_model=ModelPublic)
 def read_model(model_id: str, request: Request, session: SessionDep, settings: SettingsDep) -> ModelPublic:
-    job = _job(session, settings, model_id)
-    return _public(job, _methods(request).get(model_id), _record(session, settings, job), with_model=True)
+    return model_public(session, settings, request.app.state.store, model_id, with_model=True)
 
 
 @router.post("/{model_id}/simulate", response_model=SimulatePublic)
-def simulate_model(model_id: str, body: SimulateRequest, session: SessionDep, settings: SettingsDep) -> SimulatePublic:
+def simulate_model(model_id: str, body: SimulateRequest, request: Request, session: SessionDep,
+                   settings: SettingsDep) -> SimulatePublic:
     """Free-run simulation of a ready model: ``y`` has one sample per sample of ``u``."""
     if not body.u:
         raise _invalid("u", "is empty; give at least one sample")
@@ -160,10 +179,10 @@ def simulate_model(model_id: str, body: SimulateRequest, session: SessionDep, se
     bad = np.flatnonzero(~np.isfinite(u))
     if bad.size:
         raise _invalid("u", f"sample {int(bad[0])} is {body.u[int(bad[0])]!r}; every sample must be finite")
-    job = _job(session, settings, model_id)
-    if job["status"] != "succeeded":
-        raise ApiError(409, "not_ready", f"model {model_id!r} is {_STATUS.get(job['status'], 'failed')}, not ready")
-    record = _record(session, settings, job)
+    model = model_public(session, settings, request.app.state.store, model_id, with_model=True)
+    if model.status != "ready":
+        raise ApiError(409, "not_ready", f"model {model_id!r} is {model.status}, not ready")
+    record = {"model": model.model}
     y = np.asarray(simulate_json(record["model"], u), dtype=np.float64)
     if not np.all(np.isfinite(y)):
         raise ApiError(422, "validation_error", "u: the simulation diverged (non-finite output)",

@@ -6,7 +6,8 @@ import zenoh
 from fastapi import APIRouter
 from pydantic import BaseModel, Field
 
-from backend.deps import SessionDep
+from backend.deps import RunsDep, SessionDep
+from backend.runs.manager import RunManager
 from backend.errors import NotFound
 from services.bus.keys import check_id
 from services.bus.messages import StageInfo
@@ -25,6 +26,10 @@ class StagePublic(StageInfo):
 
     online: bool
     busy: bool = Field(description="Running an operation, or leased to an owner.")
+    state: str = Field(description="The stage's own state (idle, running, faulted, …).")
+    owner: str | None = Field(None, description="Who holds the stage's lease, if anyone.")
+    running_run: str | None = Field(None, description="The run of this backend running on the stage.")
+    queue: list[str] = Field(default_factory=list, description="Runs of this backend waiting for the stage, in order.")
 
 
 class StagesPublic(BaseModel):
@@ -32,7 +37,7 @@ class StagesPublic(BaseModel):
     count: int
 
 
-def stage_public(session: zenoh.Session, stage_id: str) -> StagePublic | None:
+def stage_public(session: zenoh.Session, stage_id: str, runs: RunManager) -> StagePublic | None:
     """The stage's info and state, or None when it does not answer."""
     client = StageClient(session, stage_id, timeout_s=QUERY_TIMEOUT_S)
     try:
@@ -40,25 +45,26 @@ def stage_public(session: zenoh.Session, stage_id: str) -> StagePublic | None:
     except RemoteError:
         return None
     busy = status.state == "running" or status.owner is not None
-    return StagePublic(**info.model_dump(), online=True, busy=busy)
+    return StagePublic(**info.model_dump(), online=True, busy=busy, state=status.state, owner=status.owner,
+                       running_run=runs.running_on(stage_id), queue=runs.queued_on(stage_id))
 
 
 @router.get("", response_model=StagesPublic)
-def read_stages(session: SessionDep) -> StagesPublic:
-    found = [stage_public(session, stage_id) for stage_id in list_stages(session, timeout_s=LIST_TIMEOUT_S)]
+def read_stages(session: SessionDep, runs: RunsDep) -> StagesPublic:
+    found = [stage_public(session, stage_id, runs) for stage_id in list_stages(session, timeout_s=LIST_TIMEOUT_S)]
     data = [stage for stage in found if stage is not None]
     return StagesPublic(data=data, count=len(data))
 
 
 @router.get("/{stage_id}", response_model=StagePublic)
-def read_stage(stage_id: str, session: SessionDep) -> StagePublic:
+def read_stage(stage_id: str, session: SessionDep, runs: RunsDep) -> StagePublic:
     try:
         check_id(stage_id)
     except ValueError:
         raise NotFound(f"no stage {stage_id!r} on the bus") from None
     if stage_id not in list_stages(session, timeout_s=LIST_TIMEOUT_S):
         raise NotFound(f"no stage {stage_id!r} on the bus")
-    stage = stage_public(session, stage_id)
+    stage = stage_public(session, stage_id, runs)
     if stage is None:
         raise NotFound(f"stage {stage_id!r} did not answer")
     return stage

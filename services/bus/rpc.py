@@ -18,6 +18,7 @@ from services.bus.messages import ErrorReply
 
 log = logging.getLogger("piezolab.bus")
 JSON = zenoh.Encoding.APPLICATION_JSON
+BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
 
 
 class RequestError(Exception):
@@ -69,10 +70,12 @@ def serve(session: zenoh.Session, key: str, handler: Callable[[zenoh.Query], Any
 
 
 def handle(query: zenoh.Query, key: str, handler: Callable[[zenoh.Query], Any]) -> None:
-    """Run one handler: reply its result as JSON, or its :class:`RequestError`; always finalise the query."""
+    """Run one handler: reply its result as JSON (bytes as they are), or its :class:`RequestError`; always finalise the query."""
     try:
         result = handler(query)
-        if result is not None:
+        if isinstance(result, bytes):
+            query.reply(key, result, encoding=BINARY)
+        elif result is not None:
             body = result.model_dump_json() if isinstance(result, BaseModel) else json.dumps(result)
             query.reply(key, body, encoding=JSON)
     except RequestError as error:
@@ -86,8 +89,8 @@ def handle(query: zenoh.Query, key: str, handler: Callable[[zenoh.Query], Any]) 
 
 
 def call(session: zenoh.Session, key: str, request: BaseModel | dict | None = None, *, payload: bytes | None = None,
-         attachment: bytes | None = None, timeout_s: float = 10.0) -> Any:
-    """Send one request and return the decoded JSON reply; raise :class:`RemoteError` on an error reply."""
+         attachment: bytes | None = None, timeout_s: float = 10.0, raw: bool = False) -> Any:
+    """Send one request and return the decoded JSON reply (``raw``: the reply's bytes); raise :class:`RemoteError` on an error reply."""
     if payload is None:
         if isinstance(request, BaseModel):
             payload = request.model_dump_json(exclude_none=True).encode()
@@ -96,7 +99,8 @@ def call(session: zenoh.Session, key: str, request: BaseModel | dict | None = No
     for reply in session.get(key, payload=payload, attachment=attachment, timeout=timeout_s):
         if reply.ok is None:
             raise RemoteError(error_from(reply.err.payload.to_bytes()))
-        return json.loads(reply.ok.payload.to_bytes())
+        data = reply.ok.payload.to_bytes()
+        return data if raw else json.loads(data)
     raise RemoteError(ErrorReply(code="not_found", message=f"no service answered {key} within {timeout_s} s"))
 
 

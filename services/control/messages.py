@@ -34,3 +34,6 @@ class TrackingRequest(Strict):
                                                 "(default: the control service's ident_id setting).")
     name: str = ""
     watchdog_ms: float | None = Field(None, gt=0, description="Remote placement: the stage's watchdog for this run.")
+    chunk_samples: int = Field(3000, ge=100, le=1_000_000,
+                               description="Co-located placement: samples per recorded chunk (each is also published "
+                                           "on runs/<job>/record as it arrives; 3000 = 0.1 s at 30 kHz).")

@@ -12,7 +12,7 @@ from piezolab.metrics import tracking_metrics
 from piezolab.signals import design
 from services.control.messages import TrackingRequest
 from services.ident.client import IdentClient
-from services.stage.client import Recording, StageClient, run_remote_loop
+from services.stage.client import ChunkSink, Recording, StageClient, run_remote_loop
 
 
 def references(request: TrackingRequest, info) -> dict[str, np.ndarray]:
@@ -34,7 +34,7 @@ def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: Ident
     if isinstance(spec.get("model"), str):
         if ident is None:
             raise ValueError("controller.model: a model id needs the identification service")
-        spec["model"] = ident.model(spec["model"])["model"]
+        spec["model"] = ident.model_of(spec["model"])["model"]
     if spec.get("reference") == "auto":
         spec["reference"] = [float(value) for value in reference]
     controller_from_json(spec)  # fail here, with the field, rather than on the stage
@@ -42,7 +42,14 @@ def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: Ident
 
 
 def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Callable[[float, str], None],
-                 owner: str, default_ident: str = "ident1") -> tuple[Recording, dict[str, Any]]:
+                 owner: str, default_ident: str = "ident1",
+                 on_chunk: ChunkSink | None = None) -> tuple[Recording, dict[str, Any]]:
+    """Run ``request`` on its stage; ``on_chunk`` sees the recorded columns as they arrive.
+
+    In the co-located placement the chunks are the stage's reply frames (every column); in
+    the remote placement the record is whole only when the loop closes, so ``on_chunk`` is
+    called once at the end with it.
+    """
     stage = StageClient(session, request.stage)
     info = stage.info()
     refs = references(request, info)
@@ -55,10 +62,13 @@ def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Cal
     lease = stage.acquire(owner).lease
     try:
         if request.placement == "colocated":
-            recording = stage.run_colocated(specs, refs, lease=lease, reset=info.simulated, preposition=preposition)
+            recording = stage.run_colocated(specs, refs, lease=lease, reset=info.simulated, preposition=preposition,
+                                            chunk_samples=request.chunk_samples, on_chunk=on_chunk)
         else:
             recording = run_remote_loop(stage, specs, refs, lease=lease, reset=info.simulated,
                                         preposition=preposition, watchdog_ms=request.watchdog_ms)
+            if on_chunk is not None:
+                on_chunk(recording.columns, 0)
     finally:
         stage.release(lease)
     start = recording.summary.preposition_samples

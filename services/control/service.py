@@ -1,8 +1,12 @@
 """``piezolab control``: tracking runs as queued jobs on the bus.
 
 Keys (``piezolab/control/<id>/…``): ``runs/submit`` (:class:`TrackingRequest`),
-``runs/status``, ``runs/list``, ``runs/cancel`` (``{"job"}``); ``runs/events`` is
-published on every change; liveliness ``alive``. Each finished run is stored under
+``runs/status``, ``runs/list``, ``runs/cancel`` (``{"job"}``), ``runs/record``
+(``{"job"}`` → the stored record as one frame); ``runs/events`` is published on every
+change, and ``runs/<job>/record`` carries the recorded chunks of a running job as frames
+(docs/stage-protocol.md's layout; header ``{"job", "final": false}``, then one frame with
+no samples and ``"final": true``) so that a run log can be written while the run goes.
+Liveliness ``alive``. Each finished run is stored under
 ``<data_dir>/control/<id>/runs/<job>.npz`` (every recorded column) and ``.json``.
 """
 
@@ -16,7 +20,7 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
-from services.bus import rpc
+from services.bus import frames, rpc
 from services.control.messages import TrackingRequest
 from services.control.runner import run_tracking
 from services.files import atomic_write
@@ -35,17 +39,37 @@ class ControlService(JobService):
         self.runs_dir = Path(data_dir) / "control" / service_id / "runs"
         self.runs_dir.mkdir(parents=True, exist_ok=True)
         super().__init__(session, service_id)
-        self.serve({"runs/submit": self._on_submit})
+        self.serve({"runs/submit": self._on_submit, "runs/record": self._on_record})
 
     def _on_submit(self, query: zenoh.Query) -> dict:
         request = rpc.parse(query, TrackingRequest)
         return self.queue.submit(request.model_dump()).public()
 
+    def _on_record(self, query: zenoh.Query) -> bytes:
+        job = self.job(query)
+        path = self.runs_dir / f"{job.id}.npz"
+        if not path.exists():
+            raise rpc.RequestError("not_found", f"job {job.id!r} has no stored record (status {job.status})", field="job")
+        with np.load(path) as stored:
+            columns = {name.replace("__", "."): stored[name] for name in stored.files}
+        return frames.encode(columns, header={"job": job.id})
+
     def run_job(self, job: Job, progress: Callable[[float, str], None]) -> dict[str, Any]:
         spec, job_id = job.spec, job.id
         request = TrackingRequest.model_validate(spec)
-        recording, result = run_tracking(self.session, request, progress, owner=f"control:{self.service_id}:{job_id}",
-                                         default_ident=self.ident_id)
+        # Reliable and blocking: a slow log writer slows the relay rather than losing samples.
+        relay = self.session.declare_publisher(self.key(f"runs/{job_id}/record"),
+                                               congestion_control=zenoh.CongestionControl.BLOCK)
+
+        def on_chunk(columns: dict[str, np.ndarray], start: int) -> None:
+            relay.put(frames.encode(columns, start_index=start, header={"job": job_id, "final": False}))
+
+        try:
+            recording, result = run_tracking(self.session, request, progress, owner=f"control:{self.service_id}:{job_id}",
+                                             default_ident=self.ident_id, on_chunk=on_chunk)
+        finally:
+            relay.put(frames.encode({}, header={"job": job_id, "final": True}))
+            relay.undeclare()
         buffer = io.BytesIO()
         np.savez(buffer, **{name.replace(".", "__"): values for name, values in recording.columns.items()})
         atomic_write(self.runs_dir / f"{job_id}.npz", buffer.getvalue())

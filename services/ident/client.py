@@ -9,6 +9,8 @@ import numpy as np
 import zenoh
 
 from services.bus import frames, keys, rpc
+from services.bus.messages import ErrorReply
+from services.bus.rpc import RemoteError
 from services.jobs import TERMINAL
 from services.ident.messages import DatasetImport, IdRef, JobRequest
 from services.job_service import JobRef
@@ -58,6 +60,20 @@ class IdentClient:
 
     def model(self, model_id: str) -> dict:
         return self._call("models/get", IdRef(id=model_id))
+
+    def model_of(self, model_or_job: str) -> dict:
+        """The model record named by a model id or by the id of the job that made it (the REST model id)."""
+        try:
+            return self.model(model_or_job)
+        except RemoteError as error:
+            if error.code != "not_found":
+                raise
+        status = self.status(model_or_job)  # not_found again names the job
+        model_id = (status.get("result") or {}).get("model_id")
+        if status["status"] != "succeeded" or not model_id:
+            raise RemoteError(ErrorReply(code="invalid", message=f"model {model_or_job!r} is {status['status']}, not ready",
+                                         field="model"))
+        return self.model(model_id)
 
     def models(self) -> list[dict]:
         return self._call("models/list")["data"]

@@ -17,6 +17,8 @@ class DatasetRefs(Strict):
     degenerate: str | None = Field(None, description="Step-1 record (degenerated excitation); sandwich only.")
     sweep: str = Field(description="Full-range record (swept sine): step 2 of the sandwich, the whole fit of the others.")
     heldout: str | None = Field(None, description="Record for choosing the hysteresis family (not the validation record).")
+    extra: list[str] = Field(default_factory=list, max_length=16,
+                             description="Further identification records for step 2 (e.g. the sweep with pulses).")
 
 
 class JobRequest(Strict):

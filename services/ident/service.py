@@ -82,8 +82,11 @@ class IdentService(JobService):
     # -- jobs ---------------------------------------------------------------------------
     def _on_submit(self, query: zenoh.Query) -> dict:
         request = rpc.parse(query, JobRequest)
-        refs = [request.datasets.degenerate, request.datasets.sweep, request.datasets.heldout, request.validation]
-        for field, ref in zip(("datasets.degenerate", "datasets.sweep", "datasets.heldout", "validation"), refs):
+        refs = [request.datasets.degenerate, request.datasets.sweep, request.datasets.heldout, request.validation,
+                 *request.datasets.extra]
+        fields = ["datasets.degenerate", "datasets.sweep", "datasets.heldout", "validation",
+                  *(f"datasets.extra.{i}" for i in range(len(request.datasets.extra)))]
+        for field, ref in zip(fields, refs):
             if ref is not None:
                 try:
                     self.store.dataset_info(ref)

@@ -14,7 +14,8 @@ def run_job(store: IdentStore, spec: dict[str, Any], progress: Callable[[float, 
     progress(0.0, "loading datasets")
     result = identify(
         spec["method"], degenerate=load(refs.get("degenerate")), sweep=load(refs["sweep"]),
-        heldout=load(refs.get("heldout")), validation=load(spec.get("validation")),
+        heldout=load(refs.get("heldout")), extra=[load(ref) for ref in refs.get("extra") or []],
+        validation=load(spec.get("validation")),
         options=spec.get("options") or {}, progress=progress,
     )
     record = {

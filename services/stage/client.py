@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from typing import Any, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 import zenoh
@@ -20,6 +20,8 @@ from services.bus.messages import (
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
+# on_chunk(columns, start_index): a recorded chunk, as it arrives.
+ChunkSink = Callable[[dict[str, np.ndarray], int], None]
 # Every chunk of a playback is a reply on the same key: keep them all.
 ALL_REPLIES = zenoh.ConsolidationMode.NONE
 
@@ -87,11 +89,16 @@ class StageClient:
         return bool(self._json(keys.STAGE_ABORT)["aborted"])
 
     # -- streamed operations -----------------------------------------------------------
-    def _recording(self, topic: str, payload: bytes, n_samples: int) -> Recording:
+    def _recording(self, topic: str, payload: bytes, n_samples: int, on_chunk: ChunkSink | None = None) -> Recording:
         # Allow ~10 s plus 1 s per 10 000 samples: a real stage plays in real time (30 kHz:
         # 3.3 s per 100 000 samples), so a long playback is not a dead stage.
         timeout_s = self.timeout_s + n_samples / 10_000
-        received = [frames.decode(sample.payload.to_bytes()) for sample in self._replies(topic, payload, BINARY, timeout_s)]
+        received = []
+        for sample in self._replies(topic, payload, BINARY, timeout_s):
+            frame = frames.decode(sample.payload.to_bytes())
+            received.append(frame)
+            if on_chunk is not None and frame.n_samples:
+                on_chunk(frame.columns, frame.start_index)  # as it arrives: run logs are written while the run goes
         final = [frame for frame in received if frame.header.get("final")]
         if not final:
             raise StageError(ErrorReply(code="internal", message=f"{topic}: the stage's reply ended without a final frame"))
@@ -99,21 +106,26 @@ class StageClient:
         return Recording(frames.concatenate([frame for frame in received if frame.n_samples]), summary)
 
     def playback(self, commands: Mapping[str, np.ndarray], *, lease: str | None = None, chunk_samples: int = 65536,
-                 include_internal: bool = True, reset: bool = False) -> Recording:
-        """Play per-axis command waveforms (V); return the recorded columns."""
+                 include_internal: bool = True, reset: bool = False, on_chunk: ChunkSink | None = None) -> Recording:
+        """Play per-axis command waveforms (V); return the recorded columns.
+
+        ``on_chunk(columns, start_index)`` is called with each recorded chunk as it arrives.
+        """
         request = PlaybackRequest(lease=lease, chunk_samples=chunk_samples, include_internal=include_internal, reset=reset)
         columns = {f"{axis}.command": np.asarray(values, dtype=np.float64) for axis, values in commands.items()}
         payload = frames.encode(columns, header=request.model_dump(exclude_none=True))
-        return self._recording(keys.STAGE_PLAYBACK, payload, len(next(iter(columns.values()))))
+        return self._recording(keys.STAGE_PLAYBACK, payload, len(next(iter(columns.values()))), on_chunk)
 
     def run_colocated(self, controllers: Mapping[str, Controller | dict], reference: Mapping[str, np.ndarray], *,
                       lease: str | None = None, telemetry_block: int = 30, include_internal: bool = True,
                       reset: bool = False, preposition: Mapping[str, float] | None = None,
                       preposition_band_um: float = 0.01, preposition_hold_samples: int = 30,
-                      preposition_max_samples: int = 15_000) -> Recording:
+                      preposition_max_samples: int = 15_000, chunk_samples: int = 65536,
+                      on_chunk: ChunkSink | None = None) -> Recording:
         """Hand serialised controllers and references (µm) to the stage's executor (co-located placement).
 
         ``preposition``: per axis, the set-point to settle at before the reference starts.
+        ``on_chunk(columns, start_index)`` is called with each recorded chunk as it arrives.
         """
         specs = {axis: c if isinstance(c, dict) else c.to_json() for axis, c in controllers.items()}
         request = LoopRunRequest(lease=lease, controllers=specs, telemetry_block=telemetry_block,
@@ -121,10 +133,10 @@ class StageClient:
                                  preposition=dict(preposition) if preposition is not None else None,
                                  preposition_band_um=preposition_band_um,
                                  preposition_hold_samples=preposition_hold_samples,
-                                 preposition_max_samples=preposition_max_samples)
+                                 preposition_max_samples=preposition_max_samples, chunk_samples=chunk_samples)
         columns = {f"{axis}.reference": np.asarray(values, dtype=np.float64) for axis, values in reference.items()}
         payload = frames.encode(columns, header=request.model_dump(exclude_none=True))
-        return self._recording(keys.STAGE_LOOP_RUN, payload, len(next(iter(columns.values()))))
+        return self._recording(keys.STAGE_LOOP_RUN, payload, len(next(iter(columns.values()))), on_chunk)
 
     def open_loop(self, axes: list[str], *, lease: str | None = None, watchdog_ms: float | None = None,
                   reset: bool = False) -> "RemoteLoop":

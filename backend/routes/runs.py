@@ -1,0 +1,172 @@
+"""``/api/runs``: submit, list, read, abort runs; their logs and data; live WebSockets (docs/rest.md)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import anyio
+from fastapi import APIRouter, Query, Request, Response, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse
+from pydantic import BaseModel, TypeAdapter
+
+from backend.deps import RunsDep, SettingsDep
+from backend.errors import ApiError, NotFound
+from backend.runs.events import _finite_list
+from backend.runs.schemas import TERMINAL_STATUSES, RunAccepted, RunCreate, RunKind, RunPublic, RunsPublic, RunStatus
+from services.logs.read import read_run, recover
+
+router = APIRouter(tags=["runs"])
+
+MAX_DATA_POINTS = 20_000
+MAX_SPEC_BYTES = 1 << 20
+
+
+async def json_body(request: Request) -> Any:
+    raw = await request.body()
+    if len(raw) > MAX_SPEC_BYTES:
+        raise ApiError(413, "too_large", f"body: {len(raw)} bytes; a run spec is at most {MAX_SPEC_BYTES} bytes")
+    try:
+        return json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ApiError(422, "validation_error", f"body: not JSON ({error})") from None
+
+
+class RunData(BaseModel):
+    fs: float
+    n_samples: int
+    decimation: int
+    k: list[int]
+    columns: dict[str, list[float | None]]
+    complete: bool
+
+
+# The run specs' schemas, for OpenAPI's components (app.py adds them: no route model names them).
+RUN_SPEC_SCHEMAS = TypeAdapter(RunCreate).json_schema(ref_template="#/components/schemas/{model}")["$defs"]
+
+
+@router.post("/runs", response_model=RunAccepted, status_code=201,
+             responses={409: {"description": "The stage is busy and the spec asked not to queue"}},
+             openapi_extra={"requestBody": {"required": True, "content": {"application/json": {"schema": {
+                 "oneOf": [{"$ref": "#/components/schemas/IdentificationRunCreate"},
+                           {"$ref": "#/components/schemas/TrackingRunCreate"}],
+                 "discriminator": {"propertyName": "kind"}}}}}})
+async def create_run(request: Request, response: Response, runs: RunsDep) -> RunAccepted:
+    """Queue a run on its stage (FIFO behind the stage's other runs); 422 names the field at fault."""
+    # One parser for the REST route, batches and the viser panels: the manager's, from the raw
+    # JSON, so field paths read like the body (axes.x.reference.params.A).
+    spec = await json_body(request)
+    run = await anyio.to_thread.run_sync(runs.submit, spec)  # it queries the bus: off the event loop
+    response.headers["Location"] = f"/api/runs/{run['id']}"
+    return RunAccepted(id=run["id"], status=run["status"])
+
+
+@router.get("/runs", response_model=RunsPublic)
+def read_runs(runs: RunsDep, status: RunStatus | None = None, kind: RunKind | None = None, stage: str | None = None,
+              batch: str | None = None) -> RunsPublic:
+    data = runs.list(status=status, kind=kind, stage=stage, batch=batch)
+    return RunsPublic(data=data, count=len(data))
+
+
+@router.get("/runs/{run_id}", response_model=RunPublic)
+def read_run_public(run_id: str, runs: RunsDep) -> dict[str, Any]:
+    return runs.get(run_id)
+
+
+@router.post("/runs/{run_id}/abort", response_model=RunPublic,
+             responses={409: {"description": "The run has already ended"}})
+def abort_run(run_id: str, runs: RunsDep) -> dict[str, Any]:
+    return runs.abort(run_id)
+
+
+def _log_path(runs, settings, run_id: str) -> Path:
+    run = runs.store.run(run_id)
+    if run is None:
+        raise NotFound(f"run {run_id!r} not found")
+    if not run.get("log"):
+        raise NotFound(f"run {run_id!r} has no log yet (status {run['status']})")
+    path = Path(settings.data_dir) / run["log"]
+    if not path.exists():
+        raise NotFound(f"run {run_id!r}: its log file is missing")
+    return path
+
+
+@router.get("/runs/{run_id}/log", response_class=FileResponse,
+            responses={200: {"content": {"application/octet-stream": {}}, "description": "The run's MCAP log"}})
+def read_run_log(run_id: str, runs: RunsDep, settings: SettingsDep) -> FileResponse:
+    path = _log_path(runs, settings, run_id)
+    return FileResponse(path, media_type="application/octet-stream", filename=f"{run_id}.mcap")
+
+
+@router.get("/runs/{run_id}/data", response_model=RunData)
+def read_run_data(run_id: str, runs: RunsDep, settings: SettingsDep,
+                  max_points: Annotated[int, Query(ge=10, le=MAX_DATA_POINTS)] = 2000) -> RunData:
+    """The recorded columns read back from the log, every ``decimation``-th sample (display only)."""
+    path = _log_path(runs, settings, run_id)
+    running = runs.store.run(run_id)["status"] not in TERMINAL_STATUSES
+    data = recover(path) if running else read_run(path)
+    n = max((len(v) for v in data.columns.values()), default=0)
+    step = max(1, -(-n // max_points))
+    return RunData(fs=data.fs or 0.0, n_samples=n, decimation=step, k=list(range(0, n, step)),
+                   columns={name: _finite_list(np.asarray(values)[::step]) for name, values in data.columns.items()},
+                   complete=data.complete)
+
+
+async def _stream(websocket: WebSocket, runs, run_id: str | None) -> None:
+    """Send the hub's events (of one run, or all state changes) until the client leaves."""
+    loop = asyncio.get_running_loop()
+    queue: asyncio.Queue = asyncio.Queue(maxsize=1000)
+
+    def on_event(event: dict[str, Any]) -> None:
+        if run_id is None and event["type"] != "state":
+            return
+        if run_id is not None and event.get("run_id", event.get("run", {}).get("id")) != run_id:
+            return
+
+        def put() -> None:
+            if queue.full():  # a slow browser loses live samples, never state changes
+                if event["type"] != "state":
+                    return
+                queue.get_nowait()
+            queue.put_nowait(event)
+        loop.call_soon_threadsafe(put)
+
+    unsubscribe = runs.subscribe(on_event)
+    try:
+        if run_id is not None:
+            run = runs.get(run_id)
+            await websocket.send_text(json.dumps({"type": "state", "run": run}))
+            if run["status"] in TERMINAL_STATUSES:
+                await websocket.close()
+                return
+        while True:
+            event = await queue.get()
+            await websocket.send_text(json.dumps(event))
+            if run_id is not None and event["type"] == "state" and event["run"]["status"] in TERMINAL_STATUSES:
+                await websocket.close()
+                return
+    except WebSocketDisconnect:
+        pass
+    finally:
+        unsubscribe()
+
+
+@router.websocket("/runs/{run_id}/live")
+async def run_live(websocket: WebSocket, run_id: str) -> None:
+    runs = websocket.app.state.runs
+    await websocket.accept()
+    if runs.store.run(run_id) is None:
+        await websocket.send_text(json.dumps({"type": "error", "error": {"code": "not_found",
+                                                                          "message": f"run {run_id!r} not found"}}))
+        await websocket.close(code=4404)
+        return
+    await _stream(websocket, runs, run_id)
+
+
+@router.websocket("/events")
+async def events(websocket: WebSocket) -> None:
+    await websocket.accept()
+    await _stream(websocket, websocket.app.state.runs, None)

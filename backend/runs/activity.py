@@ -1,0 +1,110 @@
+"""What a running run can do: record samples (log + live), report progress, check for abort.
+
+A :class:`RunActivity` is handed to an executor (identification.py, tracking.py). It owns
+the run's MCAP log (``<data_dir>/runs/<id>.mcap``, services/logs/mcap_log.py), written as
+chunks arrive and flushed every second by the log itself, so a crash of the backend costs
+at most about a second of the record.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import zenoh
+
+from backend.runs.events import EventHub, LiveDecimator
+from backend.runs.store import RunStore
+from services.logs.mcap_log import RunLog
+from services.settings import Settings
+
+# Per-sample messages (what Foxglove's Plot panel draws) cost ~7x the blocks; past this
+# many samples a log has blocks only (the reader and our tools need nothing else).
+PER_SAMPLE_LIMIT = 200_000
+
+
+class RunAborted(Exception):
+    """Raised inside an executor once the run was asked to stop."""
+
+
+class RunActivity:
+    def __init__(self, run: dict[str, Any], *, session: zenoh.Session, settings: Settings, store: RunStore,
+                 hub: EventHub, publish_state: Callable[[str], None]) -> None:
+        self.run_id: str = run["id"]
+        self.spec: dict[str, Any] = run["spec"]
+        self.batch: str | None = run.get("batch")
+        self.session, self.settings, self.store, self.hub = session, settings, store, hub
+        self._publish_state = publish_state
+        self.abort_requested = threading.Event()
+        self._on_abort: list[Callable[[], None]] = []
+        self.log: RunLog | None = None
+        self.log_path: Path | None = None
+        self._live: LiveDecimator | None = None
+        self._last_progress_store = 0.0
+
+    # -- abort --------------------------------------------------------------------------
+    def request_abort(self) -> None:
+        self.abort_requested.set()
+        for stop in list(self._on_abort):
+            try:
+                stop()
+            except Exception:  # the stage or service may be gone; the run ends aborted anyway
+                pass
+
+    def on_abort(self, stop: Callable[[], None]) -> None:
+        """Call ``stop`` when an abort is requested (also right away if one already was)."""
+        self._on_abort.append(stop)
+        if self.abort_requested.is_set():
+            stop()
+
+    def check_abort(self) -> None:
+        if self.abort_requested.is_set():
+            raise RunAborted("aborted by request")
+
+    # -- log and live samples -------------------------------------------------------------
+    def open_log(self, fs: float, expected_samples: int) -> RunLog:
+        runs_dir = Path(self.settings.data_dir) / "runs"
+        runs_dir.mkdir(parents=True, exist_ok=True)
+        self.log_path = runs_dir / f"{self.run_id}.mcap"
+        self.log = RunLog(self.log_path, run_id=self.run_id, spec=self.spec, fs=fs,
+                          per_sample=expected_samples <= PER_SAMPLE_LIMIT)
+        self._live = LiveDecimator(self.run_id, fs)
+        self.store.update_run(self.run_id, log=str(self.log_path.relative_to(Path(self.settings.data_dir))))
+        self.log.write_event("running")
+        return self.log
+
+    def record(self, columns: dict[str, np.ndarray], start: int) -> None:
+        """A recorded chunk: into the log, and decimated to the live watchers."""
+        if not columns:
+            return
+        self.log.write_columns(columns, start)
+        self.store.update_run(self.run_id, samples=self.log.samples_written)
+        event = self._live.event(columns, start)
+        if event is not None:
+            self.hub.publish(event)
+
+    def progress(self, fraction: float, message: str) -> None:
+        fraction = float(min(1.0, max(0.0, fraction)))
+        now = time.monotonic()
+        # The store is the record; progress is for watchers: write it at most 10 times a second.
+        if now - self._last_progress_store > 0.1 or fraction >= 1.0:
+            self.store.update_run(self.run_id, progress=fraction, message=message)
+            self._last_progress_store = now
+        self.hub.publish({"type": "progress", "run_id": self.run_id, "progress": fraction, "message": message})
+        if self.log is not None:
+            self.log.write_progress(fraction, 1.0)
+
+    def event(self, state: str, reason: str = "") -> None:
+        if self.log is not None:
+            self.log.write_event(state, reason)
+
+    def close_log(self, state: str, reason: str | None) -> None:
+        if self.log is None:
+            return
+        try:
+            self.log.write_event(state, reason)
+        finally:
+            self.log.close()

@@ -1,0 +1,282 @@
+"""The run manager: checks run specs, queues them per stage, runs them, answers for them.
+
+One FIFO queue and one worker thread per stage (hardware is exclusive; DESIGN.md "Runs");
+stages run in parallel. Every state change is written to the store first, then published
+to the watchers (``subscribe``), so what a watcher sees is always in the store.
+
+States: queued → running → succeeded | failed | aborted | interrupted (store.py sets
+``interrupted`` at start-up for runs that were running when the backend stopped).
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import threading
+import time
+from collections import deque
+from typing import Any, Callable
+
+import zenoh
+from pydantic import TypeAdapter, ValidationError
+
+from backend.errors import ApiError, Busy, FieldErrorBody, NotFound, remote_error
+from backend.runs import identification, tracking
+from backend.runs.activity import RunAborted, RunActivity
+from backend.runs.events import EventHub
+from backend.runs.plan import identification_records, invalid, tracking_references
+from backend.runs.schemas import (TERMINAL_STATUSES, BatchCreate, IdentificationRunCreate, RunCreate, RunPublic,
+                                  TrackingRunCreate)
+from backend.runs.store import RunStore
+from services.bus.rpc import RemoteError
+from services.ident.client import IdentClient
+from services.settings import Settings
+from services.stage.client import StageClient
+
+log = logging.getLogger(__name__)
+EXECUTORS: dict[str, Callable[[RunActivity], dict[str, Any]]] = {
+    "identification": identification.execute, "tracking": tracking.execute}
+_RUN_SPEC = TypeAdapter(RunCreate)
+
+
+def validation_error(error: ValidationError, prefix: str = "") -> ApiError:
+    """A pydantic error as the API's 422, with the body's field paths (``axes.x.reference.type``)."""
+    fields = []
+    for item in error.errors():
+        path = ".".join(str(part) for part in item["loc"] if part not in ("identification", "tracking"))
+        fields.append(FieldErrorBody(field=prefix + (path or "body"), message=item["msg"]))
+    return ApiError(422, "validation_error", "; ".join(f"{f.field}: {f.message}" for f in fields), fields)
+
+
+class RunManager:
+    def __init__(self, session: zenoh.Session, settings: Settings, store: RunStore, hub: EventHub | None = None) -> None:
+        self.session, self.settings, self.store = session, settings, store
+        self.hub = hub or EventHub()
+        self._lock = threading.Condition()
+        self._queues: dict[str, deque[str]] = {}
+        self._workers: dict[str, threading.Thread] = {}
+        self._active: dict[str, RunActivity] = {}
+        self._stopping = False
+        for run in store.runs(status="queued", oldest_first=True):  # queued before a restart: still queued
+            self._enqueue(run["stage"], run["id"])
+
+    # -- the interface of the REST routes and the viser panels ----------------------------
+    def submit(self, spec: dict[str, Any], *, batch: str | None = None, check_models: bool = True) -> dict[str, Any]:
+        """Check ``spec`` (422 naming the field), queue it on its stage; the run's public dict."""
+        parsed = self.check(spec, check_models=check_models)
+        if not parsed.queue and self.stage_busy(parsed.stage):
+            raise Busy(f"stage {parsed.stage!r} is busy (running {self.running_on(parsed.stage) or 'a lease of another client'})")
+        run = {"id": "run-" + secrets.token_hex(6), "kind": parsed.kind, "stage": parsed.stage, "name": parsed.name,
+               "status": "queued", "spec": parsed.model_dump(mode="json", exclude={"queue"}), "batch": batch,
+               "ref": parsed.ref, "created": time.time(), "message": "queued"}
+        self.store.add_run(run)
+        self._enqueue(parsed.stage, run["id"])
+        public = self.get(run["id"])
+        self.hub.publish({"type": "state", "run": public})
+        return public
+
+    def submit_batch(self, body: dict[str, Any]) -> dict[str, Any]:
+        """Check every run of a batch first (nothing is queued if one is wrong), then queue them in order."""
+        try:
+            batch = BatchCreate.model_validate(body)
+        except ValidationError as error:
+            raise validation_error(error) from None
+        refs: set[str] = set()
+        for i, spec in enumerate(batch.runs):
+            try:
+                parsed = self.check(spec, check_models=True, batch_refs=refs)
+            except ApiError as error:
+                for field in error.fields:
+                    field.field = f"runs.{i}.{field.field}"
+                error.message = f"runs.{i}: {error.message}"
+                raise
+            if parsed.ref:
+                if parsed.ref in refs:
+                    raise invalid(f"runs.{i}.ref", f"{parsed.ref!r} names an earlier run of this batch already")
+                refs.add(parsed.ref)
+        batch_id = "batch-" + secrets.token_hex(6)
+        self.store.add_batch(batch_id, batch.name, batch.description)
+        runs = [self.submit(spec, batch=batch_id, check_models=False) for spec in batch.runs]
+        return {"id": batch_id, "name": batch.name, "runs": [{"id": r["id"], "status": r["status"], "ref": r["ref"]}
+                                                            for r in runs]}
+
+    def get(self, run_id: str) -> dict[str, Any]:
+        run = self.store.run(run_id)
+        if run is None:
+            raise NotFound(f"run {run_id!r} not found")
+        return public_run(run)
+
+    def list(self, *, status: str | None = None, kind: str | None = None, stage: str | None = None,
+             batch: str | None = None) -> list[dict[str, Any]]:
+        return [public_run(run) for run in self.store.runs(status=status, kind=kind, stage=stage, batch=batch)]
+
+    def abort(self, run_id: str) -> dict[str, Any]:
+        with self._lock:
+            run = self.store.run(run_id)
+            if run is None:
+                raise NotFound(f"run {run_id!r} not found")
+            if run["status"] in TERMINAL_STATUSES:
+                raise ApiError(409, "conflict", f"run {run_id!r} has already ended ({run['status']}); nothing to abort")
+            queue = self._queues.get(run["stage"])
+            if run["status"] == "queued" and queue is not None and run_id in queue:
+                queue.remove(run_id)
+                self.store.update_run(run_id, status="aborted", reason="aborted before it started", finished=time.time(),
+                                      message="aborted")
+                public = self.get(run_id)
+                self.hub.publish({"type": "state", "run": public})
+                return public
+            activity = self._active.get(run_id)
+        if activity is not None:
+            activity.request_abort()
+            self.store.update_run(run_id, message="abort requested")
+        return self.get(run_id)
+
+    def subscribe(self, callback: Callable[[dict[str, Any]], None]) -> Callable[[], None]:
+        return self.hub.subscribe(callback)
+
+    def running_on(self, stage: str) -> str | None:
+        with self._lock:
+            return next((run_id for run_id, a in self._active.items() if a.spec["stage"] == stage), None)
+
+    def queued_on(self, stage: str) -> list[str]:
+        with self._lock:
+            return list(self._queues.get(stage, ()))
+
+    def stage_busy(self, stage: str) -> bool:
+        if self.running_on(stage) or self.queued_on(stage):
+            return True
+        try:
+            status = StageClient(self.session, stage, timeout_s=2.0).status()
+        except RemoteError:
+            return False
+        return status.state == "running" or status.owner is not None
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Stop taking runs; ask running ones to stop (they end ``aborted``)."""
+        with self._lock:
+            self._stopping = True
+            active = list(self._active.values())
+            self._lock.notify_all()
+        for activity in active:
+            activity.request_abort()
+        deadline = time.monotonic() + timeout_s
+        for worker in list(self._workers.values()):
+            worker.join(timeout=max(0.0, deadline - time.monotonic()))
+
+    # -- checking ---------------------------------------------------------------------------
+    def check(self, spec: dict[str, Any], *, check_models: bool = True,
+              batch_refs: set[str] | None = None) -> IdentificationRunCreate | TrackingRunCreate:
+        if not isinstance(spec, dict):
+            raise invalid("body", "a run spec is a JSON object")
+        try:
+            parsed = _RUN_SPEC.validate_python(spec)
+        except ValidationError as error:
+            raise validation_error(error) from None
+        try:
+            info = StageClient(self.session, parsed.stage, timeout_s=3.0).info()
+        except RemoteError as error:
+            if error.code == "not_found":
+                raise invalid("stage", f"no stage {parsed.stage!r} answered on the bus") from None
+            raise remote_error(error) from None
+        if isinstance(parsed, IdentificationRunCreate):
+            identification_records(parsed, info, self.settings.max_samples)
+        else:
+            tracking_references(parsed, info, self.settings.max_samples)
+            if check_models:
+                self._check_models(parsed, batch_refs)
+        return parsed
+
+    def _check_models(self, spec: TrackingRunCreate, batch_refs: set[str] | None) -> None:
+        ident = None
+        for axis, axis_spec in spec.axes.items():
+            model = axis_spec.controller.get("model")
+            field = f"axes.{axis}.controller.model"
+            if not isinstance(model, str):
+                continue
+            if model.startswith(tracking.RUN_REF):
+                ref = model[len(tracking.RUN_REF):].split("/")[0]
+                if batch_refs is None or ref not in batch_refs:
+                    raise invalid(field, f"{model!r}: run references work inside a batch, to an earlier run's ref")
+                continue
+            ident = ident or IdentClient(self.session, self.settings.ident_id, timeout_s=5.0)
+            try:
+                status = ident.status(model)
+            except RemoteError as error:
+                if error.code == "not_found" and error.field:
+                    raise invalid(field, f"no model {model!r}") from None
+                raise remote_error(error) from None
+            if status["status"] in ("failed", "cancelled"):
+                raise invalid(field, f"model {model!r} is {status['status']}; it has no model to control with")
+
+    # -- running ------------------------------------------------------------------------------
+    def _enqueue(self, stage: str, run_id: str) -> None:
+        with self._lock:
+            self._queues.setdefault(stage, deque()).append(run_id)
+            if stage not in self._workers or not self._workers[stage].is_alive():
+                worker = threading.Thread(target=self._work, args=(stage,), name=f"runs-{stage}", daemon=True)
+                self._workers[stage] = worker
+                worker.start()
+            self._lock.notify_all()
+
+    def _work(self, stage: str) -> None:
+        while True:
+            with self._lock:
+                while not self._stopping and not self._queues[stage]:
+                    self._lock.wait()
+                if self._stopping:
+                    return
+                run_id = self._queues[stage].popleft()
+                run = self.store.run(run_id)
+                activity = RunActivity(run, session=self.session, settings=self.settings, store=self.store,
+                                       hub=self.hub, publish_state=lambda state: None)
+                self._active[run_id] = activity
+            try:
+                self._execute(run, activity)
+            except Exception:  # the worker must outlive any run
+                log.exception("run %s crashed its worker", run_id)
+            finally:
+                with self._lock:
+                    self._active.pop(run_id, None)
+
+    def _execute(self, run: dict[str, Any], activity: RunActivity) -> None:
+        run_id = run["id"]
+        self.store.update_run(run_id, status="running", started=time.time(), message="starting")
+        self.hub.publish({"type": "state", "run": self.get(run_id)})
+        result: dict[str, Any] = {}
+        try:
+            result = EXECUTORS[run["kind"]](activity)
+            status, reason = "succeeded", None
+        except RunAborted as error:
+            status, reason = "aborted", str(error)
+        except ApiError as error:
+            status, reason = "failed", error.message
+        except RemoteError as error:
+            status, reason = "failed", f"{error.code}: {error.reply.message}"
+        except Exception as error:
+            log.exception("run %s failed", run_id)
+            status, reason = "failed", f"{type(error).__name__}: {error}"
+        if status == "failed" and activity.abort_requested.is_set():
+            status, reason = "aborted", f"aborted by request ({reason})"
+        try:
+            activity.close_log(status, reason)  # the log is whole before anyone hears the run ended
+        except Exception as error:
+            log.exception("run %s: closing its log failed", run_id)
+            if status == "succeeded":
+                status, reason = "failed", f"closing the log failed: {error}"
+        samples = activity.log.samples_written if activity.log is not None else 0
+        self.store.update_run(run_id, status=status, reason=reason, result=result, finished=time.time(),
+                              samples=samples, progress=1.0 if status == "succeeded" else self.store.run(run_id)["progress"],
+                              message=status if reason is None else reason)
+        self.hub.publish({"type": "state", "run": self.get(run_id)})
+
+
+def public_run(run: dict[str, Any]) -> dict[str, Any]:
+    result = run.get("result") or {}
+    public = RunPublic(
+        id=run["id"], kind=run["kind"], stage=run["stage"], name=run["name"], status=run["status"],
+        progress=run["progress"], message=run["message"], reason=run["reason"], metrics=result.get("metrics"),
+        models=result.get("models"), datasets=result.get("datasets"), spec=run["spec"], batch=run["batch"],
+        ref=run["ref"], created=run["created"], started=run["started"], finished=run["finished"],
+        samples=run["samples"], log=f"/api/runs/{run['id']}/log" if run.get("log") else None,
+        summary=result.get("summary"))
+    return public.model_dump(mode="json")

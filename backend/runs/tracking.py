@@ -1,0 +1,187 @@
+"""A tracking run: the control service runs it on the stage; the backend logs it as it goes.
+
+The control service publishes the recorded chunks of its job on ``runs/<job>/record``
+(services/control/service.py); this executor subscribes before submitting, writes each
+chunk to the run's log and to the live watchers, and once the job has ended checks the log
+against the record the control service stored, filling in whatever did not arrive (a
+relay is reliable on one link, but a log must be complete whatever the path was).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from backend.runs.activity import RunAborted, RunActivity
+from backend.runs.plan import invalid, tracking_references
+from backend.runs.schemas import TrackingRunCreate
+from services.bus import frames
+from services.control.client import ControlClient
+from services.control.messages import TrackingRequest
+from services.ident.client import IdentClient
+from services.jobs import TERMINAL
+from services.stage.client import StageClient
+
+RUN_REF = "run:"  # "run:<ref>/<axis>/<method>": a model produced by an earlier run of the same batch
+FINAL_FRAME_WAIT_S = 5.0
+SIMULATED_REMOTE_WATCHDOG_MS = 2000.0
+
+
+def resolve_model_refs(activity: RunActivity, spec: dict[str, Any]) -> dict[str, Any]:
+    """Replace ``"run:<ref>/<axis>/<method>"`` model references by model ids (the run must have succeeded)."""
+    spec = {**spec, "axes": {axis: dict(a) for axis, a in spec["axes"].items()}}
+    for axis, axis_spec in spec["axes"].items():
+        controller = dict(axis_spec["controller"])
+        model = controller.get("model")
+        if isinstance(model, str) and model.startswith(RUN_REF):
+            field = f"axes.{axis}.controller.model"
+            try:
+                ref, ref_axis, method = model[len(RUN_REF):].split("/")
+            except ValueError:
+                raise invalid(field, f"{model!r}: expected run:<ref>/<axis>/<method>") from None
+            source = activity.store.batch_run_by_ref(activity.batch, ref) if activity.batch else None
+            if source is None:
+                raise invalid(field, f"{model!r}: no run named {ref!r} in this batch")
+            if source["status"] != "succeeded":
+                raise invalid(field, f"{model!r}: run {source['id']} ({ref}) is {source['status']}, not succeeded")
+            try:
+                controller["model"] = source["result"]["models"][ref_axis][method]
+            except KeyError:
+                raise invalid(field, f"{model!r}: run {source['id']} produced no {method} model for axis {ref_axis}") from None
+        axis_spec["controller"] = controller
+    return spec
+
+
+def stored_model_ids(activity: RunActivity, spec: dict[str, Any]) -> dict[str, Any]:
+    """REST model ids (ident job ids) -> the ident service's stored model ids, which outlive its restarts."""
+    spec = {**spec, "axes": {axis: dict(a) for axis, a in spec["axes"].items()}}
+    for axis_spec in spec["axes"].values():
+        controller = dict(axis_spec["controller"])
+        known = activity.store.model(controller["model"]) if isinstance(controller.get("model"), str) else None
+        if known and known["model_ref"]:
+            controller["model"] = known["model_ref"]
+        axis_spec["controller"] = controller
+    return spec
+
+
+class _Relay:
+    """Frames of the control service's jobs, kept in order until this run's job id is known."""
+
+    def __init__(self, activity: RunActivity, key: str) -> None:
+        self.activity = activity
+        self.job: str | None = None
+        self.final = threading.Event()
+        self._frames: queue.Queue = queue.Queue()
+        self._subscriber = activity.session.declare_subscriber(key, self._on_sample)
+        self._worker = threading.Thread(target=self._write, name=f"relay-{activity.run_id}", daemon=True)
+        self.error: Exception | None = None
+
+    def start(self, job: str) -> None:
+        self.job = job
+        self._worker.start()
+
+    def _on_sample(self, sample) -> None:
+        # Zenoh's callback thread: decode and hand over; the log is written on our own thread.
+        self._frames.put(frames.decode(sample.payload.to_bytes()))
+
+    def _write(self) -> None:
+        while True:
+            frame = self._frames.get()
+            if frame is None:
+                return
+            if frame.header.get("job") != self.job:
+                continue
+            if frame.header.get("final"):
+                self.final.set()
+                continue
+            try:
+                self.activity.record(frame.columns, frame.start_index)
+            except Exception as error:  # keep draining; the fill-in from the stored record repairs the log
+                self.error = error
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+        self._frames.put(None)
+        if self._worker.is_alive():
+            self._worker.join(timeout=30)
+
+
+def execute(activity: RunActivity) -> dict[str, Any]:
+    spec_dict = resolve_model_refs(activity, activity.spec)
+    spec = TrackingRunCreate.model_validate(stored_model_ids(activity, spec_dict))
+    settings = activity.settings
+    stage = StageClient(activity.session, spec.stage)
+    info = stage.info()
+    refs = tracking_references(spec, info, settings.max_samples)
+    activity.open_log(info.sample_rate, len(next(iter(refs.values()))))
+    control = ControlClient(activity.session, settings.control_id)
+    request = TrackingRequest(stage=spec.stage, placement=spec.placement, axes=spec.axes, ident=settings.ident_id,
+                              name=activity.run_id, watchdog_ms=spec.watchdog_ms or _default_watchdog_ms(spec, info))
+
+    relay = _Relay(activity, control.record_key("*"))
+    try:
+        job = control.submit(request)["job"]
+        relay.start(job)
+        activity.on_abort(lambda: (control.cancel(job), stage.abort()))
+        status = _wait(activity, control, job)
+        relay.final.wait(FINAL_FRAME_WAIT_S)
+    finally:
+        relay.close()
+    if activity.abort_requested.is_set():
+        raise RunAborted("aborted by request")
+    if status["status"] != "succeeded":
+        raise RuntimeError(status.get("error") or f"the control service's job ended {status['status']}")
+    result = status["result"]
+    _complete_log(activity, control, job, result)
+    models = _models_used(activity, spec_dict)
+    return {"metrics": result["metrics"], "summary": result["summary"], "models": models,
+            "preview": result.get("preview"), "control_job": job}
+
+
+def _default_watchdog_ms(spec: TrackingRunCreate, info) -> float | None:
+    """A simulated stage waits for each remote command (lockstep): a generous watchdog there
+    only catches a controller that died, not one that is slower than real time. A real
+    stage keeps its own setting."""
+    return SIMULATED_REMOTE_WATCHDOG_MS if spec.placement == "remote" and info.simulated else None
+
+
+def _wait(activity: RunActivity, control: ControlClient, job: str) -> dict[str, Any]:
+    while True:
+        status = control.status(job)
+        if status["status"] in TERMINAL:
+            return status
+        activity.progress(float(status.get("progress") or 0.0), status.get("message") or "running")
+        if activity.abort_requested.is_set():
+            control.cancel(job)
+        time.sleep(0.1)
+
+
+def _complete_log(activity: RunActivity, control: ControlClient, job: str, result: dict[str, Any]) -> None:
+    n_samples = int(result["summary"]["n_samples"])  # pre-positioning included: the record starts with it
+    if activity.log.samples_written >= n_samples:
+        return
+    stored = control.record(job)
+    missing_from = activity.log.samples_written
+    columns = {name: np.asarray(values)[missing_from:] for name, values in stored.columns.items()}
+    activity.event("log_filled", f"samples {missing_from}..{stored.n_samples} from the control service's record")
+    activity.record(columns, missing_from)
+
+
+def _models_used(activity: RunActivity, spec: dict[str, Any]) -> dict[str, dict[str, str]]:
+    """Per axis, method -> model id of the models the controllers were built from; attached to the log."""
+    used: dict[str, dict[str, str]] = {}
+    ident = None
+    for axis, axis_spec in spec["axes"].items():
+        model_id = axis_spec["controller"].get("model")
+        if not isinstance(model_id, str):
+            continue
+        ident = ident or IdentClient(activity.session, activity.settings.ident_id)
+        known = activity.store.model(model_id)
+        record = ident.model(known["model_ref"]) if known and known["model_ref"] else ident.model_of(model_id)
+        used.setdefault(axis, {})[record.get("method", "model")] = model_id
+        activity.log.attach_model(f"{axis}.{record.get('method', 'model')}", record["model"])
+    return used
