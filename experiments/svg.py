@@ -63,7 +63,8 @@ def _finite_range(values: list[float]) -> tuple[float, float]:
     if high == low:  # a flat line still needs a visible band around it
         pad = abs(low) * 0.05 or 1.0
         return low - pad, high + pad
-    return low, high
+    pad = (high - low) * 0.02  # keep lines at the extremes off the frame
+    return low - pad, high + pad
 
 
 def line_chart(series: Sequence[Series], *, title: str, x_label: str, y_label: str, width: int = 760,
@@ -104,7 +105,7 @@ def line_chart(series: Sequence[Series], *, title: str, x_label: str, y_label: s
              f'<text x="{left}" y="18" font-size="13" font-weight="bold">{escape(title)}</text>',
              f'<clipPath id="{clip}"><rect x="{left}" y="{top}" width="{plot_w}" height="{plot_h}"/></clipPath>',
              f'<rect x="{left}" y="{top}" width="{plot_w}" height="{plot_h}" fill="none" stroke="#888"/>']
-    for ticks, horizontal in ((nice_ticks(x_low, x_high), True), (nice_ticks(y_low, y_high, 5), False)):
+    for ticks, horizontal in ((nice_ticks(x_low, x_high), True), (nice_ticks(y_low, y_high, 7), False)):
         step = ticks[1] - ticks[0] if len(ticks) > 1 else 0.0
         for t in ticks:
             label = escape(_format_tick(t, step))
