@@ -143,8 +143,11 @@ def test_the_specs_carry_the_papers_numbers(specs):
             assert (params["amplitude_um"], params["f"], params["offset_um"]) == (15.0, 150.0, 10.0)
             assert params["phase"] == pytest.approx(-math.pi / 4, abs=1e-15)
             assert params.get("shift", 0) == (79 if axis == "y" else 0)
-    assert tracking["pid"]["axes"]["x"]["controller"] == {"type": "pid", "tuning": "ziegler_nichols",
-                                                          "model": "run:ident/x/sandwich"}
+    # PID and feedforward-PID share the Ziegler–Nichols gains (classic rule) of the sandwich model.
+    gains = {key: tracking["pid"]["axes"]["x"]["controller"][key] for key in ("kp", "ki", "kd")}
+    assert {key: tracking["ff_pid"]["axes"]["x"]["controller"][key] for key in gains} == gains
+    exact = ziegler_nichols(exact_model("x"))  # the identified model's gains are close to the exact model's
+    assert gains == pytest.approx({"kp": exact.kp, "ki": exact.ki, "kd": exact.kd}, rel=0.05)
 
 
 @pytest.mark.parametrize("edit, field", [
