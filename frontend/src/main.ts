@@ -36,6 +36,7 @@ async function route(): Promise<void> {
   cleanup();
   cleanup = () => undefined;
   const mine = ++generation;
+  delete page.dataset.ready;
   page.replaceChildren();
   const found = ROUTES.map(([pattern, name, render]) => ({ match: path.match(pattern), name, render })).find((r) => r.match);
   document.querySelectorAll("#nav a").forEach((a) => a.classList.toggle("active", a.getAttribute("href") === `#${path}`));
@@ -54,7 +55,7 @@ async function route(): Promise<void> {
     page.append(box);
     showError(box, error);
   }
-  page.dataset.ready = found.name;
+  if (mine === generation) page.dataset.ready = found.name;
 }
 
 async function mountHeader(): Promise<void> {

@@ -35,6 +35,11 @@ export async function refreshStages(): Promise<Stage[]> {
 
 /** The running run on ``stage``, if any. */
 export async function runningRun(stage: string): Promise<Run | undefined> {
+  const known = stages.find((s) => s.id === stage)?.running_run;
+  if (known) {
+    const run = await get<Run>(`/api/runs/${encodeURIComponent(known)}`);
+    if (run.status === "running") return run;
+  }
   const runs = await get<Listing<Run>>(`/api/runs?stage=${encodeURIComponent(stage)}&status=running`);
   return runs.data.find((run) => run.stage === stage && run.status === "running");
 }

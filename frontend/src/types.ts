@@ -48,9 +48,14 @@ export interface Stage {
   watchdog_ms?: number;
   capabilities?: string[];
   controllers?: string[];
-  /** The stage's safety state: a word ("idle", "running", "fault") or the stage's status record. */
-  status?: string | StageStatus;
+  /** The stage's own state: idle, running, fault (its safe state after a NaN or a watchdog). */
+  state?: string;
+  owner?: string | null;
+  /** The run of this backend running on the stage, and the ones waiting for it. */
+  running_run?: string | null;
   queue?: string[];
+  /** docs/rest.md names a "status": the stage's status record or a word. */
+  status?: string | StageStatus;
 }
 
 export interface Listing<T> {

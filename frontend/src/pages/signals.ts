@@ -105,7 +105,7 @@ export async function renderSignals(root: HTMLElement): Promise<() => void> {
 
   const buildForm = (initial: Record<string, unknown> = {}) => {
     const schema = schemas[typePicker.value];
-    description.textContent = `${schema.description ?? ""} (${schema["x-quantity"]}, ${schema["x-unit"]})`;
+    description.textContent = `${(schema.description ?? "").replace(/``/g, "")} (${schema["x-quantity"]}, ${schema["x-unit"]})`;
     form = schemaForm(schema, preview, initial);
     formSlot.replaceChildren(form.element);
     plot?.destroy();

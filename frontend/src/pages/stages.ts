@@ -8,10 +8,9 @@ import { refreshStages, runningRun } from "../stagebar";
 import type { Stage } from "../types";
 
 function safety(stage: Stage): string {
-  const status = stage.status;
-  if (!status) return stage.busy ? "busy" : "idle";
-  if (typeof status === "string") return status;
-  const parts = [status.state ?? "?"];
+  const status = typeof stage.status === "object" && stage.status ? stage.status : { state: stage.state ?? (typeof stage.status === "string" ? stage.status : undefined) };
+  const parts = [status.state ?? (stage.busy ? "busy" : "idle")];
+  if (stage.owner) parts.push(`leased to ${stage.owner}`);
   if (status.fault) parts.push(`fault: ${status.fault}`);
   const clamped = Object.entries(status.saturation_counts ?? {}).filter(([, count]) => count > 0);
   if (clamped.length) parts.push(`clamped ${clamped.map(([axis, count]) => `${axis}: ${count}`).join(", ")}`);
@@ -38,7 +37,7 @@ export async function renderStages(root: HTMLElement): Promise<() => void> {
       const stages = await refreshStages();
       showError(problem, null);
       list.replaceChildren(stages.length ? table(
-        ["stage", "online", "busy", "kind", "sample rate", "axes: command (V) / stroke (µm)", "safety", "queue", ""],
+        ["stage", "online", "busy", "kind", "sample rate", "axes: command (V) / stroke (µm)", "safety", "running", "queue", ""],
         stages.map((stage) => [
           h("strong", {}, stage.id), stage.online ? "online" : "offline", stage.busy ? "busy" : "idle",
           stage.simulated ? `simulated ${stage.plant ?? ""}` : stage.plant ?? "hardware",
@@ -46,6 +45,7 @@ export async function renderStages(root: HTMLElement): Promise<() => void> {
           h("div", {}, ...stage.axes.map((axis) => h("div", {},
             `${axis.name}: ${axis.input_range[0]}…${axis.input_range[1]} V / ${axis.output_range[0]}…${axis.output_range[1]} µm`))),
           h("span", { class: "safety", "data-stage-safety": stage.id }, safety(stage)),
+          stage.running_run ? h("a", { href: `#/runs/${stage.running_run}` }, stage.running_run) : "—",
           (stage.queue ?? []).length ? h("span", {}, ...(stage.queue ?? []).map((id) => h("a", { href: `#/runs/${id}` }, id, " "))) : "—",
           h("button", { class: "stop", onclick: () => void stop(stage) }, "■ stop"),
         ]), { class: "stages" }) : h("p", { class: "muted" }, "no stage answers on the bus"));

@@ -1,0 +1,124 @@
+"""Browser tests: Debian's chromium, headless, driven by Playwright, against the real stack
+(``piezolab up`` on free loopback ports, stopped after the module).
+
+pip's playwright package brings the driver but no browser; the browser is
+/usr/bin/chromium (``make test`` installs Debian's package when it is missing). Every
+page's screenshot goes to var/screenshots/<page>.png.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import Browser, Page, sync_playwright
+
+from services.launch import free_port, start_service, stop_process
+from services.settings import Settings
+
+REPO = Path(__file__).resolve().parents[2]
+CHROMIUM = Path("/usr/bin/chromium")
+SCREENSHOTS = REPO / "var" / "screenshots"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-background-networking"]
+STAGE = "xt1"
+
+
+class Stack:
+    """A running ``piezolab up``: its base URL and a small JSON client for checks beside the UI."""
+
+    def __init__(self, base: str, settings: Settings) -> None:
+        self.base, self.settings = base, settings
+
+    def call(self, method: str, path: str, body=None):
+        data = json.dumps(body).encode() if body is not None else None
+        request = urllib.request.Request(self.base + path, data=data, method=method,
+                                         headers={"Content-Type": "application/json"} if data else {})
+        try:
+            with urllib.request.urlopen(request, timeout=30) as response:
+                return response.status, json.loads(response.read())
+        except urllib.error.HTTPError as error:
+            return error.code, json.loads(error.read())
+
+    def get(self, path: str):
+        status, body = self.call("GET", path)
+        assert status == 200, (path, status, body)
+        return body
+
+
+def _wait_for_stage(stack: Stack, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:  # gossip needs a moment to join the backend to the stage
+        status, body = stack.call("GET", "/api/stages")
+        if status == 200 and any(stage["id"] == STAGE for stage in body["data"]):
+            return
+        assert time.monotonic() < deadline, f"stage {STAGE} never showed up in /api/stages: {body}"
+        time.sleep(0.2)
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory) -> Iterator[Stack]:
+    assert (REPO / "frontend" / "dist" / "index.html").is_file(), "the console is not built: run `make setup`"
+    settings = Settings(data_dir=tmp_path_factory.mktemp("var"), http_port=free_port(), viser_port=free_port(),
+                        zenoh_port=free_port(), stage_id=STAGE)
+    process = start_service("up", settings, ready_line="Ctrl-C stops the stack", timeout_s=120)
+    try:
+        stack = Stack(f"http://127.0.0.1:{settings.http_port}", settings)
+        _wait_for_stage(stack)
+        yield stack
+    finally:
+        stop_process(process)
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    assert CHROMIUM.is_file(), f"{CHROMIUM} is missing: `make test` installs Debian's chromium (apt-get install chromium)"
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        try:
+            yield browser
+        finally:
+            browser.close()
+
+
+@pytest.fixture
+def page(browser: Browser, stack: Stack) -> Iterator[Page]:
+    """A fresh page on the console; a JavaScript error on it fails the test."""
+    context = browser.new_context(viewport={"width": 1400, "height": 1000}, accept_downloads=True, base_url=stack.base)
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda error: errors.append(str(error)))
+    page.set_default_timeout(30_000)
+    try:
+        yield page
+    finally:
+        context.close()
+    assert errors == [], f"JavaScript errors on the page: {errors}"
+
+
+@pytest.fixture
+def screenshot(page: Page):
+    """``screenshot(name)``: the whole page as var/screenshots/<name>.png (docs/screenshots has copies)."""
+
+    def take(name: str) -> Path:
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        path = SCREENSHOTS / f"{name}.png"
+        page.screenshot(path=str(path), full_page=True)
+        return path
+
+    return take
+
+
+@pytest.fixture
+def goto(page: Page):
+    """``goto(route, name)``: open ``#/<route>`` and wait until that page has rendered (main.ts sets data-ready)."""
+
+    def go(route: str, name: str) -> None:
+        page.goto(f"/#/{route}")
+        page.wait_for_selector(f"#page[data-ready='{name}']")
+
+    return go
