@@ -1,8 +1,8 @@
 """The FastAPI application: ``create_app(settings)``.
 
 The lifespan holds what every request shares: one Zenoh session (a normal peer of the
-bus), the run store (SQLite under the data directory) and the run manager with its
-per-stage queues.
+bus), the run store (SQLite under the data directory), the run manager with its
+per-stage queues, and the viser panels (their own port) that share the manager.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from backend.auth import install_auth
 from backend.errors import ERROR_RESPONSES, install_error_handlers
 from backend.routes import batches, console, datasets, health, models, runs, signals, stages
 from backend.routes import console
+from backend.panels.viser_app import start_panels
 from backend.runs.manager import RunManager
 from backend.runs.store import RunStore
 from services.bus.config import open_session
@@ -34,9 +35,13 @@ def create_app(settings: Settings) -> FastAPI:
         app.state.session = open_session(settings)
         app.state.store = RunStore(Path(settings.data_dir) / STORE_FILE)
         app.state.runs = RunManager(app.state.session, settings, app.state.store)
+        panels = start_panels(settings, app.state.runs)
+        app.state.panels_url = panels.url
+        print(f"viser panels at {panels.url}", flush=True)
         try:
             yield
         finally:
+            panels.close()
             app.state.runs.close()
             app.state.store.close()
             app.state.session.close()

@@ -33,6 +33,7 @@ _SETTINGS_FLAGS = {
     "--zenoh-port": "zenoh_port", "--zenoh-mode": "zenoh_mode", "--zenoh-connect": "zenoh_connect",
     "--zenoh-config": "zenoh_config", "--stage-id": "stage_id", "--ident-id": "ident_id", "--control-id": "control_id", "--plant": "plant", "--seed": "seed",
     "--watchdog-ms": "watchdog_ms", "--max-samples": "max_samples", "--api-token": "api_token",
+    "--extra-stages": "extra_stages",
 }
 
 
@@ -133,19 +134,27 @@ def cmd_up(args: argparse.Namespace) -> int:
     session = open_session(settings)
     children: dict[str, subprocess.Popen] = {}
     try:
-        for role, ready in (("stage", f"stage {settings.stage_id} ready"), ("ident", f"ident {settings.ident_id} ready"),
-                            ("control", f"control {settings.control_id} ready"), ("backend", "backend ready at")):
-            children[role] = start_service(role, settings, ready_line=ready, echo=True)
+        processes = [("stage", settings, f"stage {settings.stage_id} ready")]
+        processes += [(f"stage {extra.stage_id}", extra, f"stage {extra.stage_id} ready")
+                      for extra in settings.extra_stage_settings()]
+        processes += [("ident", settings, f"ident {settings.ident_id} ready"),
+                      ("control", settings, f"control {settings.control_id} ready"),
+                      ("backend", settings, "backend ready at")]
+        for name, process_settings, ready in processes:
+            role = name.split()[0]
+            children[name] = start_service(role, process_settings, ready_line=ready, echo=True)
             if stop.is_set():
                 return 0
         print(f"piezolab is up (data in {settings.data_dir.resolve()})")
         print(f"  bus:      Zenoh {settings.zenoh_mode} at {settings.zenoh_endpoint}")
         print(f"  stage:    {settings.stage_id} (simulated {settings.plant}); list it with: piezolab stages")
+        for extra in settings.extra_stage_settings():
+            print(f"  stage:    {extra.stage_id} (simulated {extra.plant})")
         print(f"  ident:    {settings.ident_id} (identification jobs)")
         print(f"  control:  {settings.control_id} (tracking runs)")
         print(f"  REST API: http://{settings.bind}:{settings.http_port}/api/docs   (OpenAPI at /api/openapi.json)")
-        print(f"  console:  http://{settings.bind}:{settings.http_port}/   (browser console: not in this build yet)")
-        print(f"  viser:    http://{settings.bind}:{settings.viser_port}/   (panels: not in this build yet)")
+        print(f"  console:  http://{settings.bind}:{settings.http_port}/")
+        print(f"  viser:    http://{settings.bind}:{settings.viser_port}/   (signal design, 3D view of the XY stage)")
         print("Ctrl-C stops the stack.", flush=True)
         while not stop.wait(0.2):
             dead = [role for role, child in children.items() if child.poll() is not None]

@@ -7,6 +7,7 @@ variable names (a test checks it).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -38,19 +39,40 @@ class Settings(BaseSettings):
     ident_id: str = Field("ident1", pattern=r"^[A-Za-z0-9_-]+$", description="Id of an identification service.")
     control_id: str = Field("control1", pattern=r"^[A-Za-z0-9_-]+$", description="Id of a control service.")
     plant: str = Field("xt-stage", description="Simulated plant a stage service runs (PLANT.md).")
+    extra_stages: Annotated[list[str], NoDecode] = Field(
+        default_factory=lambda: ["cc1:cc-actuator"],
+        description="More simulated stages `piezolab up` starts, as id:plant (comma-separated; empty for none). "
+                    "The default cc1 runs Chen & Chen's actuator for the compound-control experiment.")
     seed: int = Field(0, description="Seed of the simulated plant's noise.")
     watchdog_ms: float = Field(50.0, gt=0, description="Closed-loop watchdog: safe state after this long without a command.")
     max_samples: int = Field(10_000_000, gt=0, description="Longest waveform accepted, in samples.")
     api_token: str | None = Field(None, min_length=16, description="Bearer token of mutating REST requests when the "
                                   "backend listens beyond loopback (generated into <data_dir>/api-token if unset).")
 
-    @field_validator("zenoh_connect", mode="before")
+    @field_validator("zenoh_connect", "extra_stages", mode="before")
     @classmethod
     def _split_endpoints(cls, value: object) -> object:
         # Environment variables carry lists as "a,b"; pydantic-settings would want JSON.
         if isinstance(value, str):
             return [item.strip() for item in value.split(",") if item.strip()]
         return value
+
+    @field_validator("extra_stages")
+    @classmethod
+    def _check_extra_stages(cls, value: list[str]) -> list[str]:
+        for item in value:
+            stage_id, _, plant = item.partition(":")
+            if not plant or not re.fullmatch(r"[A-Za-z0-9_-]+", stage_id):
+                raise ValueError(f"extra_stages: {item!r} is not id:plant (e.g. cc1:cc-actuator)")
+        return value
+
+    def extra_stage_settings(self) -> list["Settings"]:
+        """The settings of each extra stage's process (its id and plant; the rest shared)."""
+        out = []
+        for item in self.extra_stages:
+            stage_id, _, plant = item.partition(":")
+            out.append(self.model_copy(update={"stage_id": stage_id, "plant": plant}))
+        return out
 
     @property
     def zenoh_endpoint(self) -> str:
