@@ -19,6 +19,11 @@ from typing import Any, Literal
 _UNIT_IN_DESCRIPTION = re.compile(r" \(([^()]{1,12})\)")
 # A bounded float parameter's slider moves in this many steps across its range.
 FLOAT_SLIDER_STEPS = 1000
+# Decimals a float input accepts: enough for a thousandth of the default, at least 3, at most 12.
+# (viser's number input keeps only as many typed decimals as the default has otherwise, so
+# 0.009 typed over the paper's m_A = 0.01 would arrive as 0.)
+RELATIVE_RESOLUTION = 1e-3
+MIN_DECIMALS, MAX_DECIMALS = 3, 12
 
 
 @dataclass(frozen=True)
@@ -40,11 +45,20 @@ class ControlSpec:
     maximum: float | int | None
     step: float | int | None
     hint: str
+    decimals: int | None = None  # for floats: how many decimals the input takes; integers have none
 
 
 def _unit(description: str) -> str | None:
     units = _UNIT_IN_DESCRIPTION.findall(description)
     return units[-1] if units else None
+
+
+def float_decimals(default: float) -> int:
+    """Decimals that resolve a thousandth of ``default`` (``0.01`` -> 5, ``800`` -> 3)."""
+    if default == 0 or not math.isfinite(default):
+        return MIN_DECIMALS
+    needed = math.ceil(-math.log10(abs(default) * RELATIVE_RESOLUTION) - 1e-9)
+    return min(MAX_DECIMALS, max(MIN_DECIMALS, needed))
 
 
 def _number(value: Any, integer: bool) -> float | int | None:
@@ -83,6 +97,7 @@ def control_spec(name: str, prop: Mapping[str, Any]) -> ControlSpec:
         maximum=maximum,
         step=step,
         hint=description or name,
+        decimals=None if integer else float_decimals(initial),
     )
 
 

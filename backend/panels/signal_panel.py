@@ -7,6 +7,10 @@ the run manager call, so the panel shows the same errors (field, message, limit)
 preview uses the xt-stage's sample rate and rated ranges (PLANT.md); the run manager checks
 the signal again against the chosen stage when the run is submitted. Launch hands the spec
 (``run_specs.py``) to ``RunManager.submit``, the code path behind ``POST /api/runs``.
+
+Launching is off when the backend listens beyond loopback: there the REST API asks for a
+bearer token, and viser has no login (its GUI state is shared by every connected browser,
+so a token typed into it would reach them all). The panel still designs and previews.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 import viser
 
+from backend.auth import is_loopback
 from backend.errors import ApiError
 from backend.panels.run_specs import LaunchRefused, describe_launch, launch_spec, newest_sandwich_model
 from backend.panels.schema_form import ControlSpec, control_specs, params_from_values
@@ -36,6 +41,8 @@ TYPE_LABEL = "Signal type"
 STAGE_LABEL = "Stage"
 LAUNCH_LABEL = "Launch run"
 PARAMETERS_LABEL = "Parameters"
+LAUNCH_OFF_BEYOND_LOOPBACK = ("launching from the panels is off while the backend listens beyond loopback "
+                              "(the panels have no login); launch from the console with the API token.")
 
 
 class RunSubmitter(Protocol):
@@ -76,6 +83,7 @@ class SignalDesignPanel:
         self._controls: dict[str, Any] = {}
         self._specs: list[ControlSpec] = []
         self._signal: DesignedSignal | None = None
+        self.launch_allowed = is_loopback(settings.bind)
         gui = self._gui
         self.container = gui.add_folder("Signal design")
         with self.container:
@@ -111,10 +119,12 @@ class SignalDesignPanel:
             with self._parameters:
                 self._controls = {spec.name: self._add_control(spec) for spec in self._specs}
             quantity, unit = schema["x-quantity"], schema["x-unit"]
+            low, high = PREVIEW_RANGES[quantity]
             self.description.content = (f"{schema.get('description', '')}\n\n"
                                          f"A {quantity} in {unit}, previewed at {DEFAULT_FS / 1000:g} kHz "
-                                         f"within {PREVIEW_RANGES[quantity]} {unit}.")
-            self.launch_note.content = describe_launch(signal_type, quantity)
+                                         f"within the xt-stage's {low:g}–{high:g} {unit}.")
+            self.launch_note.content = describe_launch(signal_type, quantity) + (
+                "" if self.launch_allowed else f"\n\n{LAUNCH_OFF_BEYOND_LOOPBACK}")
             self.launch_status.content = ""
             self.redesign()
 
@@ -125,6 +135,8 @@ class SignalDesignPanel:
         else:
             handle = self._gui.add_number(spec.label, spec.initial, min=spec.minimum, max=spec.maximum,
                                           step=spec.step, hint=spec.hint)
+            if spec.decimals is not None and spec.decimals > handle.precision:
+                handle.precision = spec.decimals  # viser's default keeps only the initial value's decimals
         handle.on_update(lambda _: self.redesign())
         return handle
 
@@ -153,11 +165,11 @@ class SignalDesignPanel:
             self.preview.data = (t, values)
             self.preview.series = ({"label": "t (s)"},
                                    {"label": f"{signal.quantity} ({signal.unit})", "stroke": "#eb7814", "width": 1.5})
-            self.preview.title = (f"Preview: {len(signal.samples)} samples, {len(signal.samples) / signal.fs:g} s, "
+            self.preview.title = (f"Preview: {len(signal.samples)} samples, {len(signal.samples) / signal.fs:.4g} s, "
                                   f"{float(signal.samples.min()):.4g} to {float(signal.samples.max()):.4g} {signal.unit}")
             warnings = "".join(f"\n- {warning}" for warning in signal.warnings)
             self.validation.content = "Valid." + (f" Warnings:{warnings}" if warnings else "")
-            self.launch_button.disabled = False
+            self.launch_button.disabled = not self.launch_allowed
             return signal
 
     # --- stages and launch ---------------------------------------------------------------
@@ -179,6 +191,9 @@ class SignalDesignPanel:
         """Queue a run with the designed signal; show its id, or why it was refused."""
         with self._lock:
             signal = self._signal
+            if not self.launch_allowed:
+                self.launch_status.content = f"Nothing launched: {LAUNCH_OFF_BEYOND_LOOPBACK}"
+                return None
             if signal is None:
                 self.launch_status.content = "Nothing launched: the signal is invalid (see above)."
                 return None

@@ -90,6 +90,8 @@ class StageView:
         scene = server.scene
         stroke = (OUTPUT_RANGE[1] - OUTPUT_RANGE[0]) / UM_PER_SCENE_UNIT
         centre = (OUTPUT_RANGE[0] / UM_PER_SCENE_UNIT + stroke / 2,) * 2
+        server.initial_camera.position = (centre[0], centre[1] - 1.3 * stroke, 1.0 * stroke)
+        server.initial_camera.look_at = (*centre, 0.0)
         scene.add_grid("/stage/travel", width=stroke, height=stroke, cell_size=1.0, position=(*centre, 0.0))
         scene.add_label("/stage/x_axis_label", "X (10 µm per cell)", position=(stroke + 0.3, 0.0, 0.0))
         scene.add_label("/stage/y_axis_label", "Y", position=(0.0, stroke + 0.3, 0.0))

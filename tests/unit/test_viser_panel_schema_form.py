@@ -4,7 +4,8 @@ import math
 
 import pytest
 
-from backend.panels.schema_form import FLOAT_SLIDER_STEPS, control_spec, control_specs, params_from_values
+from backend.panels.schema_form import (FLOAT_SLIDER_STEPS, control_spec, control_specs, float_decimals,
+                                        params_from_values)
 from piezolab.signals import SIGNAL_TYPES, SignalValidationError, design, signal_schemas
 
 
@@ -78,3 +79,14 @@ def test_a_fractional_or_non_finite_integer_is_passed_on_for_design_to_name():
         design("degenerated", params)
     fields = {error.field for error in raised.value.errors}
     assert {"m_A", "register_length"} <= fields
+
+
+@pytest.mark.parametrize(("default", "decimals"), [(0.01, 5), (0.0003, 7), (800.0, 3), (1.1, 3), (0.0, 3), (1e-15, 12)])
+def test_a_float_input_takes_decimals_down_to_a_thousandth_of_its_default(default, decimals):
+    assert float_decimals(default) == decimals
+
+
+def test_integers_take_no_decimals_and_floats_resolve_below_their_default():
+    specs = {spec.name: spec for spec in control_specs(signal_schemas()["degenerated"])}
+    assert specs["n_samples"].decimals is None
+    assert specs["m_A"].decimals == 5  # 0.009 can be typed over the paper's 0.01
