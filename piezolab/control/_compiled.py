@@ -9,8 +9,10 @@ line, so change both together.
 
 **A compiled controller** (built by :mod:`piezolab.control.compiled`) is ``N_FLOAT_SLOTS``
 float64 arrays and ``N_INT_SLOTS`` int64 arrays; the controllers of all loop axes are
-concatenated into one tuple of each (axis c's slot s is at ``c * N_FLOAT_SLOTS + s``), so
-one kernel serves any mix of controller types on the axes. The slots an IMC uses:
+concatenated into one flat buffer of each with its slot offsets, ``F`` = (float buffer,
+offsets) and ``I`` = (int buffer, offsets); axis c's slot s is number
+``c * N_FLOAT_SLOTS + s`` (:func:`_s`), so one kernel serves any mix of controller types
+on the axes. The slots an IMC uses:
 
 - ``F_*``: the filter F (b, a, z); ``P1_*``, ``PH_*``, ``P2_*``: Ĝ_p = L̂2′ Ĥ L̂1′;
   ``C2_*``, ``CH_*``, ``C1_*``: G_c = L̂1⁻¹ Ĥ⁻¹ L̂2⁻¹ with saved copies of the states
@@ -75,7 +77,18 @@ SOURCE_REFERENCE, SOURCE_COMMAND = -1, -2
 # --------------------------------------------------------------------------- blocks
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _s(slots, i):
+    """Slot i of a (buffer, offsets) pair: a view, so kernels update the state in place.
+
+    (One flat buffer rather than a tuple of arrays: indexing a tuple with a run-time index
+    copies the whole tuple each time, which cost microseconds a sample.)
+    """
+    buffer, offsets = slots
+    return buffer[offsets[i]:offsets[i + 1]]
+
+
+@njit(cache=True, inline="always")
 def _hysteresis_step(kind, p, s, lay, x):
     """One sample of a hysteresis block (forward or inverse) in its flat form.
 
@@ -161,7 +174,7 @@ def _solve_input(kind, p, s, saved, lay, target, x0, y0):
     return mid
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _set_steady(b, a, z, gain, x):
     """:meth:`LTIBlock.set_steady` (``gain`` = its static gain, computed once in Python)."""
     y = gain * x
@@ -171,7 +184,7 @@ def _set_steady(b, a, z, gain, x):
         z[i] = z[i + 1] + x * b[i + 1] - y * a[i + 1]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _ahead(ref, ist, preview, r):
     """:meth:`PreviewReference._ahead`."""
     if ist[IST_TRACKING] == 0:
@@ -181,45 +194,45 @@ def _ahead(ref, ist, preview, r):
     return ref[i] if i < ref.shape[0] else ref[ref.shape[0] - 1]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _inverse_chain_step(F, I, o, q, target, st, j):
     """:meth:`InverseChain.step`; s2, s1 go to st[j], st[j + 1]."""
-    F[o + C2_ZS][:] = F[o + C2_Z]
-    F[o + CH_SS][:] = F[o + CH_S]
-    F[o + C1_ZS][:] = F[o + C1_Z]
-    s2 = _lti_step(F[o + C2_B], F[o + C2_A], F[o + C2_Z], target)
-    s1 = _hysteresis_step(I[q + I_CFG][ICFG_H_INV_KIND], F[o + CH_P], F[o + CH_S], I[q + CH_L], s2)
+    _s(F, o + C2_ZS)[:] = _s(F, o + C2_Z)
+    _s(F, o + CH_SS)[:] = _s(F, o + CH_S)
+    _s(F, o + C1_ZS)[:] = _s(F, o + C1_Z)
+    s2 = _lti_step(_s(F, o + C2_B), _s(F, o + C2_A), _s(F, o + C2_Z), target)
+    s1 = _hysteresis_step(_s(I, q + I_CFG)[ICFG_H_INV_KIND], _s(F, o + CH_P), _s(F, o + CH_S), _s(I, q + CH_L), s2)
     st[j], st[j + 1] = s2, s1
-    return _lti_step(F[o + C1_B], F[o + C1_A], F[o + C1_Z], s1)
+    return _lti_step(_s(F, o + C1_B), _s(F, o + C1_A), _s(F, o + C1_Z), s1)
 
 
 @njit(cache=True)
 def _back_calculate(F, I, o, q, u, st, j):
     """:meth:`InverseChain.back_calculate`: redo the last step so that it returns u."""
-    z1 = F[o + C1_Z]
-    z1[:] = F[o + C1_ZS]
-    s1 = (u - z1[0]) / F[o + C1_B][0]
-    _lti_step(F[o + C1_B], F[o + C1_A], z1, s1)
-    s2 = _solve_input(I[q + I_CFG][ICFG_H_INV_KIND], F[o + CH_P], F[o + CH_S], F[o + CH_SS], I[q + CH_L],
+    z1 = _s(F, o + C1_Z)
+    z1[:] = _s(F, o + C1_ZS)
+    s1 = (u - z1[0]) / _s(F, o + C1_B)[0]
+    _lti_step(_s(F, o + C1_B), _s(F, o + C1_A), z1, s1)
+    s2 = _solve_input(_s(I, q + I_CFG)[ICFG_H_INV_KIND], _s(F, o + CH_P), _s(F, o + CH_S), _s(F, o + CH_SS), _s(I, q + CH_L),
                       s1, st[j], st[j + 1])
-    z2 = F[o + C2_Z]
-    z2[:] = F[o + C2_ZS]
-    target = (s2 - z2[0]) / F[o + C2_B][0]
-    _lti_step(F[o + C2_B], F[o + C2_A], z2, target)
+    z2 = _s(F, o + C2_Z)
+    z2[:] = _s(F, o + C2_ZS)
+    target = (s2 - z2[0]) / _s(F, o + C2_B)[0]
+    _lti_step(_s(F, o + C2_B), _s(F, o + C2_A), z2, target)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _model_chain_step(F, I, o, q, u):
     """:meth:`ModelChain.step`: Ĝ_p with u(k), returning the model's y(k + 1)."""
-    w1 = _lti_step(F[o + P1_B], F[o + P1_A], F[o + P1_Z], u)
-    w2 = _hysteresis_step(I[q + I_CFG][ICFG_H_KIND], F[o + PH_P], F[o + PH_S], I[q + PH_L], w1)
-    return _lti_step(F[o + P2_B], F[o + P2_A], F[o + P2_Z], w2)
+    w1 = _lti_step(_s(F, o + P1_B), _s(F, o + P1_A), _s(F, o + P1_Z), u)
+    w2 = _hysteresis_step(_s(I, q + I_CFG)[ICFG_H_KIND], _s(F, o + PH_P), _s(F, o + PH_S), _s(I, q + PH_L), w1)
+    return _lti_step(_s(F, o + P2_B), _s(F, o + P2_A), _s(F, o + P2_Z), w2)
 
 
 # --------------------------------------------------------------------------- controllers
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _pid_step(cfg, st, ist, y, r):
     """:meth:`PID.step` (docs/stage-protocol.md §14 gives the order of operations)."""
     error = r - y
@@ -241,13 +254,13 @@ def _pid_step(cfg, st, ist, y, r):
     return u
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _imc_step(F, I, o, q, y, r):
     """:meth:`IMCController.step`; (u, False) where the Python class raises (NaN from G_c)."""
-    cfg, st, icfg, ist = F[o + CFG], F[o + ST], I[q + I_CFG], I[q + I_ST]
+    cfg, st, icfg, ist = _s(F, o + CFG), _s(F, o + ST), _s(I, q + I_CFG), _s(I, q + I_ST)
     d_m = y - st[0]
-    ahead = _ahead(F[o + REF], ist, icfg[ICFG_PREVIEW], r)
-    fb, fa, fz = F[o + F_B], F[o + F_A], F[o + F_Z]
+    ahead = _ahead(_s(F, o + REF), ist, icfg[ICFG_PREVIEW], r)
+    fb, fa, fz = _s(F, o + F_B), _s(F, o + F_A), _s(F, o + F_Z)
     if icfg[ICFG_TWO_DOF] == 1:
         if ist[IST_FLAG] == 1:
             _set_steady(fb, fa, fz, cfg[2], d_m)
@@ -271,11 +284,11 @@ def _imc_step(F, I, o, q, y, r):
     return u, True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _ff_pid_step(F, I, o, q, y, r):
     """:meth:`FeedforwardPID.step`; (u, False) where the Python class raises."""
-    cfg, st, icfg, ist = F[o + CFG], F[o + ST], I[q + I_CFG], I[q + I_ST]
-    ahead = _ahead(F[o + REF], ist, icfg[ICFG_PREVIEW], r)
+    cfg, st, icfg, ist = _s(F, o + CFG), _s(F, o + ST), _s(I, q + I_CFG), _s(I, q + I_ST)
+    ahead = _ahead(_s(F, o + REF), ist, icfg[ICFG_PREVIEW], r)
     u_ff = _inverse_chain_step(F, I, o, q, ahead, st, 3)
     error = r - y
     derivative = 0.0 if ist[IST_FLAG] == 0 else error - st[1]
@@ -299,21 +312,21 @@ def _ff_pid_step(F, I, o, q, y, r):
     return u, True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def controller_step(kind, F, I, c, y, r):
     """u(k) of loop axis c's controller for y(k), r(k); False: the controller failed (NaN)."""
     o, q = c * N_FLOAT_SLOTS, c * N_INT_SLOTS
     if kind == PID:
-        return _pid_step(F[o + CFG], F[o + ST], I[q + I_ST], y, r), True
+        return _pid_step(_s(F, o + CFG), _s(F, o + ST), _s(I, q + I_ST), y, r), True
     if kind == IMC:
         return _imc_step(F, I, o, q, y, r)
     return _ff_pid_step(F, I, o, q, y, r)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _start_reference(I, c):
     """:func:`tracking.begin_reference`: follow the stored reference from its sample 0."""
-    ist = I[c * N_INT_SLOTS + I_ST]
+    ist = _s(I, c * N_INT_SLOTS + I_ST)
     if ist[IST_HAS_REF] == 1:
         ist[IST_TRACKING] = 1
         ist[IST_K] = 0
@@ -322,7 +335,7 @@ def _start_reference(I, c):
 # --------------------------------------------------------------------------- the loop
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _preposition_update(state, meas_index, loop_axes, targets, band, hold_samples, max_samples, in_band, progress):
     """:meth:`PrePositioner.update` on y(k) of the loop axes; True when pre-positioning is over."""
     if progress[LOOP_PRE_STATE] != PRE_MOVING:
@@ -345,7 +358,7 @@ def _preposition_update(state, meas_index, loop_axes, targets, band, hold_sample
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def closed_loop(plant_kind, params, state, noise, noise_pos, sat_call, sat_total, meas_index,
                 low, high, loop_axes, command, last_applied, guard_counts,
                 kinds, F, I, reference, progress, targets, band, hold_samples, max_samples, in_band,

@@ -36,7 +36,7 @@ __all__ = ["LTIBlock", "block_for", "solve_input"]
 # --------------------------------------------------------------------------- kernels
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lti_step(b, a, z, x):
     """y(k) of lfilter(b, a) for input x(k); z (len(b) − 1 ≥ 1) updated in place."""
     y = z[0] + b[0] * x
@@ -47,7 +47,7 @@ def _lti_step(b, a, z, x):
     return y
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _bouc_wen_forward_step(p, s, w1):
     """p = [d, α·d, β, γ]; s = [w1(k−1), h]; returns w2 = d·w1 − h."""
     h = bouc_wen_step(s[1], w1 - s[0], p[1], p[2], p[3])
@@ -55,7 +55,7 @@ def _bouc_wen_forward_step(p, s, w1):
     return p[0] * w1 - h
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _bouc_wen_inverse_step(p, s, w2):
     """One sample of :class:`BoucWenInverse`; p = [d, α·d, β, γ], s = [w1, h, v = d·w1 − h]."""
     d, alpha_d, beta, gamma = p[0], p[1], p[2], p[3]

@@ -152,6 +152,14 @@ def compiled_form(controller) -> CompiledController | None:
         return None
 
 
+def _flat(arrays: list[np.ndarray], dtype) -> tuple[np.ndarray, np.ndarray]:
+    """(one buffer holding ``arrays`` back to back, the offsets of each): a kernel's slots."""
+    offsets = np.zeros(len(arrays) + 1, dtype=np.int64)
+    offsets[1:] = np.cumsum([len(a) for a in arrays])
+    buffer = np.concatenate([np.asarray(a, dtype=dtype) for a in arrays]) if arrays else np.zeros(0, dtype)
+    return buffer.astype(dtype), offsets
+
+
 def plant_kind(plant) -> int | None:
     """Which plant kernel the compiled loop calls for ``plant`` (None: not a reference plant)."""
     if not isinstance(plant, Plant):
@@ -185,8 +193,8 @@ class CompiledLoop:
         self.last_applied = self.command.copy()
         self.guard_counts = np.zeros(len(plant.axes), dtype=np.int64)
         self.kinds = _i([c.kind for c in controllers])
-        self.floats = tuple(a for c in controllers for a in c.floats)
-        self.ints = tuple(a for c in controllers for a in c.ints)
+        self.floats = _flat([a for c in controllers for a in c.floats], np.float64)
+        self.ints = _flat([a for c in controllers for a in c.ints], np.int64)
         self.preposition = preposition
         n_loop = len(loop_axes)
         if preposition is not None:

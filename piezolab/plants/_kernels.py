@@ -32,7 +32,7 @@ _ADC_LSB = 60.0 / 65536.0
 _ADC_MIN, _ADC_MAX = 0.0, 65535.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _first_nonfinite(u):
     n, n_axes = u.shape
     for k in range(n):
@@ -42,7 +42,7 @@ def _first_nonfinite(u):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dac(u):
     """Clamp to the rated 0–10 V, then 16-bit DAC: (applied volts, saturated?)."""
     saturated = u < _U_LOW or u > _U_HIGH
@@ -58,7 +58,7 @@ def _dac(u):
     return code * _DAC_LSB, saturated
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _adc(y):
     """16-bit ADC over 0–60 µm: reported value (µm)."""
     code = math.floor(y / _ADC_LSB + 0.5)
@@ -141,7 +141,7 @@ XT_N_STATE = 8
 XT_N_SIGNALS = 7  # command, applied, measured, position, w1, w2, h
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def xt_run(u, params, state, noise, pos, out, sat_call, sat_total):
     bad = _first_nonfinite(u)
     if bad >= 0:

@@ -14,6 +14,8 @@ callbacks that publish telemetry and progress.
 
 from __future__ import annotations
 
+import logging
+import queue
 import secrets
 import threading
 import time
@@ -29,11 +31,13 @@ from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
 from services.stage.driver import StageDriver
 from services.stage.safety import CommandFault, CommandGuard
 
+log = logging.getLogger("piezolab.stage")
+
 Columns = dict[str, np.ndarray]
 BlockSink = Callable[[Columns, int], None]
 # A compiled co-located loop checks for an abort between blocks of this many samples
-# (33 ms of stage time at 30 kHz; a few ms of wall time).
-COMPILED_BLOCK_SAMPLES = 1000
+# (67 ms of stage time at 30 kHz; a few ms of wall time).
+COMPILED_BLOCK_SAMPLES = 2000
 
 
 class Busy(RuntimeError):
@@ -100,8 +104,10 @@ class Recorder:
         self.length += 1
 
     def columns(self, start: int = 0, stop: int | None = None) -> Columns:
+        """Rows start…stop as views: recorded rows are never written again (growing copies them)."""
         stop = self.length if stop is None else stop
-        return {name: self._data[i, start:stop].copy() for i, name in enumerate(self.names)}
+        data = self._data
+        return {name: data[i, start:stop] for i, name in enumerate(self.names)}
 
 
 class _RecordStream:
@@ -110,6 +116,10 @@ class _RecordStream:
     Both co-located loops call :meth:`emit` after each step (a sample, or a compiled
     block): every telemetry frame holds ``telemetry_block`` rows and every chunk
     ``chunk_samples`` rows, whichever loop recorded them; :meth:`finish` sends the rest.
+    With ``background`` the telemetry frames are published from a thread of their own,
+    in order, while the loop goes on (a compiled block runs without the GIL, so on a
+    second core publishing no longer adds to the loop's time); :meth:`finish` waits for
+    the last of them.
     """
 
     def __init__(self, recorder: Recorder, telemetry_block: int, chunk_samples: int, on_chunk: BlockSink,
@@ -118,13 +128,33 @@ class _RecordStream:
         self.telemetry_block, self.chunk_samples = telemetry_block, chunk_samples
         self.on_chunk, self.on_telemetry, self.on_progress = on_chunk, on_telemetry, on_progress
         self.published = self.sent = 0
+        self._queue: queue.SimpleQueue | None = None
+        self._publisher: threading.Thread | None = None
+
+    def publish_in_background(self) -> None:
+        self._queue = queue.SimpleQueue()
+        self._publisher = threading.Thread(target=self._publish_queued, name="loop-telemetry", daemon=True)
+        self._publisher.start()
+
+    def _publish_queued(self) -> None:
+        while (item := self._queue.get()) is not None:
+            try:
+                self.on_telemetry(*item)
+            except Exception:  # telemetry is for watching: a failed frame must not stop the loop
+                log.exception("telemetry frame at %d not published", item[1])
+
+    def _telemetry(self, columns: Columns, start: int) -> None:
+        if self._queue is None:
+            self.on_telemetry(columns, start)
+        else:
+            self._queue.put((columns, start))
 
     def emit(self, k_after: Callable[[int], int]) -> None:
         """Send what is complete; ``k_after(rows)`` is the reference index once ``rows`` rows are recorded."""
         recorder = self.recorder
         while recorder.length - self.published >= self.telemetry_block:
             stop = self.published + self.telemetry_block
-            self.on_telemetry(recorder.columns(self.published, stop), self.published)
+            self._telemetry(recorder.columns(self.published, stop), self.published)
             self.published = stop
         while recorder.length - self.sent >= self.chunk_samples:
             stop = self.sent + self.chunk_samples
@@ -135,7 +165,10 @@ class _RecordStream:
     def finish(self, k: int) -> None:
         recorder = self.recorder
         if recorder.length > self.published:
-            self.on_telemetry(recorder.columns(self.published), self.published)
+            self._telemetry(recorder.columns(self.published), self.published)
+        if self._queue is not None:
+            self._queue.put(None)
+            self._publisher.join()
         if recorder.length > self.sent:
             self.on_chunk(recorder.columns(self.sent), self.sent)
         self.on_progress(k)
@@ -326,6 +359,7 @@ class Executor:
                 begin_hold(controller)
         compiled = self._compiled_loop(controllers, loop_axes, reference, recorder.names, preposition)
         if compiled is not None:
+            stream.publish_in_background()
             fault, aborted, k = self._run_compiled(compiled, list(controllers), recorder, saturated, stream, preposition)
         else:
             fault, aborted, k = self._run_stepped(controllers, loop_axes, reference, include_internal, preposition,

@@ -20,7 +20,7 @@ from piezolab.models.hysteresis_models import BoucWenHysteresis, ExpandedInputNN
 from piezolab.plants.xt_stage import XT_AXES
 from piezolab.signals import design
 from services.stage.driver import SimulatedStageDriver
-from services.stage.executor import Executor
+from services.stage.executor import COMPILED_BLOCK_SAMPLES, Executor
 
 FS = 30000.0
 REFERENCE = design("xt_reference", {"n_samples": 2500}, FS).samples
@@ -150,9 +150,10 @@ def test_a_non_finite_command_faults_alike_and_goes_safe():
 
 def test_an_abort_stops_the_compiled_loop_between_blocks():
     executor = Executor(SimulatedStageDriver("xt-stage", seed=0))
-    outcome = executor.run_colocated({"x": PID(kp=0.05, ki=0.02)}, np.full((10_000, 1), 20.0), reset=True,
-                                     chunk_samples=1000, on_chunk=lambda columns, start: executor.abort("test"))
-    assert outcome.aborted and outcome.n_samples == 1000
+    block = COMPILED_BLOCK_SAMPLES
+    outcome = executor.run_colocated({"x": PID(kp=0.05, ki=0.02)}, np.full((5 * block, 1), 20.0), reset=True,
+                                     chunk_samples=block, on_chunk=lambda columns, start: executor.abort("test"))
+    assert outcome.aborted and outcome.n_samples == block
     assert outcome.safe_ramp_samples > 0 and executor.last_applied.tolist() == [0.0, 0.0]
 
 
