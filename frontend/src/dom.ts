@@ -117,7 +117,8 @@ export function debounce<A extends unknown[]>(fn: (...args: A) => void, ms: numb
 /**
  * Put each field error next to the input that claims it: an element with
  * ``data-fields="axes.x.initial_offset_um axes.y.initial_offset_um"`` claims those paths
- * and the paths under them, and shows the messages in its ``.field-error`` sibling.
+ * and the paths under them (the longest claim wins), and shows the messages in its
+ * ``.field-error`` sibling.
  * Returns the errors nothing claimed (to be listed in the form's error box).
  */
 export function claimFieldErrors(form: Element, fields: { field: string; message: string; limit?: unknown }[]) {
@@ -129,8 +130,17 @@ export function claimFieldErrors(form: Element, fields: { field: string; message
   }
   const unclaimed = [];
   for (const field of fields) {
-    const owner = claimers.find((element) => (element.dataset.fields ?? "").split(" ")
-      .some((path) => field.field === path || field.field.startsWith(`${path}.`)));
+    // The most specific claim wins: "axes.x.initial_offset_um" before "axes".
+    let owner: HTMLElement | undefined;
+    let best = -1;
+    for (const element of claimers) {
+      for (const path of (element.dataset.fields ?? "").split(" ")) {
+        if ((field.field === path || field.field.startsWith(`${path}.`)) && path.length > best) {
+          owner = element;
+          best = path.length;
+        }
+      }
+    }
     const slot = owner?.parentElement?.querySelector(".field-error");
     if (!owner || !slot) {
       unclaimed.push(field);

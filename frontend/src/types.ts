@@ -161,4 +161,5 @@ export interface Dataset {
 export type LiveMessage =
   | { type: "state"; run: Run }
   | { type: "progress"; progress: number; message?: string }
-  | { type: "samples"; k0: number; decimation: number; fs: number; columns: Record<string, (number | null)[]> };
+  | { type: "samples"; k0: number; decimation: number; fs: number; columns: Record<string, (number | null)[]> }
+  | { type: "error"; error: { code: string; message: string } };

@@ -13,6 +13,7 @@ import time
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -65,7 +66,7 @@ def stack(tmp_path_factory) -> Iterator[Stack]:
     assert (REPO / "frontend" / "dist" / "index.html").is_file(), "the console is not built: run `make setup`"
     settings = Settings(data_dir=tmp_path_factory.mktemp("var"), http_port=free_port(), viser_port=free_port(),
                         zenoh_port=free_port(), stage_id=STAGE)
-    process = start_service("up", settings, ready_line="Ctrl-C stops the stack", timeout_s=120)
+    process = start_service("up", settings, ready_line="Ctrl-C stops the stack", timeout_s=300)
     try:
         stack = Stack(f"http://127.0.0.1:{settings.http_port}", settings)
         _wait_for_stage(stack)
@@ -85,13 +86,14 @@ def browser() -> Iterator[Browser]:
             browser.close()
 
 
-@pytest.fixture
-def page(browser: Browser, stack: Stack) -> Iterator[Page]:
-    """A fresh page on the console; a JavaScript error on it fails the test."""
+@contextmanager
+def console_page(browser: Browser, stack: Stack) -> Iterator[Page]:
+    """A fresh page (own context: own localStorage) on the console; a JavaScript error on it fails."""
     context = browser.new_context(viewport={"width": 1400, "height": 1000}, accept_downloads=True, base_url=stack.base)
     page = context.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda error: errors.append(str(error)))
+    page.on("dialog", lambda dialog: dialog.accept())  # the abort confirmation: the person says yes
     page.set_default_timeout(30_000)
     try:
         yield page
@@ -101,24 +103,48 @@ def page(browser: Browser, stack: Stack) -> Iterator[Page]:
 
 
 @pytest.fixture
+def page(browser: Browser, stack: Stack) -> Iterator[Page]:
+    with console_page(browser, stack) as page:
+        yield page
+
+
+def save_screenshot(page: Page, name: str) -> Path:
+    """The whole page as var/screenshots/<name>.png (docs/screenshots has copies for the README)."""
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    path = SCREENSHOTS / f"{name}.png"
+    page.screenshot(path=str(path), full_page=True)
+    return path
+
+
+def open_route(page: Page, route: str, name: str) -> None:
+    """Open ``#/<route>`` and wait until that page has rendered (main.ts sets data-ready)."""
+    page.goto(f"/#/{route}")
+    page.wait_for_selector(f"#page[data-ready='{name}']")
+
+
+@pytest.fixture
 def screenshot(page: Page):
-    """``screenshot(name)``: the whole page as var/screenshots/<name>.png (docs/screenshots has copies)."""
-
-    def take(name: str) -> Path:
-        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-        path = SCREENSHOTS / f"{name}.png"
-        page.screenshot(path=str(path), full_page=True)
-        return path
-
-    return take
+    return lambda name: save_screenshot(page, name)
 
 
 @pytest.fixture
 def goto(page: Page):
-    """``goto(route, name)``: open ``#/<route>`` and wait until that page has rendered (main.ts sets data-ready)."""
+    return lambda route, name: open_route(page, route, name)
 
-    def go(route: str, name: str) -> None:
-        page.goto(f"/#/{route}")
-        page.wait_for_selector(f"#page[data-ready='{name}']")
 
-    return go
+class Console:
+    """For module fixtures that drive the console outside one test: pages, routes, screenshots."""
+
+    def __init__(self, browser: Browser, stack: Stack) -> None:
+        self.browser, self.stack = browser, stack
+
+    def page(self):
+        return console_page(self.browser, self.stack)
+
+    goto = staticmethod(open_route)
+    screenshot = staticmethod(save_screenshot)
+
+
+@pytest.fixture(scope="module")
+def console(browser: Browser, stack: Stack) -> Console:
+    return Console(browser, stack)

@@ -13,11 +13,16 @@ const PAPER = "paper";
 const XT_Y_SHIFT = 79; // the Y axis follows the X reference shifted by 79 samples (XT section 5)
 const METHODS = ["sandwich", "hammerstein", "pi", "arx"];
 const FAMILIES = ["auto", "nn", "gpi", "bw"];
-/** Starting parameters of each controller type (XT 5.2's gains and filter), edited as JSON. */
+/**
+ * Starting parameters of each controller type, edited as JSON: XT 5.2's sandwich IMC
+ * (a_F = 0.355, two-DOF, preview = the model's delay), and for the PIDs the Ziegler–Nichols
+ * gains of the simulated xt-stage's sandwich model (as experiments/xt2013-tracking.toml).
+ */
+const ZN_GAINS = { kp: 0.39209994392850267, ki: 0.12451104591629643, kd: 0.30869222264041035 };
 const CONTROLLER_DEFAULTS: Record<string, Record<string, unknown>> = {
-  imc: { a_f: 0.355, n: 1, preview: 2, reference: "auto" },
-  ff_pid: { kp: 3.2818, ki: 0.5296, kd: 2.1083, preview: 2, reference: "auto" },
-  pid: { tuning: "ziegler_nichols" },
+  imc: { a_f: 0.355, n: 1, form: "two_dof", preview: "delay", reference: "auto" },
+  ff_pid: { ...ZN_GAINS, preview: "delay", reference: "auto" },
+  pid: { ...ZN_GAINS },
   compound: {},
 };
 
@@ -141,9 +146,10 @@ export async function renderTracking(root: HTMLElement): Promise<() => void> {
     h("h3", {}, "Controller"),
     field("type", controllerType),
     ...modelPickers.map(({ axis, picker }) => field(`model for ${axis}`, picker, axis === "y" ? "used when the axes include y" : "")),
-    field("parameters (JSON)", params, "'reference': 'auto' gives the controller the reference for its preview"),
+    field("parameters (JSON)", params, "'reference': 'auto' gives the controller the reference for its preview; " +
+      "XT's a_f is 0.355 for a sandwich model, 0.517 for a Hammerstein one"),
     h("h3", {}, "Reference"),
-    field("reference", reference, "the y axis of the paper's reference is shifted by 79 samples"),
+    field("reference", reference, "on y, an xt_reference without its own shift is shifted by 79 samples (XT section 5)"),
     field("initial offset (µm)", offset, "pre-position at r(0) − offset before the reference starts"),
     h("button", { type: "submit", id: "launch-tracking" }, "Start tracking run"));
   root.append(h("h1", {}, "Tracking run"), problem, form);
@@ -160,10 +166,16 @@ export async function renderTracking(root: HTMLElement): Promise<() => void> {
       return;
     }
     const presets = loadPresets();
+    // The Y axis follows XT's reference 79 samples ahead (XT section 5), unless the chosen
+    // reference says its own shift: that is what makes the XY trajectory a figure, not a line.
     const referenceFor = (axis: string): SignalSpec => {
-      if (reference.value === "draft" && draftReference) return draftReference;
-      if (reference.value.startsWith("preset:")) return presets[reference.value.slice(7)];
-      return { type: "xt_reference", params: axis === "y" ? { shift: XT_Y_SHIFT } : {} };
+      const chosen: SignalSpec = reference.value === "draft" && draftReference ? draftReference
+        : reference.value.startsWith("preset:") ? presets[reference.value.slice(7)]
+        : { type: "xt_reference", params: {} };
+      if (axis === "y" && chosen.type === "xt_reference" && chosen.params.shift === undefined) {
+        return { ...chosen, params: { ...chosen.params, shift: XT_Y_SHIFT } };
+      }
+      return chosen;
     };
     const offsetValue = Number(offset.value);
     const axisSpecs = Object.fromEntries(axesOf(axes.value).map((axis) => {

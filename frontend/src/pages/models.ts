@@ -10,7 +10,7 @@ import { TimePlot } from "../plots/timeplot";
 import type { Listing, Model, Run, RunData } from "../types";
 
 const COLORS = ["#c62828", "#2e7d32", "#6a1b9a", "#b35900", "#00838f", "#5d4037"];
-const MAX_RECORD = 200_000; // samples sent to /simulate at once (the backend's max_samples default is larger)
+const MAX_RECORD = 20_000; // the most /api/runs/{id}/data returns undecimated (its max_points limit)
 
 export interface RecordData {
   label: string;

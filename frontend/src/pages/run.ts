@@ -3,7 +3,7 @@
 // after it ends, the whole record from /api/runs/{id}/data, the metrics table and the
 // models the run produced or used.
 
-import { get, wsUrl } from "../api";
+import { ApiError, get, wsUrl } from "../api";
 import { badge, duration, errorBox, h, num, progressBar, showError, table, time } from "../dom";
 import { LiveBuffer } from "../livebuffer";
 import { TimePlot } from "../plots/timeplot";
@@ -133,6 +133,8 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
     } else if (message.type === "progress") {
       run = { ...run, progress: message.progress, message: message.message ?? run.message };
       renderHeader();
+    } else if (message.type === "error") {
+      showError(problem, new ApiError(0, message.error.code, message.error.message));
     } else if (message.type === "state") {
       run = message.run;
       renderHeader();
