@@ -31,9 +31,32 @@ With friction the fit is a linear approximation of a nonlinear plant: on ``cc-ac
 22 % too small (0.0157), with a 0.66 µm RMS free-run residual, because the many velocity
 reversals of a broadband signal keep the LuGre bristles in pre-sliding, where they act
 as an extra damper σ1 and spring σ0 (in parallel with c and k). On the friction-free
-actuator all three are within 1e-5 (residual 2 nm, the sensor noise). The compound
-controller therefore takes its model from the friction-free fit (the plant's linear
-part, as CC assumes), see :func:`piezolab.control.certificate.run_compound_experiment`.
+actuator all three are within 1e-5 (residual 2 nm, the sensor noise).
+
+Which record the compound controller's model comes from:
+
+* ``piezolab bench tracking`` (:func:`piezolab.control.certificate.run_compound_experiment`)
+  fits on the friction-free actuator, i.e. the model is the plant's linear part exactly,
+  as CC assumes (H = −F_h/T is then the friction alone).
+* The runs API cannot switch a stage's friction off: an identification run with method
+  ``second_order`` (:func:`piezolab.identify.procedure.identify`) fits this multisine as
+  stage ``cc1`` (the actuator *with* friction) plays it, so it gets the biased ratios
+  above; the friction's linear share (σ1, σ0 in pre-sliding) then sits in the model
+  and H is what is left. Measured (bench's compound experiment, seed 0, XT reference
+  three times, third pass) with the friction-free model vs the one fitted on the record
+  with friction:
+
+      (seed 0)                 friction-free model         model fitted with friction
+      k/T, c/T, m/T            2.0000e5, 12.600, 0.02000   2.0008e5, 43.67, 0.01566
+      max error (µm)           0.0185                      0.0164
+      max error without u3     0.0800                      0.0599
+      γ                        0.00833                     0.00754
+      ε (V, plant's friction)  0.245                       0.251
+      radius √(α/γ)            32.0                        36.1
+
+  The tracking figures do not get worse (the larger c/T of the feedforward
+  pre-compensates part of the friction's damping) and the certificate moves by about
+  10 % (γ depends on A and B through P, hence on the model).
 """
 
 from __future__ import annotations
@@ -43,9 +66,10 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.signal import cont2discrete, lfilter
+from scipy.signal import lfilter
 
 from piezolab.identify._settings import Limit, check_record, validate_settings
+from piezolab.models.second_order import SecondOrderModel, zoh_coefficients
 
 __all__ = ["SecondOrderActuator", "identification_excitation", "zoh_coefficients"]
 
@@ -59,14 +83,6 @@ def identification_excitation(n_samples: int = 30000, seed: int = 0, fs: float =
     params = {"f_min": 5.0, "f_max": 3000.0, "n_tones": 40, "amplitude": 3.5, "offset": 5.0,
               "seed": int(seed), "n_samples": int(n_samples)}
     return design("multisine", params, fs, value_range=(0.0, 10.0)).samples
-
-
-def zoh_coefficients(k_over_t: float, c_over_t: float, m_over_t: float, fs: float) -> tuple[np.ndarray, np.ndarray]:
-    """(b, a) of the ZOH discretisation of 1/((m/T)s² + (c/T)s + k/T), output in µm per V."""
-    num = [UM / m_over_t]
-    den = [1.0, c_over_t / m_over_t, k_over_t / m_over_t]
-    b, a, _ = cont2discrete((num, den), 1.0 / fs, method="zoh")
-    return np.ravel(b), np.ravel(a)
 
 
 class SecondOrderActuator:
@@ -116,6 +132,7 @@ class SecondOrderActuator:
         self.damping_ratio_ = self.c_over_T_ / (2.0 * math.sqrt(self.k_over_T_ * self.m_over_T_))
         self.rms_residual_um_ = float(np.sqrt(np.mean((y - self.simulate(u, fs))[self.skip:] ** 2)))
         self.n_samples_ = int(len(u))
+        self.fs_ = float(fs)
         return self
 
     def _arx(self, u: np.ndarray, y: np.ndarray, ts: float) -> np.ndarray:
@@ -152,6 +169,11 @@ class SecondOrderActuator:
             from piezolab.identify.baselines import NotFittedError
 
             raise NotFittedError("This SecondOrderActuator is not fitted yet: call fit(u, y, fs) first")
+
+    def model(self, fitted_on: dict[str, Any] | None = None) -> SecondOrderModel:
+        """The fitted ratios as a serialisable :class:`~piezolab.models.second_order.SecondOrderModel`."""
+        self._check_fitted()
+        return SecondOrderModel(self.k_over_T_, self.c_over_T_, self.m_over_T_, self.fs_, fitted_on)
 
     def physical(self, T: float) -> dict[str, float]:
         """m (kg), c (N·s/m), k (N/m) for the actuator constant ``T`` (N/V)."""

@@ -95,8 +95,32 @@ def _fit_hammerstein(degenerate, sweep, heldout, extra, options, progress):
     return _fit_sandwich_like(degenerate, sweep, heldout, extra, options, progress, fixed_l1=LTIModel((1.0,)))
 
 
+def _fit_second_order(degenerate, sweep, heldout, extra, options, progress):
+    """CC eq. 3's linear part m/T, c/T, k/T (:class:`~piezolab.identify.continuous.SecondOrderActuator`).
+
+    Fitted on the ``sweep`` record alone, simulated from rest: the other records each start
+    from rest again (a simulated stage is reset before each), which one free-run simulation
+    of them end to end would not reproduce. The record it is meant for is the multisine of
+    :func:`~piezolab.identify.continuous.identification_excitation` (5 Hz–3 kHz, 1.5–8.5 V).
+    On a stage with friction (``cc1``, the only kind a run can play on) the ratios absorb the
+    friction's linear share: see :mod:`piezolab.identify.continuous` for how much, and what
+    it changes in the compound controller's figures.
+    """
+    from piezolab.identify.continuous import SecondOrderActuator
+
+    estimator = _estimator(SecondOrderActuator, options)
+    progress(0.2, "output-error fit of m/T, c/T, k/T")
+    estimator.fit(sweep.u, sweep.y, fs=sweep.fs)
+    provenance = {"method": "second_order", "options": estimator.get_params(),
+                  "records": [{"name": sweep.name, "samples": sweep.n_samples, "fs": sweep.fs}]}
+    report = {"rms_residual_um": estimator.rms_residual_um_, "natural_frequency_hz": estimator.natural_frequency_hz_,
+              "damping_ratio": estimator.damping_ratio_, "static_gain_um_per_v": estimator.static_gain_um_per_v_,
+              "arx": estimator.arx_}
+    return estimator.model(fitted_on=provenance), report
+
+
 METHODS: dict[str, Callable] = {"sandwich": _fit_sandwich, "hammerstein": _fit_hammerstein, "pi": _fit_pi,
-                                "arx": _fit_arx}
+                                "arx": _fit_arx, "second_order": _fit_second_order}
 
 
 def identify(method: str, *, sweep: Dataset, degenerate: Dataset | None = None, heldout: Dataset | None = None,

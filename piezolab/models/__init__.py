@@ -11,5 +11,6 @@ from piezolab.models.arx import ARXModel
 from piezolab.models.pi import PIModel
 from piezolab.models import hysteresis_models  # noqa: F401  (registers the H and H⁻¹ model types)
 from piezolab.models.sandwich import SandwichModel
+from piezolab.models.second_order import SecondOrderModel
 
-__all__ = ["ARXModel", "MODEL_TYPES", "LTIModel", "Model", "PIModel", "SandwichModel", "model_from_json", "register_model"]
+__all__ = ["ARXModel", "MODEL_TYPES", "LTIModel", "Model", "PIModel", "SandwichModel", "SecondOrderModel", "model_from_json", "register_model"]

@@ -6,7 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-Method = Literal["sandwich", "hammerstein", "pi", "arx"]
+# second_order: CC eq. 3's continuous linear part (m/T, c/T, k/T), the compound controller's model.
+Method = Literal["sandwich", "hammerstein", "pi", "arx", "second_order"]
 
 
 class Strict(BaseModel):
