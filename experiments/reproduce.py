@@ -1,8 +1,8 @@
 """``make reproduce``: the papers' three batches on a fresh stack, three reports.
 
 Starts its own stack on free loopback ports (``piezolab up``: stage ``xt1`` on xt-stage,
-the ident and control services, the backend) plus a second stage ``cc1`` on cc-actuator
-for the compound batch, runs ``xt2013-identification``, ``xt2013-tracking`` and
+the ident and control services, the backend, and the extra stage ``cc1`` on cc-actuator
+that the compound batch needs: setting ``extra_stages``), runs ``xt2013-identification``, ``xt2013-tracking`` and
 ``cc2020-compound`` through :func:`experiments.batch.run_batch_file`, writes
 ``<report-dir>/<batch>/`` for each, and stops what it started. A fresh data directory per
 invocation (``var/reproduce/<UTC time>``) keeps the run logs the reports came from.
@@ -26,7 +26,7 @@ from experiments.batch import run_batch_file
 from services.launch import free_port, start_service, stop_process
 from services.settings import Settings
 
-CC_STAGE = {"stage_id": "cc1", "plant": "cc-actuator"}
+CC_STAGE_ID = "cc1"
 STAGE_WAIT_S = 30.0
 
 
@@ -56,22 +56,19 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     data_dir = Path(args.data_dir or Path("var") / "reproduce" / stamp)
-    settings = Settings(data_dir=data_dir, zenoh_port=free_port(), http_port=free_port(), viser_port=free_port())
+    settings = Settings(data_dir=data_dir, zenoh_port=free_port(), http_port=free_port(), viser_port=free_port(),
+                        extra_stages=[f"{CC_STAGE_ID}:cc-actuator"])
     url = f"http://127.0.0.1:{settings.http_port}"
     print(f"reproduce: starting a stack at {url} (data in {data_dir})", flush=True)
     stack = start_service("up", settings, ready_line="piezolab is up", timeout_s=180)
-    cc_stage = None
     statuses = {}
     try:
-        if "cc2020-compound" in args.only:
-            cc_stage = start_service("stage", settings.model_copy(update=CC_STAGE), ready_line="stage cc1 ready")
-            wait_for_stage(url, CC_STAGE["stage_id"])
+        if "cc2020-compound" in args.only:  # `piezolab up` starts cc1 (setting extra_stages)
+            wait_for_stage(url, CC_STAGE_ID)
         for name in args.only:
             print(f"\n=== {name} ===", flush=True)
             statuses[name] = run_batch_file(spec_path(name), url=url, report_dir=args.report_dir)
     finally:
-        if cc_stage is not None:
-            stop_process(cc_stage)
         stop_process(stack, timeout_s=30)
     print("\nreproduce: " + ", ".join(f"{name} {'ok' if code == 0 else 'FAILED'}" for name, code in statuses.items()))
     return 0 if statuses and all(code == 0 for code in statuses.values()) else 1

@@ -32,12 +32,11 @@ class RunAborted(Exception):
 
 class RunActivity:
     def __init__(self, run: dict[str, Any], *, session: zenoh.Session, settings: Settings, store: RunStore,
-                 hub: EventHub, publish_state: Callable[[str], None]) -> None:
+                 hub: EventHub) -> None:
         self.run_id: str = run["id"]
         self.spec: dict[str, Any] = run["spec"]
         self.batch: str | None = run.get("batch")
         self.session, self.settings, self.store, self.hub = session, settings, store, hub
-        self._publish_state = publish_state
         self.abort_requested = threading.Event()
         self._on_abort: list[Callable[[], None]] = []
         self.log: RunLog | None = None

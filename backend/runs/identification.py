@@ -90,8 +90,9 @@ def _identify(activity: RunActivity, spec: IdentificationRunCreate, ident: Ident
             request = JobRequest(method=method, validation=refs["validation"],
                                  datasets=DatasetRefs(degenerate=refs["degenerate"], sweep=refs["sweep"],
                                                       heldout=refs["heldout"], extra=extra),
-                                 # options are the sandwich's (its family); the baselines keep their defaults
-                                 options=spec.options if method == "sandwich" else {},
+                                 # options are the sandwich procedure's (the family, …), which the Hammerstein
+                                 # model shares (L1 held at 1); the PI and ARX baselines keep their defaults
+                                 options=spec.options if method in ("sandwich", "hammerstein") else {},
                                  name=f"{spec.name or activity.run_id} {axis} {method}")
             job = ident.submit(request)
             jobs[(axis, method)] = job["job"]

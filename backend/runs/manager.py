@@ -27,7 +27,7 @@ from backend.runs.events import EventHub
 from backend.runs.plan import identification_records, invalid, tracking_references
 from backend.runs.schemas import (TERMINAL_STATUSES, BatchCreate, IdentificationRunCreate, RunCreate, RunPublic,
                                   TrackingRunCreate)
-from backend.runs.store import RunStore
+from backend.runs.store import INTERRUPTED_REASON, RunStore
 from services.bus.rpc import RemoteError
 from services.ident.client import IdentClient
 from services.settings import Settings
@@ -152,7 +152,7 @@ class RunManager:
         return status.state == "running" or status.owner is not None
 
     def close(self, timeout_s: float = 10.0) -> None:
-        """Stop taking runs; ask running ones to stop (they end ``aborted``)."""
+        """Stop taking runs; stop the running ones (they end ``interrupted``, as after a crash)."""
         with self._lock:
             self._stopping = True
             active = list(self._active.values())
@@ -188,9 +188,9 @@ class RunManager:
 
     def _check_models(self, spec: TrackingRunCreate, batch_refs: set[str] | None) -> None:
         ident = None
-        for axis, axis_spec in spec.axes.items():
-            model = axis_spec.controller.get("model")
-            field = f"axes.{axis}.controller.model"
+        for axis, key in ((axis, key) for axis in spec.axes for key in tracking.MODEL_KEYS):
+            model = spec.axes[axis].controller.get(key)
+            field = f"axes.{axis}.controller.{key}"
             if not isinstance(model, str):
                 continue
             if model.startswith(tracking.RUN_REF):
@@ -228,7 +228,7 @@ class RunManager:
                 run_id = self._queues[stage].popleft()
                 run = self.store.run(run_id)
                 activity = RunActivity(run, session=self.session, settings=self.settings, store=self.store,
-                                       hub=self.hub, publish_state=lambda state: None)
+                                       hub=self.hub)
                 self._active[run_id] = activity
             try:
                 self._execute(run, activity)
@@ -257,6 +257,8 @@ class RunManager:
             status, reason = "failed", f"{type(error).__name__}: {error}"
         if status == "failed" and activity.abort_requested.is_set():
             status, reason = "aborted", f"aborted by request ({reason})"
+        if status != "succeeded" and self._stopping:
+            status, reason = "interrupted", INTERRUPTED_REASON
         try:
             activity.close_log(status, reason)  # the log is whole before anyone hears the run ended
         except Exception as error:

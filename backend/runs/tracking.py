@@ -26,34 +26,40 @@ from services.ident.client import IdentClient
 from services.jobs import TERMINAL
 from services.stage.client import StageClient
 
-RUN_REF = "run:"  # "run:<ref>/<axis>/<method>": a model produced by an earlier run of the same batch
+RUN_REF = "run:"
+MODEL_KEYS = ("model", "tuning_model")  # controller fields that name a model (ff_pid tunes on a second one)  # "run:<ref>/<axis>/<method>": a model produced by an earlier run of the same batch
 FINAL_FRAME_WAIT_S = 5.0
 SIMULATED_REMOTE_WATCHDOG_MS = 2000.0
 
 
 def resolve_model_refs(activity: RunActivity, spec: dict[str, Any]) -> dict[str, Any]:
-    """Replace ``"run:<ref>/<axis>/<method>"`` model references by model ids (the run must have succeeded)."""
+    """Replace ``"run:<ref>/<axis>/<method>"`` model references by model ids (that run must have succeeded)."""
     spec = {**spec, "axes": {axis: dict(a) for axis, a in spec["axes"].items()}}
     for axis, axis_spec in spec["axes"].items():
         controller = dict(axis_spec["controller"])
-        model = controller.get("model")
-        if isinstance(model, str) and model.startswith(RUN_REF):
-            field = f"axes.{axis}.controller.model"
-            try:
-                ref, ref_axis, method = model[len(RUN_REF):].split("/")
-            except ValueError:
-                raise invalid(field, f"{model!r}: expected run:<ref>/<axis>/<method>") from None
-            source = activity.store.batch_run_by_ref(activity.batch, ref) if activity.batch else None
-            if source is None:
-                raise invalid(field, f"{model!r}: no run named {ref!r} in this batch")
-            if source["status"] != "succeeded":
-                raise invalid(field, f"{model!r}: run {source['id']} ({ref}) is {source['status']}, not succeeded")
-            try:
-                controller["model"] = source["result"]["models"][ref_axis][method]
-            except KeyError:
-                raise invalid(field, f"{model!r}: run {source['id']} produced no {method} model for axis {ref_axis}") from None
+        for key in MODEL_KEYS:
+            model = controller.get(key)
+            if isinstance(model, str) and model.startswith(RUN_REF):
+                controller[key] = _run_model(activity, model, f"axes.{axis}.controller.{key}")
         axis_spec["controller"] = controller
     return spec
+
+
+def _run_model(activity: RunActivity, model: str, field: str) -> str:
+    """The model id that ``run:<ref>/<axis>/<method>`` names (an earlier run of this batch)."""
+    try:
+        ref, ref_axis, method = model[len(RUN_REF):].split("/")
+    except ValueError:
+        raise invalid(field, f"{model!r}: expected run:<ref>/<axis>/<method>") from None
+    source = activity.store.batch_run_by_ref(activity.batch, ref) if activity.batch else None
+    if source is None:
+        raise invalid(field, f"{model!r}: no run named {ref!r} in this batch")
+    if source["status"] != "succeeded":
+        raise invalid(field, f"{model!r}: run {source['id']} ({ref}) is {source['status']}, not succeeded")
+    try:
+        return source["result"]["models"][ref_axis][method]
+    except KeyError:
+        raise invalid(field, f"{model!r}: run {source['id']} produced no {method} model for axis {ref_axis}") from None
 
 
 def stored_model_ids(activity: RunActivity, spec: dict[str, Any]) -> dict[str, Any]:
@@ -61,9 +67,10 @@ def stored_model_ids(activity: RunActivity, spec: dict[str, Any]) -> dict[str, A
     spec = {**spec, "axes": {axis: dict(a) for axis, a in spec["axes"].items()}}
     for axis_spec in spec["axes"].values():
         controller = dict(axis_spec["controller"])
-        known = activity.store.model(controller["model"]) if isinstance(controller.get("model"), str) else None
-        if known and known["model_ref"]:
-            controller["model"] = known["model_ref"]
+        for key in MODEL_KEYS:
+            known = activity.store.model(controller[key]) if isinstance(controller.get(key), str) else None
+            if known and known["model_ref"]:
+                controller[key] = known["model_ref"]
         axis_spec["controller"] = controller
     return spec
 
@@ -176,12 +183,13 @@ def _models_used(activity: RunActivity, spec: dict[str, Any]) -> dict[str, dict[
     used: dict[str, dict[str, str]] = {}
     ident = None
     for axis, axis_spec in spec["axes"].items():
-        model_id = axis_spec["controller"].get("model")
-        if not isinstance(model_id, str):
-            continue
-        ident = ident or IdentClient(activity.session, activity.settings.ident_id)
-        known = activity.store.model(model_id)
-        record = ident.model(known["model_ref"]) if known and known["model_ref"] else ident.model_of(model_id)
-        used.setdefault(axis, {})[record.get("method", "model")] = model_id
-        activity.log.attach_model(f"{axis}.{record.get('method', 'model')}", record["model"])
+        for key in MODEL_KEYS:
+            model_id = axis_spec["controller"].get(key)
+            if not isinstance(model_id, str):
+                continue
+            ident = ident or IdentClient(activity.session, activity.settings.ident_id)
+            known = activity.store.model(model_id)
+            record = ident.model(known["model_ref"]) if known and known["model_ref"] else ident.model_of(model_id)
+            used.setdefault(axis, {})[record.get("method", "model")] = model_id
+            activity.log.attach_model(f"{axis}.{record.get('method', 'model')}", record["model"])
     return used

@@ -8,6 +8,8 @@ import numpy as np
 import zenoh
 
 from piezolab.control import controller_from_json
+from piezolab.control.tuning import ziegler_nichols
+from piezolab.models import model_from_json
 from piezolab.metrics import tracking_metrics
 from piezolab.signals import design
 from services.control.messages import TrackingRequest
@@ -28,13 +30,42 @@ def references(request: TrackingRequest, info) -> dict[str, np.ndarray]:
     return out
 
 
-def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: IdentClient | None) -> dict[str, Any]:
-    """Replace a model id by the model's JSON and ``"reference": "auto"`` by the samples."""
+TUNINGS = ("ziegler_nichols",)
+
+
+def _model_json(ident: IdentClient | None, field: str, value: Any) -> Any:
+    if not isinstance(value, str):
+        return value
+    if ident is None:
+        raise ValueError(f"controller.{field}: a model id needs the identification service")
+    return ident.model_of(value)["model"]
+
+
+def apply_tuning(spec: dict[str, Any], tuning_model: Any) -> dict[str, Any]:
+    """``"tuning": "ziegler_nichols"`` → the gains kp, ki, kd from ``tuning_model`` (the classic
+    rule on its linearisation, piezolab.control.tuning; ``rule`` and ``trim`` optional)."""
     spec = dict(spec)
-    if isinstance(spec.get("model"), str):
-        if ident is None:
-            raise ValueError("controller.model: a model id needs the identification service")
-        spec["model"] = ident.model_of(spec["model"])["model"]
+    tuning = spec.pop("tuning")
+    if tuning not in TUNINGS:
+        raise ValueError(f"controller.tuning: {tuning!r} is not one of {list(TUNINGS)}")
+    if tuning_model is None:
+        raise ValueError("controller.tuning: Ziegler–Nichols needs a model (pid: 'model'; ff_pid: 'tuning_model')")
+    zn = ziegler_nichols(model_from_json(tuning_model), rule=spec.pop("rule", "classic"), trim=spec.pop("trim", 1.0))
+    spec.update(kp=zn.kp, ki=zn.ki, kd=zn.kd)
+    return spec
+
+
+def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: IdentClient | None) -> dict[str, Any]:
+    """Replace model ids by the models' JSON, a tuning by its gains, ``"reference": "auto"`` by the samples."""
+    spec = dict(spec)
+    if "model" in spec:
+        spec["model"] = _model_json(ident, "model", spec["model"])
+    if "tuning" in spec:
+        # pid: tuned from its own model (which a PID does not keep); ff_pid: from tuning_model,
+        # since its model is the feedforward's (XT 5.2 tunes on the sandwich, feeds forward the Hammerstein).
+        source = spec.pop("model", None) if spec.get("type") == "pid" else _model_json(
+            ident, "tuning_model", spec.pop("tuning_model", None))
+        spec = apply_tuning(spec, source)
     if spec.get("reference") == "auto":
         spec["reference"] = [float(value) for value in reference]
     controller_from_json(spec)  # fail here, with the field, rather than on the stage
@@ -54,7 +85,7 @@ def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Cal
     info = stage.info()
     refs = references(request, info)
     ident = IdentClient(session, request.ident or default_ident) if any(
-        isinstance(a.controller.get("model"), str) for a in request.axes.values()) else None
+        isinstance(a.controller.get(key), str) for a in request.axes.values() for key in ("model", "tuning_model")) else None
     specs = {axis: resolve_controller(a.controller, refs[axis], ident) for axis, a in request.axes.items()}
     preposition = {axis: float(refs[axis][0]) - a.initial_offset_um
                    for axis, a in request.axes.items()} if any(a.initial_offset_um for a in request.axes.values()) else None

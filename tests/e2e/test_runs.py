@@ -1,0 +1,346 @@
+"""Runs end to end through the real stack (``piezolab up`` on free ports, HTTP and WebSockets over loopback).
+
+The operator's path: an identification run → its models → a tracking run with the
+identified sandwich model → metrics → the MCAP log downloaded and read back with every
+sample. Then what goes wrong on purpose: bad specs, unknown ids, a busy stage, aborts,
+and a restart of the backend with runs in flight.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+from websockets.sync.client import connect
+
+from services.launch import free_port, start_service, stop_process
+from services.logs.read import read_run
+from services.settings import Settings
+
+pytestmark = pytest.mark.service
+
+TERMINAL = ("succeeded", "failed", "aborted", "interrupted")
+# Short records keep the suite quick: the paper's identification signals, a shorter validation.
+IDENT_SPEC = {"kind": "identification", "stage": "xt1", "methods": ["sandwich", "arx"],
+              "axes": {"x": {"signals": {"validation": {"type": "xt_validation", "params": {"n_samples": 3000}}}}}}
+
+
+def call(base, method, path, body=None, *, raw=False, headers=None):
+    data = json.dumps(body).encode() if body is not None and not isinstance(body, bytes) else body
+    request = urllib.request.Request(base + path, data=data, method=method,
+                                     headers={"Content-Type": "application/json", **(headers or {})})
+    try:
+        with urllib.request.urlopen(request, timeout=60) as response:
+            payload = response.read()
+            return response.status, (payload if raw else json.loads(payload)), dict(response.headers)
+    except urllib.error.HTTPError as error:
+        return error.code, json.loads(error.read()), dict(error.headers)
+
+
+def wait_for(base, run_id, timeout_s=240.0, states=TERMINAL):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        status, run, _ = call(base, "GET", f"/api/runs/{run_id}")
+        assert status == 200, run
+        if run["status"] in states:
+            return run
+        assert time.monotonic() < deadline, f"run {run_id} still {run['status']} after {timeout_s} s"
+        time.sleep(0.2)
+
+
+def tracking_spec(model_id, n_samples=None, **extra):
+    params = {"n_samples": n_samples} if n_samples else {}
+    return {"kind": "tracking", "stage": "xt1", **extra,
+            "axes": {"x": {"controller": {"type": "imc", "model": model_id, "a_f": 0.355, "reference": "auto"},
+                           "reference": {"type": "xt_reference", "params": params}, "initial_offset_um": 3.0}}}
+
+
+def pid_spec(n_samples=1500, **extra):
+    return {"kind": "tracking", "stage": "xt1", **extra,
+            "axes": {"x": {"controller": {"type": "pid", "kp": 0.39, "ki": 0.12, "kd": 0.31},
+                           "reference": {"type": "xt_reference", "params": {"n_samples": n_samples}},
+                           "initial_offset_um": 3.0}}}
+
+
+def assert_error(body, code, field=None):
+    assert set(body) == {"error"} and body["error"]["code"] == code, body
+    if field is not None:
+        assert field in [f["field"] for f in body["error"]["fields"]], body
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    settings = Settings(data_dir=tmp_path_factory.mktemp("var"), zenoh_port=free_port(), http_port=free_port(),
+                        viser_port=free_port(), extra_stages=[])
+    process = start_service("up", settings, ready_line="piezolab is up", timeout_s=180)
+    try:
+        yield settings, f"http://127.0.0.1:{settings.http_port}"
+    finally:
+        stop_process(process, timeout_s=30)
+
+
+@pytest.fixture(scope="module")
+def identified(stack):
+    _, base = stack
+    status, body, headers = call(base, "POST", "/api/runs", IDENT_SPEC)
+    assert status == 201, body
+    assert headers["location"] == f"/api/runs/{body['id']}"
+    return wait_for(base, body["id"])
+
+
+def test_identification_run_records_datasets_and_links_the_models(stack, identified):
+    _, base = stack
+    run = identified
+    assert run["status"] == "succeeded", run["reason"]
+    assert set(run["models"]["x"]) == {"sandwich", "arx"}
+    assert set(run["datasets"]["x"]) >= {"degenerate", "sweep", "heldout", "validation", "extra.0"}
+    # The sandwich beats ARX by far on the validation record with pulses (XT Fig. 7).
+    sandwich, arx = run["metrics"]["x"]["sandwich"], run["metrics"]["x"]["arx"]
+    assert sandwich["max_err_um"] < 0.05 and arx["max_err_um"] > 20 * sandwich["max_err_um"]
+    status, model, _ = call(base, "GET", f"/api/models/{run['models']['x']['sandwich']}")
+    assert status == 200 and model["status"] == "ready" and model["method"] == "sandwich"
+    assert model["model"]["kind"] if "kind" in model["model"] else model["model"]
+
+
+def test_identification_log_holds_every_sample_and_the_predictions(stack, identified):
+    _, base = stack
+    status, data, headers = call(base, "GET", f"/api/runs/{identified['id']}/log", raw=True)
+    assert status == 200 and headers["content-type"] == "application/octet-stream"
+    log = _read_bytes(data)
+    assert log.complete and log.run_id == identified["id"] and log.spec["kind"] == "identification"
+    n = identified["samples"]
+    assert n > 10_000 and len(log.columns["x.command"]) == n and len(log.columns["x.measured"]) == n
+    assert not any(map(_nan, log.columns["x.measured"]))
+    assert {"x.sandwich", "x.arx"} <= set(log.models())
+    assert "x.prediction/sandwich" in log.columns
+    assert [e["state"] for e in log.events][-1] == "succeeded"
+
+
+def test_tracking_run_with_the_identified_sandwich_model(stack, identified):
+    _, base = stack
+    model_id = identified["models"]["x"]["sandwich"]
+    status, body, _ = call(base, "POST", "/api/runs", tracking_spec(model_id))
+    assert status == 201, body
+    run = wait_for(base, body["id"])
+    assert run["status"] == "succeeded", run["reason"]
+    metrics = run["metrics"]["x"]
+    assert metrics["max_err_um"] <= 0.05 and metrics["settle_ms"] is not None and metrics["settle_ms"] <= 3.0
+    assert run["models"] == {"x": {"sandwich": model_id}}
+    status, data, _ = call(base, "GET", f"/api/runs/{run['id']}/log", raw=True)
+    log = _read_bytes(data)
+    assert log.complete and len(log.columns["x.reference"]) == run["samples"] == run["summary"]["n_samples"]
+    assert "x.sandwich" in log.models()
+    status, shown, _ = call(base, "GET", f"/api/runs/{run['id']}/data?max_points=500")
+    assert status == 200 and shown["n_samples"] == run["samples"] and len(shown["columns"]["x.measured"]) <= 500
+    status, listed, _ = call(base, "GET", "/api/runs?kind=tracking&status=succeeded")
+    assert run["id"] in [r["id"] for r in listed["data"]]
+
+
+def test_live_socket_sends_state_samples_and_the_end(stack):
+    _, base = stack
+    status, body, _ = call(base, "POST", "/api/runs", pid_spec(n_samples=12_000))
+    assert status == 201
+    events = []
+    with connect(base.replace("http", "ws") + f"/api/runs/{body['id']}/live", open_timeout=10) as socket:
+        while True:
+            try:
+                events.append(json.loads(socket.recv(timeout=120)))
+            except Exception:  # the server closes the socket after the terminal state
+                break
+    assert events[0]["type"] == "state" and events[0]["run"]["id"] == body["id"]
+    samples = [e for e in events if e["type"] == "samples"]
+    assert samples and all(set(e["columns"]) >= {"x.reference", "x.measured", "x.command", "x.error"} for e in samples)
+    assert events[-1]["type"] == "state" and events[-1]["run"]["status"] == "succeeded"
+    received = sum(len(e["columns"]["x.measured"]) for e in samples)
+    assert 0 < received <= events[-1]["run"]["samples"]
+
+
+def test_events_socket_sees_every_state_change_of_a_run(stack):
+    _, base = stack
+    with connect(base.replace("http", "ws") + "/api/events", open_timeout=10) as socket:
+        status, body, _ = call(base, "POST", "/api/runs", pid_spec())
+        states = []
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and (not states or states[-1] not in TERMINAL):
+            event = json.loads(socket.recv(timeout=120))
+            if event["run"]["id"] == body["id"]:
+                states.append(event["run"]["status"])
+    assert states[0] == "queued" and "running" in states and states[-1] == "succeeded"
+
+
+def test_runs_on_one_stage_go_first_in_first_out(stack):
+    _, base = stack
+    ids = [call(base, "POST", "/api/runs", pid_spec(name=f"fifo {i}"))[1]["id"] for i in range(3)]
+    runs = [wait_for(base, run_id) for run_id in ids]
+    assert all(run["status"] == "succeeded" for run in runs)
+    for earlier, later in zip(runs, runs[1:]):
+        assert earlier["finished"] <= later["started"]
+
+
+def test_concurrent_clients_each_get_complete_logs(stack):
+    """Issue 5's acceptance in small (bench runs does 20 runs from 4 clients): 3 clients, 2 runs each, at once."""
+    _, base = stack
+    barrier, accepted = threading.Barrier(3), {}
+
+    def client(number):
+        batch = {"name": f"client {number}", "runs": [pid_spec(n_samples=2000, name=f"c{number} r{i}") for i in range(2)]}
+        barrier.wait()
+        accepted[number] = call(base, "POST", "/api/batches", batch)[1]
+
+    threads = [threading.Thread(target=client, args=(number,)) for number in range(3)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    runs = [wait_for(base, r["id"]) for body in accepted.values() for r in body["runs"]]
+    assert len(runs) == 6 and all(run["status"] == "succeeded" for run in runs)
+    for run in runs:
+        log = _read_bytes(call(base, "GET", f"/api/runs/{run['id']}/log", raw=True)[1])
+        assert log.complete and len(log.columns["x.measured"]) == run["summary"]["n_samples"] == run["samples"]
+
+
+def test_bad_specs_name_the_field(stack):
+    _, base = stack
+    status, body, _ = call(base, "POST", "/api/runs", {"kind": "tracking", "stage": "xt1", "axes": {"x": {
+        "controller": {"type": "pid"}, "reference": {"type": "xt_reference"}, "initial_offset_um": "far"}}})
+    assert status == 422
+    assert_error(body, "validation_error", "axes.x.initial_offset_um")
+    spec = {**IDENT_SPEC, "axes": {"x": {"signals": {"sweep": {"type": "swept_sine", "params": {"A_m": 30.0}}}}}}
+    status, body, _ = call(base, "POST", "/api/runs", spec)
+    assert status == 422
+    assert_error(body, "validation_error")
+    assert body["error"]["fields"][0]["field"].startswith("axes.x.signals.sweep.params")
+    assert body["error"]["fields"][0]["limit"] is not None
+    status, body, _ = call(base, "POST", "/api/runs", {"kind": "warp", "stage": "xt1"})
+    assert status == 422 and body["error"]["fields"]
+    status, body, _ = call(base, "POST", "/api/runs", {**pid_spec(), "stage": "nowhere"})
+    assert status == 422
+    assert_error(body, "validation_error", "stage")
+    status, body, _ = call(base, "POST", "/api/runs", tracking_spec("job-doesnotexist"))
+    assert status == 422
+    assert_error(body, "validation_error", "axes.x.controller.model")
+    status, body, _ = call(base, "POST", "/api/runs", b"{not json")
+    assert status == 422
+    assert_error(body, "validation_error")
+
+
+def test_unknown_ids_are_404(stack):
+    _, base = stack
+    for path in ("/api/runs/run-nope", "/api/runs/run-nope/log", "/api/runs/run-nope/data", "/api/batches/b-nope"):
+        status, body, _ = call(base, "GET", path)
+        assert status == 404, path
+        assert_error(body, "not_found")
+    status, body, _ = call(base, "POST", "/api/runs/run-nope/abort")
+    assert status == 404
+
+
+def test_busy_stage_queue_false_is_409_and_aborts(stack):
+    _, base = stack
+    _, first, _ = call(base, "POST", "/api/runs", pid_spec(n_samples=60_000))
+    _, queued, _ = call(base, "POST", "/api/runs", pid_spec())
+    status, body, _ = call(base, "POST", "/api/runs", pid_spec(queue=False))
+    assert status == 409
+    assert_error(body, "busy")
+    # Abort the queued one before it starts, then the running one.
+    status, aborted, _ = call(base, "POST", f"/api/runs/{queued['id']}/abort")
+    assert status == 200 and aborted["status"] == "aborted" and aborted["reason"]
+    wait_for(base, first["id"], states=("running",) + TERMINAL)
+    status, _, _ = call(base, "POST", f"/api/runs/{first['id']}/abort")
+    assert status == 200
+    run = wait_for(base, first["id"])
+    assert run["status"] in ("aborted", "succeeded")  # a 2 s record may finish before the abort lands
+    if run["status"] == "aborted":
+        assert run["reason"]
+    status, body, _ = call(base, "POST", f"/api/runs/{first['id']}/abort")
+    assert status == 409
+    assert_error(body, "conflict")
+    # The stage is free again: a run goes through.
+    _, again, _ = call(base, "POST", "/api/runs", pid_spec())
+    assert wait_for(base, again["id"])["status"] == "succeeded"
+
+
+def test_batch_with_run_references(stack):
+    _, base = stack
+    toml = """
+name = "e2e-refs"
+[[runs]]
+ref = "ident"
+kind = "identification"
+stage = "xt1"
+methods = ["sandwich"]
+[runs.axes.x.signals.validation]
+type = "xt_validation"
+params = { n_samples = 2000 }
+
+[[runs]]
+kind = "tracking"
+stage = "xt1"
+[runs.axes.x]
+initial_offset_um = 3.0
+reference = { type = "xt_reference", params = { n_samples = 3000 } }
+controller = { type = "imc", model = "run:ident/x/sandwich", a_f = 0.355, reference = "auto" }
+"""
+    status, body, headers = call(base, "POST", "/api/batches", toml.encode(), headers={"Content-Type": "application/toml"})
+    assert status == 201, body
+    assert [r["ref"] for r in body["runs"]] == ["ident", None]
+    runs = [wait_for(base, r["id"]) for r in body["runs"]]
+    assert [r["status"] for r in runs] == ["succeeded", "succeeded"], [r["reason"] for r in runs]
+    assert runs[1]["models"]["x"]["sandwich"] == runs[0]["models"]["x"]["sandwich"]
+    status, batch, _ = call(base, "GET", f"/api/batches/{body['id']}")
+    assert batch["status"] == "succeeded" and len(batch["runs"]) == 2
+    # A reference to a ref the batch does not have is refused before anything is queued.
+    bad = toml.replace('model = "run:ident/', 'model = "run:other/')
+    status, error, _ = call(base, "POST", "/api/batches", bad.encode(), headers={"Content-Type": "application/toml"})
+    assert status == 422
+    assert_error(error, "validation_error", "runs.1.axes.x.controller.model")
+
+
+def test_restart_keeps_every_record_and_interrupts_what_was_running(tmp_path):
+    settings = Settings(data_dir=tmp_path / "var", zenoh_port=free_port(), http_port=free_port(),
+                        viser_port=free_port(), extra_stages=[])
+    base = f"http://127.0.0.1:{settings.http_port}"
+    stage = start_service("stage", settings, ready_line="stage xt1 ready")
+    control = start_service("control", settings, ready_line="control control1 ready")
+    try:
+        backend = start_service("backend", settings, ready_line="backend ready")
+        try:
+            _, done, _ = call(base, "POST", "/api/runs", pid_spec())
+            assert wait_for(base, done["id"])["status"] == "succeeded"
+            _, long, _ = call(base, "POST", "/api/runs", pid_spec(n_samples=3_000_000))
+            deadline = time.monotonic() + 240
+            while call(base, "GET", f"/api/runs/{long['id']}")[1]["samples"] == 0:  # until samples are logged
+                assert time.monotonic() < deadline, "the long run never logged a sample"
+                time.sleep(0.2)
+            time.sleep(1.2)  # and the log has flushed them (it flushes every second)
+        finally:
+            stop_process(backend)
+        backend = start_service("backend", settings, ready_line="backend ready")
+        try:
+            status, run, _ = call(base, "GET", f"/api/runs/{long['id']}")
+            assert run["status"] == "interrupted" and "backend stopped" in run["reason"]
+            assert call(base, "GET", f"/api/runs/{done['id']}")[1]["status"] == "succeeded"
+            # What the interrupted run flushed is still there.
+            status, data, _ = call(base, "GET", f"/api/runs/{long['id']}/data?max_points=100")
+            assert status == 200 and data["n_samples"] > 0
+        finally:
+            stop_process(backend)
+    finally:
+        stop_process(control)
+        stop_process(stage)
+
+
+def _read_bytes(data: bytes):
+    with tempfile.TemporaryDirectory() as directory:
+        path = Path(directory) / "run.mcap"
+        path.write_bytes(data)
+        return read_run(path)
+
+
+def _nan(value) -> bool:
+    return value != value
