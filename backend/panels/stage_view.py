@@ -84,6 +84,8 @@ class StageView:
         self._min_render_interval_s = min_render_interval_s
         self._lock = threading.Lock()
         self._run_id: str | None = None
+        self._run: Mapping[str, Any] | None = None  # the followed run's latest public dict
+        self._held_back = False  # samples arrived that the throttle has not drawn yet
         self._last_render = -np.inf
         self._reference = TrajectoryTrace()
         self._measured = TrajectoryTrace()
@@ -102,25 +104,28 @@ class StageView:
         self.caption = server.gui.add_markdown(self._caption(None))
 
     @staticmethod
-    def _caption(run: Mapping[str, Any] | None, run_id: str | None = None) -> str:
+    def _caption(run: Mapping[str, Any] | None, run_id: str | None = None, progress: str = "") -> str:
         legend = "Blue: reference · orange: measured · grey box: the platform at the measured position."
         if run is None and run_id is None:
             return f"**XY stage (3D view)**: no run yet. {legend}"
         if run is None:
-            return f"**XY stage (3D view)**: run `{run_id}`. {legend}"
+            return f"**XY stage (3D view)**: run `{run_id}`{progress}. {legend}"
         return (f"**XY stage (3D view)**: run `{run['id']}` ({run.get('kind', '?')} on {run.get('stage', '?')}), "
-                f"{run.get('status', '?')}. {legend}")
+                f"{run.get('status', '?')}{progress}. {legend}")
 
     def handle_event(self, event: Mapping[str, Any]) -> None:
         """One event of ``RunManager.subscribe``; called from the manager's worker threads."""
         with self._lock:
-            if event.get("type") == "state":
+            kind = event.get("type")
+            if kind == "state":
                 self._on_state(event["run"])
-            elif event.get("type") == "samples":
+            elif kind == "samples":
                 self._on_samples(event)
+            elif kind == "progress" and event.get("run_id") == self._run_id:
+                self._on_progress(event)
 
     def _follow(self, run_id: str) -> None:
-        self._run_id = run_id
+        self._run_id, self._run = run_id, None
         self._reference, self._measured = TrajectoryTrace(), TrajectoryTrace()
         self._render()
 
@@ -128,9 +133,18 @@ class StageView:
         if run.get("status") == "running" and run["id"] != self._run_id:
             self._follow(run["id"])
         if run["id"] == self._run_id:
+            self._run = run
             self.caption.content = self._caption(run)
             if run.get("status") in TERMINAL_STATES:
                 self._render()  # whatever the throttle held back
+
+    def _on_progress(self, event: Mapping[str, Any]) -> None:
+        progress = f", {100 * float(event.get('progress') or 0):.0f} %"
+        if event.get("message"):
+            progress += f" ({event['message']})"
+        self.caption.content = self._caption(self._run, self._run_id, progress)
+        if self._held_back:  # samples stopped (e.g. the run is identifying now): draw what the throttle kept
+            self._render()
 
     def _on_samples(self, event: Mapping[str, Any]) -> None:
         if event["run_id"] != self._run_id:
@@ -141,6 +155,7 @@ class StageView:
             xy = xy_columns(columns, quantity)
             if xy is not None:
                 trace.extend(*xy)
+        self._held_back = True
         if time.monotonic() - self._last_render >= self._min_render_interval_s:
             self._render()
 
@@ -153,3 +168,4 @@ class StageView:
             for line, trace in ((self.reference_line, self._reference), (self.measured_line, self._measured)):
                 line.points = trace.segments(TRACE_HEIGHT) if len(trace.points) >= 2 else _NO_SEGMENT
         self._last_render = time.monotonic()
+        self._held_back = False

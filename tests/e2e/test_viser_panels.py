@@ -123,7 +123,8 @@ def test_the_panel_launch_queues_the_designed_identification_run_and_the_3d_view
         segments = np.asarray(c.scene["/stage/measured"]["props"]["points"]).reshape(-1, 2, 3)
         return position is not None and len(segments) > 10 and position
     position = watcher.wait_for(moved, timeout_s=120.0, what="the platform moving with the run's samples")
-    assert 0.0 <= position[0] <= 5.0 and position[1] == 0.0  # 0–50 µm on X at 10 µm per unit; axis x only
+    assert 0.0 <= position[0] <= 5.0  # within the 0–50 µm stroke, at 10 µm per scene unit
+    assert abs(position[1]) < 0.5  # only X is driven: Y sees the noise (and any coupling), far below 5 µm
     page.screenshot(path=str(SCREENSHOTS / "viser-panels-running.png"))
     page.close()
 

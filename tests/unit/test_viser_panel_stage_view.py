@@ -121,3 +121,24 @@ def test_events_of_other_runs_states_do_not_move_the_view(viewed):
     view.handle_event({"type": "progress", "run_id": "run-z", "progress": 0.5, "message": "half"})
     view.handle_event(_samples("run-a", 2, [7.0]))
     client.wait_for(lambda c: _segments(c, "/stage/measured").shape == (2, 2, 3), what="run-a still followed")
+
+
+def test_samples_the_throttle_held_back_are_drawn_at_the_next_progress_and_the_caption_shows_it():
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    view = StageView(server, min_render_interval_s=1e9)  # nothing is drawn from samples alone after the first
+    client = HeadlessViserClient(f"http://127.0.0.1:{server.get_port()}")
+    try:
+        view.handle_event({"type": "state", "run": {"id": "run-a", "kind": "identification", "stage": "xt1",
+                                                    "status": "running"}})
+        view.handle_event(_samples("run-a", 0, [1.0, 2.0, 3.0]))
+        view.handle_event(_samples("run-a", 3, [4.0, 5.0]))
+        client.wait_for(lambda c: "/stage/measured" in c.scene, what="the scene")
+        assert view.measured_line.points.shape == (1, 2, 3)  # still the placeholder: held back
+        view.handle_event({"type": "progress", "run_id": "run-a", "progress": 0.4, "message": "identifying"})
+        client.wait_for(lambda c: _segments(c, "/stage/measured").shape == (4, 2, 3), what="the held-back samples")
+        caption = client.wait_for(lambda c: next((e["props"]["_markdown"] for e in c.elements("GuiMarkdownMessage")
+                                                  if "40 %" in e["props"]["_markdown"]), None), what="the progress")
+        assert "(identifying)" in caption and "running" in caption
+    finally:
+        client.close()
+        server.stop()
