@@ -189,30 +189,32 @@ class SignalDesignPanel:
 
     def launch(self) -> dict | None:
         """Queue a run with the designed signal; show its id, or why it was refused."""
-        with self._lock:
-            signal = self._signal
-            if not self.launch_allowed:
-                self.launch_status.content = f"Nothing launched: {LAUNCH_OFF_BEYOND_LOOPBACK}"
-                return None
-            if signal is None:
-                self.launch_status.content = "Nothing launched: the signal is invalid (see above)."
-                return None
-            stage = self.stage_dropdown.value
-            try:
-                spec = launch_spec(signal.type, signal.quantity, signal.params.model_dump(), stage,
-                                   sandwich_model=self._sandwich_model(signal.quantity, stage))
-                run = self._runs.submit(spec)
-            except LaunchRefused as refused:
-                self.launch_status.content = f"**Not launched**: {refused}"
-                return None
-            except ApiError as error:
-                self.launch_status.content = (f"**Not launched** ({error.status_code} {error.code}):\n\n"
-                                              + format_errors(error))
-                return None
-            self.launch_status.content = (f"Queued {run.get('kind', spec['kind'])} run `{run['id']}` on "
-                                          f"{stage}: {run.get('status', 'queued')}. Follow it in the console's "
-                                          "Runs page and in the 3D view below.")
-            return run
+        with self._lock:  # what is designed now; the submission itself runs without the lock
+            signal, stage = self._signal, self.stage_dropdown.value
+        if not self.launch_allowed:
+            self.launch_status.content = f"Nothing launched: {LAUNCH_OFF_BEYOND_LOOPBACK}"
+            return None
+        if signal is None:
+            self.launch_status.content = "Nothing launched: the signal is invalid (see above)."
+            return None
+        self.launch_status.content = f"Submitting to {stage}…"
+        try:
+            spec = launch_spec(signal.type, signal.quantity, signal.params.model_dump(), stage,
+                               sandwich_model=self._sandwich_model(signal.quantity, stage))
+            # The manager asks the stage for its info and checks the signal against its ranges:
+            # up to a few seconds, during which the design stays editable.
+            run = self._runs.submit(spec)
+        except LaunchRefused as refused:
+            self.launch_status.content = f"**Not launched**: {refused}"
+            return None
+        except ApiError as error:
+            self.launch_status.content = (f"**Not launched** ({error.status_code} {error.code}):\n\n"
+                                          + format_errors(error))
+            return None
+        self.launch_status.content = (f"Queued {run.get('kind', spec['kind'])} run `{run['id']}` on "
+                                      f"{stage}: {run.get('status', 'queued')}. Follow it in the console's "
+                                      "Runs page and in the 3D view below.")
+        return run
 
     def _sandwich_model(self, quantity: str, stage: str) -> str | None:
         if quantity != "reference":
