@@ -36,6 +36,7 @@ def create_app(settings: Settings) -> FastAPI:
         app.state.store = RunStore(Path(settings.data_dir) / STORE_FILE)
         app.state.runs = RunManager(app.state.session, settings, app.state.store)
         panels = start_panels(settings, app.state.runs)
+        panels.signal_panel.add_stages(extra.stage_id for extra in settings.extra_stage_settings())
         app.state.panels_url = panels.url
         print(f"viser panels at {panels.url}", flush=True)
         try:
