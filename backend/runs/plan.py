@@ -79,12 +79,18 @@ def identification_records(spec: IdentificationRunCreate, info: StageInfo,
 
 
 def tracking_references(spec: TrackingRunCreate, info: StageInfo, max_samples: int) -> dict[str, np.ndarray]:
-    """Per axis, the reference (µm), checked against the axis' rated stroke; all axes equally long."""
+    """Per axis, what the stage plays (µm): ``repeat`` passes of the reference, checked against the axis'
+    rated stroke; all axes equally long, and ``max_samples`` applies to the repeated length."""
     refs = {}
     for axis, axis_spec in spec.axes.items():
         limits = tuple(_axis_info(info, axis, f"axes.{axis}").output_range)
-        refs[axis] = design_checked(axis_spec.reference, info.sample_rate, limits, max_samples,
-                                    f"axes.{axis}.reference")
+        one_pass = design_checked(axis_spec.reference, info.sample_rate, limits, max_samples,
+                                  f"axes.{axis}.reference")
+        played = len(one_pass) * axis_spec.repeat
+        if played > max_samples:
+            raise invalid(f"axes.{axis}.repeat", f"{axis_spec.repeat} passes of {len(one_pass)} samples are {played} "
+                          f"samples; the limit is {max_samples}", max_samples // len(one_pass))
+        refs[axis] = np.tile(one_pass, axis_spec.repeat)
         start = float(refs[axis][0]) - axis_spec.initial_offset_um
         if not limits[0] <= start <= limits[1]:
             raise invalid(f"axes.{axis}.initial_offset_um",
@@ -92,5 +98,5 @@ def tracking_references(spec: TrackingRunCreate, info: StageInfo, max_samples: i
                           limits[0] if start < limits[0] else limits[1])
     lengths = {axis: len(values) for axis, values in refs.items()}
     if len(set(lengths.values())) > 1:
-        raise invalid("axes", f"every axis' reference must have the same length; got {lengths}")
+        raise invalid("axes", f"every axis' reference (all its passes) must have the same length; got {lengths}")
     return refs

@@ -39,7 +39,8 @@ import numpy as np
 from scipy.linalg import solve_continuous_are
 
 __all__ = ["Certificate", "approximation_error", "certificate_for", "change_units", "closed_loop",
-           "inside_bound", "lyapunov", "run_compound_experiment", "score_pass", "theorem1"]
+           "disturbance_from_record", "inside_bound", "lyapunov", "record_certificate", "replay",
+           "run_compound_experiment", "score_pass", "theorem1"]
 
 STROKE_UM = 50.0
 
@@ -284,3 +285,128 @@ def run_compound_experiment(seed: int = 0, passes: int = 3) -> dict:
         "model": {"k_over_T": model.k_over_T_, "c_over_T": model.c_over_T_, "m_over_T": model.m_over_T_},
         "explanation": cert.explanation,
     }
+
+
+# ---------------------------------------------------------------------- from a run's record
+
+
+def replay(controller, reference, measured) -> dict[str, np.ndarray]:
+    """Step ``controller`` (from reset) on a recorded loop: y(k) = ``measured[k]``, r(k) = ``reference[k]``.
+
+    The controller is deterministic in (y, r), so this reproduces, sample for sample, what
+    it computed on the stage: its commands ``u``, its error-state estimate ``X`` = [∫e, e,
+    ė] (∫e its own integrator, e = r − y, ė = ẋ_d − v̂ with v̂ its observer's velocity) and,
+    with u3 on, the network's basis ``features`` φ (CC eq. 18).
+    """
+    controller.reset()
+    n = len(reference)
+    u, X = np.empty(n), np.empty((n, 3))
+    features = np.empty((n, controller.n_weights)) if controller.rbf else None
+    for k in range(n):
+        u[k] = controller.step(measured[k], reference[k])
+        last = controller.last
+        X[k] = last["X"]
+        if features is not None:
+            features[k] = last["phi"]
+    return {"u": u, "X": X, **({"features": features} if features is not None else {})}
+
+
+def smoothing_window(fs: float, smoothing_s: float) -> int:
+    """Odd Savitzky–Golay window of about ``smoothing_s`` seconds (at least 5 samples)."""
+    window = max(5, int(round(smoothing_s * fs)))
+    return window if window % 2 else window + 1
+
+
+def disturbance_from_record(model: dict[str, float], measured, applied, fs: float, *,
+                            smoothing_s: float = 0.001) -> np.ndarray:
+    """H(k) (V): what the model does not explain, from the record alone (no friction needed).
+
+    CC eq. 3 in the model's ratios reads (m/T)ẍ + (c/T)ẋ + (k/T)x = u + H with H = −F_h/T
+    when the model is the plant's linear part, so
+
+        H = (m/T) ẍ + (c/T) ẋ + (k/T) x − u .
+
+    x, ẋ, ẍ come from the measured position (µm → m) and u from the applied command, both
+    through the same cubic Savitzky–Golay filter of ``smoothing_s`` (1 ms, 31 samples): the
+    sensor's 2 nm of noise, differentiated twice at 30 kHz, would otherwise swamp H (σ ≈
+    0.09 V on the m/T ẍ term alone), and filtering u the same way keeps both sides of the
+    equation on the same footing (the ZOH command jumps every sample). Checked on
+    ``cc-actuator`` with the XT reference (tests/unit/test_control_runner_compound.py): the
+    ε of this H is within 10 % of the ε of the plant's true −F_h/T (0.5 ms leaves noise,
+    up to +55 %; 2 ms smooths the friction's reversals away, up to +70 %) — except right
+    after a jump of x_d (a pass join), where the smoothing cannot follow: ε is taken after
+    the first 10 ms of a pass.
+    """
+    from scipy.signal import savgol_filter
+
+    y = np.asarray(measured, dtype=np.float64) * 1e-6
+    window = smoothing_window(fs, smoothing_s)
+    if len(y) < window:
+        raise ValueError(f"record: {len(y)} samples are fewer than the {window}-sample smoothing window")
+    x = savgol_filter(y, window, 3)
+    v = savgol_filter(y, window, 3, deriv=1) * fs
+    a = savgol_filter(y, window, 3, deriv=2) * fs ** 2
+    u = savgol_filter(np.asarray(applied, dtype=np.float64), window, 3)
+    return model["m_over_T"] * a + model["c_over_T"] * v + model["k_over_T"] * x - u
+
+
+def record_certificate(controller_json: dict, reference, measured, applied, fs: float, *, pass_length: int,
+                       command=None, skip_s: float = 0.01, smoothing_s: float = 0.001) -> dict:
+    """Theorem 1's certificate of a compound tracking run, from its recorded columns.
+
+    Where each term comes from (a real stage reports no friction, so none uses it):
+
+    * γ, η, λmin(M), λmax(N): the configured controller alone (its model's A, B and Q, R).
+    * ε = max |H − w*ᵀφ| over the last pass after its first ``skip_s`` (:func:`approximation_error`):
+      φ from :func:`replay` of the controller on the record, H from
+      :func:`disturbance_from_record` (the model and the measured/applied columns). With u3
+      switched off there is no network and ε = max |H| (Theorem 1 with ŵ = w* = 0).
+      Unlike :func:`run_compound_experiment` (bench tracking: the whole third pass, with
+      the plant's friction), the first 10 ms of the pass are left out: there x_d jumps from
+      the end of the previous pass back to its start (not twice differentiable, as Theorem 1
+      assumes), and that join alone sets bench's ε (0.245 V at the pass's sample 0; 0.152 V
+      after 10 ms, on the plant's friction).
+    * ``inside_bound``: ‖X‖ of the controller's own estimate (replayed) within the radius
+      for every sample after the first ``skip_s`` (bench tracking uses the plant's true
+      state instead, which only a simulation has).
+
+    ``command``: the recorded controller output; the replay's largest difference from it is
+    reported (``replay_max_diff_v``, 0 when the record is this controller's run).
+    """
+    from piezolab.control.compound import CompoundController
+
+    controller = CompoundController.from_json(controller_json)
+    reference = np.asarray(reference, dtype=np.float64)
+    measured = np.asarray(measured, dtype=np.float64)
+    n = len(reference)
+    if not 0 < pass_length <= n:
+        raise ValueError(f"pass_length: must be in 1..{n} (the record's length), got {pass_length}")
+    replayed = replay(controller, reference, measured)
+    model = {"k_over_T": controller.k_over_T, "c_over_T": controller.c_over_T, "m_over_T": controller.m_over_T}
+    H = disturbance_from_record(model, measured, applied, fs, smoothing_s=smoothing_s)
+    skip = int(round(skip_s * fs))
+    if pass_length <= skip:
+        raise ValueError(f"pass_length: {pass_length} samples leave nothing after the first {skip_s:g} s")
+    scored = slice(n - pass_length + skip, n)
+    if controller.rbf:
+        _, epsilon = approximation_error(replayed["features"][scored], H[scored])
+        epsilon_source = (f"max |H − w*ᵀφ| over the last pass after {skip_s * 1e3:g} ms: φ replayed from the record, H = (m/T)ẍ + (c/T)ẋ "
+                          "+ (k/T)x − u from the model and the measured and applied columns (Savitzky–Golay "
+                          f"{smoothing_window(fs, smoothing_s)} samples), w* their ridge least squares")
+    else:
+        epsilon = float(np.max(np.abs(H[scored])))
+        epsilon_source = (f"u3 off: max |H| over the last pass after {skip_s * 1e3:g} ms, H = (m/T)ẍ + (c/T)ẋ + (k/T)x − u from the model "
+                          "and the measured and applied columns")
+    cert = certificate_for(controller, epsilon)
+    norms = np.linalg.norm(replayed["X"][skip:], axis=1)
+    out = {"gamma": cert.gamma, "eta": cert.eta, "epsilon": cert.epsilon, "alpha": cert.alpha, "bound": cert.bound,
+           "informative": cert.informative, "inside_bound": bool(np.all(norms <= cert.bound)),
+           "units": cert.units, "lambda_min_M": cert.lambda_min_M, "lambda_max_N": cert.lambda_max_N,
+           "max_norm_X": float(norms.max()) if len(norms) else 0.0,
+           # after the first skip_s of the last pass too: at a pass join x_d jumps (bench: max_norm_X_scored)
+           "max_norm_X_last_pass": float(np.linalg.norm(replayed["X"][scored], axis=1).max()),
+           "epsilon_source": epsilon_source, "state_source": "the controller's estimate [∫e, r − y, ẋ_d − v̂] (replayed)",
+           "explanation": cert.explanation}
+    if command is not None:
+        out["replay_max_diff_v"] = float(np.max(np.abs(replayed["u"] - np.asarray(command, dtype=np.float64))))
+    return out

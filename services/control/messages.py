@@ -21,9 +21,15 @@ class ReferenceSpec(Strict):
 class AxisTracking(Strict):
     controller: dict[str, Any] = Field(
         description="Controller JSON ({'type': …, …}). 'model': '<id>' is replaced by that model's JSON from the "
-                    "identification service; 'reference': 'auto' by the axis' reference samples (preview).")
+                    "identification service (for a compound controller: a second_order model, whose m/T, c/T, k/T become "
+                    "its linear part); 'reference': 'auto' by the axis' reference samples (preview): every pass "
+                    "played, except for a compound controller, which gets one pass and repeats it itself.")
     reference: ReferenceSpec
     initial_offset_um: float = Field(0.0, description="Pre-position at r(0) − offset before the reference starts.")
+    repeat: int = Field(1, ge=1, le=1000,
+                        description="Play the reference this many times in a row; the metrics are of the last pass "
+                                    "(an adaptive controller needs cycles to learn, PAPER-NOTES note 10), with "
+                                    "per_pass_max_err_um beside them. The stage's max_samples applies to the whole.")
 
 
 class TrackingRequest(Strict):

@@ -1,4 +1,9 @@
-"""One tracking run: resolve the request, run it on the stage in its placement, score it."""
+"""One tracking run: resolve the request, run it on the stage in its placement, score it.
+
+A reference may be played ``repeat`` times in a row (the metrics are then the last pass's,
+with every pass's max error beside them); a compound controller's metrics carry Theorem 1's
+certificate computed from the record (:func:`piezolab.control.certificate.record_certificate`).
+"""
 
 from __future__ import annotations
 
@@ -8,17 +13,21 @@ import numpy as np
 import zenoh
 
 from piezolab.control import controller_from_json
+from piezolab.control.certificate import record_certificate
 from piezolab.control.tuning import ziegler_nichols
-from piezolab.models import model_from_json
-from piezolab.metrics import tracking_metrics
+from piezolab.models import SecondOrderModel, model_from_json
+from piezolab.metrics import per_pass_metrics, tracking_metrics
 from piezolab.signals import design
 from services.control.messages import TrackingRequest
 from services.ident.client import IdentClient
 from services.stage.client import ChunkSink, Recording, StageClient, run_remote_loop
 
 
-def references(request: TrackingRequest, info) -> dict[str, np.ndarray]:
-    """Design each axis' reference against the stage's rated stroke (raises naming the field)."""
+def reference_passes(request: TrackingRequest, info) -> dict[str, np.ndarray]:
+    """One pass of each axis' reference, designed against the stage's rated stroke (raises naming the field).
+
+    The stage plays ``repeat`` passes of it; ``max_samples`` applies to all of them together.
+    """
     axis_names = [axis.name for axis in info.axes]
     out = {}
     for axis, spec in request.axes.items():
@@ -27,7 +36,17 @@ def references(request: TrackingRequest, info) -> dict[str, np.ndarray]:
         output_range = next(a.output_range for a in info.axes if a.name == axis)
         out[axis] = design(spec.reference.type, spec.reference.params, info.sample_rate,
                            value_range=tuple(output_range), max_samples=info.max_samples).samples
+        played = len(out[axis]) * spec.repeat
+        if played > info.max_samples:
+            raise ValueError(f"axes.{axis}.repeat: {spec.repeat} passes of {len(out[axis])} samples are {played} "
+                             f"samples; the stage's limit is {info.max_samples}")
     return out
+
+
+def references(request: TrackingRequest, info) -> dict[str, np.ndarray]:
+    """What the stage plays on each axis: ``repeat`` passes of the reference end to end."""
+    return {axis: np.tile(values, request.axes[axis].repeat)
+            for axis, values in reference_passes(request, info).items()}
 
 
 TUNINGS = ("ziegler_nichols",)
@@ -55,8 +74,29 @@ def apply_tuning(spec: dict[str, Any], tuning_model: Any) -> dict[str, Any]:
     return spec
 
 
-def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: IdentClient | None) -> dict[str, Any]:
-    """Replace model ids by the models' JSON, a tuning by its gains, ``"reference": "auto"`` by the samples."""
+def compound_linear_part(spec: dict[str, Any]) -> dict[str, Any]:
+    """A compound controller's ``model`` (a second_order model's JSON) → its k_over_T, c_over_T, m_over_T."""
+    spec = dict(spec)
+    model = model_from_json(spec.pop("model"))
+    if not isinstance(model, SecondOrderModel):
+        raise ValueError(f"controller.model: a compound controller needs a second_order model (CC eq. 3's m/T, c/T, "
+                         f"k/T), got a {getattr(model, 'model_type', type(model).__name__)} model")
+    given = sorted(set(spec) & {"k_over_T", "c_over_T", "m_over_T"})
+    if given:
+        raise ValueError(f"controller.model: give either a model or {', '.join(given)}, not both")
+    spec.update(model.controller_settings())
+    return spec
+
+
+def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: IdentClient | None,
+                       reference_pass: np.ndarray | None = None) -> dict[str, Any]:
+    """Replace model ids by the models' JSON, a tuning by its gains, ``"reference": "auto"`` by the samples.
+
+    ``reference`` is what the stage plays (every pass); a compound controller gets
+    ``reference_pass`` instead (one pass, default the whole reference): it plays its
+    reference modulo its length (CC's periodic x_d), and its feedforward differentiates
+    within one pass rather than across the jump where a pass ends and the next begins.
+    """
     spec = dict(spec)
     if "model" in spec:
         spec["model"] = _model_json(ident, "model", spec["model"])
@@ -66,10 +106,39 @@ def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: Ident
         source = spec.pop("model", None) if spec.get("type") == "pid" else _model_json(
             ident, "tuning_model", spec.pop("tuning_model", None))
         spec = apply_tuning(spec, source)
+    compound = spec.get("type") == "compound"
+    if compound and "model" in spec:
+        spec = compound_linear_part(spec)
     if spec.get("reference") == "auto":
-        spec["reference"] = [float(value) for value in reference]
+        samples = reference_pass if compound and reference_pass is not None else reference
+        spec["reference"] = [float(value) for value in samples]
     controller_from_json(spec)  # fail here, with the field, rather than on the stage
     return spec
+
+
+def score(request: TrackingRequest, specs: dict[str, dict[str, Any]], passes: dict[str, np.ndarray],
+          columns: dict[str, np.ndarray], start: int, fs: float) -> dict[str, dict[str, Any]]:
+    """Per axis: the tracking metrics (of the last pass when repeated) and, for a compound controller,
+    Theorem 1's certificate. ``start``: the first sample of the reference (after pre-positioning)."""
+    metrics = {}
+    for axis, axis_request in request.axes.items():
+        reference, measured = columns[f"{axis}.reference"][start:], columns[f"{axis}.measured"][start:]
+        repeat, pass_length = axis_request.repeat, len(passes[axis])
+        if len(measured) != repeat * pass_length:
+            raise ValueError(f"axes.{axis}: the stage recorded {len(measured)} of the {repeat * pass_length} "
+                             "samples the reference has")
+        if repeat == 1:
+            axis_metrics = tracking_metrics(reference, measured, fs)
+        else:
+            each = per_pass_metrics(passes[axis], measured, fs)
+            axis_metrics = {**each[-1], "passes": repeat, "scored_pass": repeat,
+                            "per_pass_max_err_um": [p["max_err_um"] for p in each]}
+        if specs[axis].get("type") == "compound":
+            axis_metrics["certificate"] = record_certificate(
+                specs[axis], reference, measured, columns[f"{axis}.applied"][start:], fs, pass_length=pass_length,
+                command=columns[f"{axis}.command"][start:])
+        metrics[axis] = axis_metrics
+    return metrics
 
 
 def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Callable[[float, str], None],
@@ -83,10 +152,11 @@ def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Cal
     """
     stage = StageClient(session, request.stage)
     info = stage.info()
-    refs = references(request, info)
+    passes = reference_passes(request, info)
+    refs = {axis: np.tile(values, request.axes[axis].repeat) for axis, values in passes.items()}
     ident = IdentClient(session, request.ident or default_ident) if any(
         isinstance(a.controller.get(key), str) for a in request.axes.values() for key in ("model", "tuning_model")) else None
-    specs = {axis: resolve_controller(a.controller, refs[axis], ident) for axis, a in request.axes.items()}
+    specs = {axis: resolve_controller(a.controller, refs[axis], ident, passes[axis]) for axis, a in request.axes.items()}
     preposition = {axis: float(refs[axis][0]) - a.initial_offset_um
                    for axis, a in request.axes.items()} if any(a.initial_offset_um for a in request.axes.values()) else None
     progress(0.1, f"running on {request.stage} ({request.placement})")
@@ -102,9 +172,8 @@ def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Cal
                 on_chunk(recording.columns, 0)
     finally:
         stage.release(lease)
-    start = recording.summary.preposition_samples
-    metrics = {axis: tracking_metrics(recording.columns[f"{axis}.reference"][start:],
-                                      recording.columns[f"{axis}.measured"][start:], info.sample_rate)
-               for axis in request.axes}
+    if recording.summary.fault:
+        raise RuntimeError(f"the stage faulted: {recording.summary.fault}")
+    metrics = score(request, specs, passes, recording.columns, recording.summary.preposition_samples, info.sample_rate)
     return recording, {"metrics": metrics, "summary": recording.summary.model_dump(), "fs": info.sample_rate,
                        "preview": {axis: specs[axis].get("preview_samples", 0) for axis in specs}}
