@@ -43,6 +43,7 @@ IDENTIFICATION: dict[str, list[PaperNumber]] = {
                                 note="L1 = 1; largest at high frequency and at the pulses")],
     "pi": [PaperNumber("max_err_um", "up to 3.0", _XT_VALIDATION, 3.0, note="200 play operators, RLS weights")],
     "arx": [],  # not in the paper: a linear baseline of ours
+    "second_order": [],  # CC eq. 3's linear part: the paper gives no plant numbers (PLANT.md sets them)
 }
 
 TRACKING: dict[str, list[PaperNumber]] = {

@@ -29,8 +29,12 @@ from experiments.svg import Series, line_chart
 SCORED_AFTER_MS = 10.0  # piezolab.metrics.tracking_metrics scores max/RMS after the first 10 ms
 
 # Columns of the table: (metric key, header); a row shows the ones it has.
+# The last five are a compound run's certificate (CC Theorem 1, flattened from metrics.<axis>.certificate).
 METRIC_COLUMNS = (("max_err_um", "max |err| µm"), ("rms_err_um", "RMS err µm"), ("fit_pct", "fit %"),
-                  ("settle_ms", "settle ms"), ("gamma", "γ"), ("bound", "√(α/γ)"))
+                  ("settle_ms", "settle ms"), ("passes", "passes (last scored)"),
+                  ("per_pass_max_err_um", "max |err| per pass µm"), ("gamma", "γ"), ("eta", "η"),
+                  ("epsilon", "ε V"), ("bound", "√(α/γ)"), ("informative", "informative"),
+                  ("inside_bound", "‖X‖ inside"))
 
 
 @dataclass
@@ -80,6 +84,9 @@ def _rows_of(result: RunResult) -> list[dict[str, Any]]:
             ours = dict(metrics.get(axis) or {})
             # A compound run's certificate (CC Theorem 1) sits beside the tracking figures.
             ours.update({k: v for k, v in (ours.pop("certificate", None) or metrics.get("certificate") or {}).items()})
+            per_pass = ours.get("per_pass_max_err_um")  # a repeated reference: one max error per pass
+            if isinstance(per_pass, list):
+                ours["per_pass_max_err_um"] = ", ".join(_fmt(v) for v in per_pass)
             controller = ((spec.get("axes") or {}).get(axis) or {}).get("controller") or {}
             rows.append({**base, "axis": axis, "item": controller.get("type", "?"), "paper_key": ref,
                          "metrics": {k: v for k, v in ours.items()

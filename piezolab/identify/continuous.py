@@ -30,8 +30,10 @@ With friction the fit is a linear approximation of a nonlinear plant: on ``cc-ac
 (seed 0) k/T comes out within 0.1 % (2.0008e5) but c/T 3.5× too large (43.7) and m/T
 22 % too small (0.0157), with a 0.66 µm RMS free-run residual, because the many velocity
 reversals of a broadband signal keep the LuGre bristles in pre-sliding, where they act
-as an extra damper σ1 and spring σ0 (in parallel with c and k). On the friction-free
-actuator all three are within 1e-5 (residual 2 nm, the sensor noise).
+as an extra damper σ1 and spring σ0 (in parallel with c and k). Its free run on another
+multisine (seed 1) is off by 0.67 µm RMS and 9.5 µm at worst, at sample 32: the record
+starts with a 0 → 5 V step, which stiction holds back. On the friction-free actuator all
+three are within 1e-5 (residual 2 nm, the sensor noise).
 
 Which record the compound controller's model comes from:
 
