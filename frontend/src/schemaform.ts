@@ -6,7 +6,10 @@ import type { FieldError, ParamSchema, SignalSchema } from "./types";
 
 export interface SchemaForm {
   element: HTMLElement;
-  /** The parameters as typed: numbers where they parse, the raw text otherwise (the backend says what is wrong). */
+  /**
+   * The parameters that differ from their defaults, as typed: numbers where they parse,
+   * the raw text otherwise (the backend says what is wrong with it).
+   */
   values(): Record<string, unknown>;
   /** Put each error next to its field (paths ``params.<name>``); returns the ones no field claimed. */
   setErrors(fields: FieldError[]): FieldError[];
@@ -70,9 +73,13 @@ export function schemaForm(schema: SignalSchema, onInput: () => void, initial: R
     element,
     values() {
       const params: Record<string, unknown> = {};
+      // Only what differs from the schema's default: the backend fills in the rest, and a
+      // preset or a run spec then says what the person chose, not every default.
       for (const [id, { input, schema: param }] of inputs) {
         if (input.value.trim() === "") continue;
-        params[id.slice(prefix.length + 1)] = parse(param, input.value);
+        const value = parse(param, input.value);
+        if (value === param.default) continue;
+        params[id.slice(prefix.length + 1)] = value;
       }
       return params;
     },

@@ -16,6 +16,7 @@ from playwright.sync_api import Page, expect
 STAGE = "xt1"  # the stack's xt-stage (tests/browser/conftest.py)
 RUN_TIMEOUT_MS = 300_000  # an identification (record + four fits) on a loaded 2-core machine
 LONG_REFERENCE = 300_000  # samples (10 s at 30 kHz): long enough to be watched while it runs
+VALIDATION_SAMPLES = 5_000  # the paper's validation signal (xt_validation)
 ABORTED_REFERENCE = 6_000_000  # samples (200 s at 30 kHz): still running when the test stops it
 
 
@@ -74,6 +75,7 @@ def tracking(console, identification):
         console.goto(page, "signals", "signals")
         page.select_option("#signal-type", "xt_reference")
         page.fill("[data-field='params.n_samples']", str(LONG_REFERENCE))
+        page.fill("[data-field='params.beta']", "2e-5")  # a slower chirp: it still moves after the first 5000 samples
         expect(page.locator("#preview-info")).to_have_attribute("data-samples", str(LONG_REFERENCE))
         page.click("#use-as-reference")
         page.wait_for_selector("#page[data-ready='tracking']")
@@ -164,13 +166,24 @@ def test_models_page_compares_the_models_on_the_tracking_record(console, identif
         # the page says so instead of simulating a decimated command.
         page.click("#simulate")
         expect(page.locator(".error.visible")).to_contain_text("more than the 20000")
+        # The identification run's validation record: the last 5000 samples of its record
+        # (backend/runs/plan.py plays degenerate, sweep, extras, held-out, validation, each from rest).
         page.select_option("#record-run", identification["run"])
+        n = identification["api"]["samples"]
+        page.fill("#record-from", str(n - VALIDATION_SAMPLES))
         page.click("#simulate")
         validation = page.locator("#validation")
         expect(validation).to_contain_text("sandwich")
         expect(validation).to_contain_text("arx")
         assert _points(page, "measured and simulated") > 0 and _points(page, "error (measured − simulated)") > 0
+        rows = {row.locator("td").nth(1).inner_text(): row.locator("td").all_inner_texts()
+                for row in validation.locator("tbody tr").all()}
         console.screenshot(page, "models")
+    # The page's figures on that record are the backend's own validation figures (XT Fig. 7).
+    for method, cells in rows.items():
+        backend = identification["api"]["metrics"]["x"][method]
+        assert float(cells[2]) == pytest.approx(backend["max_err_um"], rel=1e-3, abs=1e-6), method
+        assert float(cells[4]) == pytest.approx(backend["fit_pct"], rel=1e-3), method
 
 
 def _start_long_tracking_run(page: Page, console, model: str) -> str:

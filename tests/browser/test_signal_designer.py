@@ -23,7 +23,7 @@ def test_degenerated_signal_preview_and_validation_error_for_a_bad_value(page, g
     expect(info).to_contain_text("preview not updated")
     screenshot("signals-validation-error")
 
-    # A valid value clears the message and the preview follows (a longer record).
+    # Valid values clear the message and the preview follows (a shorter, steeper ramp: 7 V).
     page.fill("[data-field='params.m_A']", "0.02")
     page.fill("[data-field='params.n_samples']", "350")
     expect(message).to_be_empty()
@@ -53,8 +53,8 @@ def test_a_long_signal_is_decimated_for_display_only(page, goto):
 def test_presets_are_saved_and_loaded(page, goto):
     goto("signals", "signals")
     page.select_option("#signal-type", "degenerated")
-    page.fill("[data-field='params.m_A']", "0.02")
-    expect(page.locator("#preview-info")).to_have_attribute("data-samples", "700")
+    page.fill("[data-field='params.m_A']", "0.012")  # 700 samples reach 8.4 V, inside the stage's 10 V
+    expect(page.locator("#preview-info")).to_have_attribute("data-params", '{"m_A":0.012}')
     page.fill("#preset-name", "steep ramp")
     page.click("#save-preset")
     expect(page.locator("[data-preset='steep ramp']")).to_be_visible()
@@ -64,7 +64,7 @@ def test_presets_are_saved_and_loaded(page, goto):
     page.select_option("#signal-type", "sine")
     page.locator("[data-preset='steep ramp'] button.link").click()
     expect(page.locator("#signal-type")).to_have_value("degenerated")
-    expect(page.locator("[data-field='params.m_A']")).to_have_value("0.02")
+    expect(page.locator("[data-field='params.m_A']")).to_have_value("0.012")
 
 
 def test_stages_page_shows_the_stage_online_with_its_ranges(page, goto, screenshot):
@@ -80,5 +80,6 @@ def test_stages_page_shows_the_stage_online_with_its_ranges(page, goto, screensh
 
 def test_stop_with_nothing_running_says_so(page, goto):
     goto("stages", "stages")
+    page.select_option("#current-stage", "xt1")  # `piezolab up` also serves the cc-actuator stage cc1
     page.click("#stop")
     expect(page.locator("#stage-state")).to_contain_text("nothing is running on xt1")

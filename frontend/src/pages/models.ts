@@ -59,7 +59,11 @@ export async function renderModels(root: HTMLElement, query: URLSearchParams): P
   const axisPicker = select("record-axis", [["x", "x"], ["y", "y"]]);
   const fileInput = h("input", { id: "record-file", type: "file", accept: ".csv,text/csv" });
   const csvFs = h("input", { id: "record-fs", type: "text", value: "30000", inputmode: "decimal" });
-  const runFields = h("div", { class: "row" }, h("label", {}, "run ", runPicker), h("label", {}, "axis ", axisPicker));
+  const fromInput = h("input", { id: "record-from", type: "text", inputmode: "numeric", placeholder: "0", size: 8 });
+  const toInput = h("input", { id: "record-to", type: "text", inputmode: "numeric", placeholder: "end", size: 8 });
+  const runFields = h("div", { class: "row" }, h("label", {}, "run ", runPicker), h("label", {}, "axis ", axisPicker),
+    h("label", { title: "an identification run plays its records one after the other, each from rest" },
+      "samples from ", fromInput), h("label", {}, "to ", toInput));
   const csvFields = h("div", { class: "row hidden" }, fileInput, h("label", {}, "fs (Hz) ", csvFs));
   const simulateButton = h("button", { id: "simulate" }, "Simulate the ticked models on this record");
   const comparison = h("div", { id: "validation-table" });
@@ -105,11 +109,24 @@ export async function renderModels(root: HTMLElement, query: URLSearchParams): P
     if (data.decimation > 1) {
       throw new Error(`run: its record has ${data.n_samples} samples, more than the ${MAX_RECORD} a validation here simulates`);
     }
-    const u = data.columns[`${axis}.command`], y = data.columns[`${axis}.measured`];
+    // The command the stage applied (after its clamp), as the identification itself uses.
+    const u = data.columns[`${axis}.applied`] ?? data.columns[`${axis}.command`], y = data.columns[`${axis}.measured`];
     if (!u || !y) throw new Error(`axis: run ${runId} has no ${axis}.command and ${axis}.measured columns`);
-    const firstGap = u.findIndex((v, i) => v === null || y[i] === null);
-    if (firstGap >= 0) throw new Error(`run: sample ${firstGap} of axis ${axis} is missing (NaN) in the log`);
-    return { label: `${runId} (${axis})`, fs: data.fs, u: u as number[], y: y as number[] };
+    const bound = (input: HTMLInputElement, fallback: number, name: string) => {
+      const text = input.value.trim();
+      if (!text) return fallback;
+      const value = Number(text);
+      if (!Number.isInteger(value) || value < 0 || value > u.length) {
+        throw new Error(`${name}: a sample index from 0 to ${u.length}, got ${JSON.stringify(text)}`);
+      }
+      return value;
+    };
+    const from = bound(fromInput, 0, "samples from"), to = bound(toInput, u.length, "samples to");
+    if (to - from < 2) throw new Error(`samples to: must be at least 2 past samples from (${from})`);
+    const us = u.slice(from, to), ys = y.slice(from, to);
+    const firstGap = us.findIndex((v, i) => v === null || ys[i] === null);
+    if (firstGap >= 0) throw new Error(`run: sample ${from + firstGap} of axis ${axis} is missing (NaN) in the log`);
+    return { label: `${runId} (${axis}, samples ${from}…${to})`, fs: data.fs, u: us as number[], y: ys as number[] };
   };
 
   const simulate = async () => {

@@ -56,8 +56,9 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
       const section = h("section", { class: "panel", "data-axis": axis }, h("h3", {}, `axis ${axis}`));
       plots.append(section);
       axisPlots.set(axis, {
+        // The reference is drawn over the measured position (dashed), so it shows where they agree.
         position: new TimePlot(section, { title: `${axis}: position and reference`, yLabel: "µm", series: [
-          { label: "reference", color: "#888", dash: [6, 4] }, { label: "measured", color: "#1f6feb" }] }),
+          { label: "measured", color: "#1f6feb" }, { label: "reference", color: "#e65100", dash: [6, 4] }] }),
         command: new TimePlot(section, { title: `${axis}: command`, yLabel: "V", series: [{ label: "command", color: "#b35900" }] }),
       });
     }
@@ -91,14 +92,14 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
     const t = buffer.times();
     const none = t.map(() => null);
     for (const [axis, p] of axisPlots) {
-      p.position.setData(t, [buffer.column(`${axis}.reference`) ?? none, buffer.column(`${axis}.measured`) ?? none]);
+      p.position.setData(t, [buffer.column(`${axis}.measured`) ?? none, buffer.column(`${axis}.reference`) ?? none]);
       p.command.setData(t, [buffer.column(`${axis}.command`) ?? none]);
     }
     const axes = [...axisPlots.keys()];
     errorPlot?.setData(t, axes.map(errorColumn));
     xyPlot?.setData([
-      { label: "reference", color: "#888", dash: [6, 4], x: buffer.column("x.reference") ?? [], y: buffer.column("y.reference") ?? [] },
       { label: "measured", color: "#1f6feb", x: buffer.column("x.measured") ?? [], y: buffer.column("y.measured") ?? [] },
+      { label: "reference", color: "#e65100", dash: [6, 4], x: buffer.column("x.reference") ?? [], y: buffer.column("y.reference") ?? [] },
     ]);
     plots.dataset.samples = String(buffer.k.length);
   };

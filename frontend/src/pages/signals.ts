@@ -72,6 +72,7 @@ export async function renderSignals(root: HTMLElement): Promise<() => void> {
       const preview = await post<Preview>("/api/signals/preview", body);
       if (number !== requestNumber) return; // a later keystroke's preview is on its way
       lastPreview = preview;
+      info.dataset.params = JSON.stringify(body.params); // what the plot shows (tests wait on it)
       form.setErrors([]);
       fsError.textContent = "";
       showError(problem, null);

@@ -11,7 +11,7 @@ export interface XYSeries {
   y: Column;
 }
 
-const MARGIN = { left: 56, right: 12, top: 28, bottom: 40 };
+const MARGIN = { left: 64, right: 12, top: 44, bottom: 40 };
 
 /** Round tick step for a span: 1, 2 or 5 times a power of ten, about ``count`` ticks. */
 function tickStep(span: number, count: number): number {
@@ -112,16 +112,18 @@ export class XYPlot {
       ctx.beginPath(); ctx.moveTo(px(v), MARGIN.top); ctx.lineTo(px(v), MARGIN.top + plotH); ctx.stroke();
       ctx.fillText(String(Number(v.toPrecision(6))), px(v) - 10, MARGIN.top + plotH + 14);
     }
+    ctx.textAlign = "right";
     for (let v = Math.ceil((cy - halfH) / step) * step; v <= cy + halfH; v += step) {
       ctx.beginPath(); ctx.moveTo(MARGIN.left, py(v)); ctx.lineTo(MARGIN.left + plotW, py(v)); ctx.stroke();
-      ctx.fillText(String(Number(v.toPrecision(6))), 4, py(v) + 4);
+      ctx.fillText(String(Number(v.toPrecision(6))), MARGIN.left - 6, py(v) + 4);
     }
+    ctx.textAlign = "left";
     ctx.strokeStyle = "#999";
     ctx.strokeRect(MARGIN.left, MARGIN.top, plotW, plotH);
     ctx.fillStyle = "#333";
     ctx.fillText("x (µm)", MARGIN.left + plotW / 2 - 16, height - 6);
     ctx.save();
-    ctx.translate(12, MARGIN.top + plotH / 2 + 16);
+    ctx.translate(14, MARGIN.top + plotH / 2 + 16);
     ctx.rotate(-Math.PI / 2);
     ctx.fillText("y (µm)", 0, 0);
     ctx.restore();
@@ -139,13 +141,16 @@ export class XYPlot {
     }
     ctx.restore();
     ctx.setLineDash([]);
-    let lx = MARGIN.left + 120;
+    // The legend, on its own line under the title.
+    let lx = MARGIN.left;
     for (const p of paths) {
       ctx.strokeStyle = p.spec.color;
-      ctx.beginPath(); ctx.moveTo(lx, 12); ctx.lineTo(lx + 18, 12); ctx.stroke();
+      ctx.setLineDash(p.spec.dash ?? []);
+      ctx.beginPath(); ctx.moveTo(lx, 30); ctx.lineTo(lx + 22, 30); ctx.stroke();
+      ctx.setLineDash([]);
       ctx.fillStyle = "#333";
-      ctx.fillText(p.spec.label, lx + 22, 16);
-      lx += 40 + ctx.measureText(p.spec.label).width;
+      ctx.fillText(p.spec.label, lx + 26, 34);
+      lx += 44 + ctx.measureText(p.spec.label).width;
     }
   }
 }
