@@ -212,7 +212,9 @@ def markdown_table(report: dict[str, Any]) -> str:
     shown = [(key, head) for key, head in METRIC_COLUMNS if any(key in r["metrics"] for r in report["rows"])]
     lines = [f"Batch `{report['batch']['name']}` ({report['batch'].get('status')}), {report['date']}, "
              f"{report['machine']}", "",
-             "| run | axis | model / controller | status | " + " | ".join(h for _, h in shown) + " | paper |",
+             # headers escaped like the cells: "max |err|" would otherwise split its column
+             "| run | axis | model / controller | status | " + " | ".join(h.replace("|", "\\|") for _, h in shown)
+             + " | paper |",
              "|---|---|---|---|" + "---|" * len(shown) + "---|"]
     for r in report["rows"]:
         cells = [r["ref"], r["axis"], r["item"], r["status"], *(_fmt(r["metrics"].get(k)) for k, _ in shown),

@@ -43,12 +43,6 @@ def reference_passes(request: TrackingRequest, info) -> dict[str, np.ndarray]:
     return out
 
 
-def references(request: TrackingRequest, info) -> dict[str, np.ndarray]:
-    """What the stage plays on each axis: ``repeat`` passes of the reference end to end."""
-    return {axis: np.tile(values, request.axes[axis].repeat)
-            for axis, values in reference_passes(request, info).items()}
-
-
 TUNINGS = ("ziegler_nichols",)
 
 
