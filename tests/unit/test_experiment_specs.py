@@ -22,7 +22,9 @@ from piezolab.control import controller_from_json, ziegler_nichols
 from piezolab.models import LTIModel, SandwichModel, model_from_json
 from piezolab.models.hysteresis_models import BoucWenHysteresis
 from piezolab.plants.xt_stage import XT_AXES
+from piezolab.models.second_order import SecondOrderModel
 from services.bus.messages import AxisInfo, StageInfo
+from services.control.runner import resolve_controller
 from services.stage.driver import SimulatedStageDriver
 
 STAGES = {"xt1": "xt-stage", "cc1": "cc-actuator"}  # the stage ids the specs use -> their plants
@@ -38,6 +40,9 @@ def stage_info(stage_id: str) -> StageInfo:
                                     sensor_range=info.sensor_range) for a in info.axes],
                      internal_signals=list(info.internal_signals), max_samples=MAX_SAMPLES, watchdog_ms=50.0,
                      capabilities=["playback", "remote_loop", "colocated_loop"])
+
+
+CC_LINEAR_PART = (2.0e5, 12.6, 0.02)  # PLANT.md's cc-actuator: k/T, c/T, m/T
 
 
 def exact_model(axis: str) -> SandwichModel:
@@ -65,7 +70,7 @@ def test_each_paper_batch_parses_with_its_runs(specs):
     refs = {name: [run.get("ref") for run in spec["runs"]] for name, spec in specs.items()}
     assert refs == {"xt2013-identification": ["ident"],
                     "xt2013-tracking": ["ident", "pid", "ff_pid", "hammerstein_imc", "sandwich_imc", "sandwich_imc_xy"],
-                    "cc2020-compound": ["compound", "compound_no_rbf"]}
+                    "cc2020-compound": ["ident", "compound", "compound_no_rbf"]}
     for name, spec in specs.items():
         assert spec["name"] == name and spec["description"]
 
@@ -91,19 +96,16 @@ def test_every_signal_and_reference_designs_within_its_stage(specs, infos):
             assert set(references) == set(parsed.axes)
 
 
-def _resolved(controller: dict, reference) -> dict:
-    """The controller JSON as the stage gets it: models in, "auto" reference as samples, tuning as gains."""
+def _resolved(controller: dict, references: dict, axis: str) -> dict:
+    """The controller JSON as the stage gets it, made by the control service's own resolution
+    (services/control/runner.py), with the batch's model references as the plants' exact models."""
     spec = copy.deepcopy(controller)
-    if isinstance(spec.get("model"), str) and spec["model"].startswith("run:"):
-        axis = spec["model"].split("/")[1]
-        spec["model"] = exact_model(axis).to_json()
-    if spec.get("reference") == "auto":
-        spec["reference"] = [float(v) for v in reference]
-    if spec.pop("tuning", None) is not None:
-        assert spec["type"] == "pid"
-        zn = ziegler_nichols(model_from_json(spec.pop("model")))
-        spec.update(kp=zn.kp, ki=zn.ki, kd=zn.kd)
-    return spec
+    for key in ("model", "tuning_model"):
+        if isinstance(spec.get(key), str) and spec[key].startswith("run:"):
+            method = spec[key].split("/")[2]
+            spec[key] = (SecondOrderModel(*CC_LINEAR_PART).to_json() if method == "second_order"
+                         else exact_model(spec[key].split("/")[1]).to_json())
+    return resolve_controller(spec, references["all"][axis], None, reference_pass=references["pass"][axis])
 
 
 def test_every_controller_builds_from_its_json(specs, infos):
@@ -112,9 +114,12 @@ def test_every_controller_builds_from_its_json(specs, infos):
         parsed = RUN_SPEC.validate_python(run)
         if not isinstance(parsed, TrackingRunCreate):
             continue
-        references = tracking_references(parsed, infos[parsed.stage], MAX_SAMPLES)
+        references = {"all": tracking_references(parsed, infos[parsed.stage], MAX_SAMPLES),
+                      "pass": tracking_references(parsed.model_copy(update={"axes": {
+                          axis: a.model_copy(update={"repeat": 1}) for axis, a in parsed.axes.items()}}),
+                          infos[parsed.stage], MAX_SAMPLES)}
         for axis, axis_spec in parsed.axes.items():
-            controller = controller_from_json(_resolved(axis_spec.controller, references[axis]))
+            controller = controller_from_json(_resolved(axis_spec.controller, references, axis))
             built[(run["ref"], axis)] = controller
     assert {type(c).__name__ for c in built.values()} == {"PID", "FeedforwardPID", "IMCController",
                                                            "CompoundController"}
@@ -143,11 +148,14 @@ def test_the_specs_carry_the_papers_numbers(specs):
             assert (params["amplitude_um"], params["f"], params["offset_um"]) == (15.0, 150.0, 10.0)
             assert params["phase"] == pytest.approx(-math.pi / 4, abs=1e-15)
             assert params.get("shift", 0) == (79 if axis == "y" else 0)
-    # PID and feedforward-PID share the Ziegler–Nichols gains (classic rule) of the sandwich model.
-    gains = {key: tracking["pid"]["axes"]["x"]["controller"][key] for key in ("kp", "ki", "kd")}
-    assert {key: tracking["ff_pid"]["axes"]["x"]["controller"][key] for key in gains} == gains
-    exact = ziegler_nichols(exact_model("x"))  # the identified model's gains are close to the exact model's
-    assert gains == pytest.approx({"kp": exact.kp, "ki": exact.ki, "kd": exact.kd}, rel=0.05)
+    # PID and feedforward-PID are tuned alike: Ziegler–Nichols (classic rule) on the identified sandwich model.
+    pid, ff_pid = tracking["pid"]["axes"]["x"]["controller"], tracking["ff_pid"]["axes"]["x"]["controller"]
+    assert (pid["tuning"], pid["model"]) == ("ziegler_nichols", "run:ident/x/sandwich")
+    assert (ff_pid["tuning"], ff_pid["tuning_model"], ff_pid["model"]) == (
+        "ziegler_nichols", "run:ident/x/sandwich", "run:ident/x/hammerstein")
+    resolved = resolve_controller({**pid, "model": exact_model("x").to_json()}, None, None)
+    exact = ziegler_nichols(exact_model("x"))
+    assert (resolved["kp"], resolved["ki"], resolved["kd"]) == (exact.kp, exact.ki, exact.kd)
 
 
 @pytest.mark.parametrize("edit, field", [
