@@ -83,3 +83,23 @@ def test_stop_with_nothing_running_says_so(page, goto):
     page.select_option("#current-stage", "xt1")  # `piezolab up` also serves the cc-actuator stage cc1
     page.click("#stop")
     expect(page.locator("#stage-state")).to_contain_text("nothing is running on xt1")
+
+
+def test_run_on_stage_starts_an_identification_with_the_designed_signal(page, goto, stack):
+    goto("signals", "signals")
+    page.select_option("#current-stage", "xt1")
+    page.select_option("#signal-type", "degenerated")
+    page.fill("[data-field='params.m_A']", "0.012")
+    expect(page.locator("#preview-info")).to_have_attribute("data-params", '{"m_A":0.012}')
+    page.select_option("#signal-role", "degenerate")
+    page.select_option("#signal-axes", "x")
+    page.click("#run-identification")
+    page.wait_for_url("**/#/runs/*")
+    page.wait_for_selector("#page[data-ready='run']")
+    run_id = page.url.rsplit("/", 1)[-1]
+    run = stack.get(f"/api/runs/{run_id}")
+    assert run["kind"] == "identification" and run["stage"] == "xt1"
+    assert run["spec"]["axes"]["x"]["signals"]["degenerate"] == {"type": "degenerated", "params": {"m_A": 0.012}}
+    # Not needed further: abort it from its view (the confirmation is accepted).
+    page.click("#run-header [data-action='abort']")
+    expect(page.locator("#run-header .badge")).to_have_attribute("data-status", "aborted", timeout=60_000)
