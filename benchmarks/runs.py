@@ -15,6 +15,7 @@ import json
 import tempfile
 import threading
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -25,14 +26,17 @@ from services.settings import Settings
 CLIENTS = 4
 RUNS_PER_CLIENT = 5
 TARGETS = {"succeeded": CLIENTS * RUNS_PER_CLIENT, "logs_complete": CLIENTS * RUNS_PER_CLIENT}
-IDENTIFICATION = {"kind": "identification", "stage": "xt1", "methods": ["sandwich"]}
+IDENTIFICATION = {"kind": "identification", "stage": "xt1", "methods": ["sandwich"], "axes": {"x": {}}}
 
 
 def _request(base: str, method: str, path: str, body: dict | None = None, raw: bool = False):
     data = json.dumps(body).encode() if body is not None else None
     request = urllib.request.Request(base + path, data=data, method=method, headers={"Content-Type": "application/json"})
-    with urllib.request.urlopen(request, timeout=120) as response:
-        payload = response.read()
+    try:
+        with urllib.request.urlopen(request, timeout=120) as response:
+            payload = response.read()
+    except urllib.error.HTTPError as error:
+        raise RuntimeError(f"{method} {path}: {error.code} {error.read().decode(errors='replace')}") from None
     return payload if raw else json.loads(payload)
 
 

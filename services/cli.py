@@ -120,6 +120,25 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
+def _wait_until_backend_sees(settings: Settings, stage_ids: list[str], timeout_s: float = 60.0) -> None:
+    """Until the backend lists every stage of the stack: peers meet by gossip a moment after
+    they start, and "up" should mean a run can be submitted right away."""
+    import urllib.request
+
+    url = f"http://127.0.0.1:{settings.http_port}/api/stages"
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with urllib.request.urlopen(url, timeout=5) as response:
+                seen = {stage["id"] for stage in json.loads(response.read())["data"]}
+            if set(stage_ids) <= seen:
+                return
+        except OSError:
+            pass
+        time.sleep(0.2)
+    print(f"piezolab: the backend does not see every stage yet ({', '.join(stage_ids)}); going on", flush=True)
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     """Start the stack's processes, print where to find them, stop them on Ctrl-C or SIGTERM."""
     from services.bus.config import open_session
@@ -145,6 +164,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             children[name] = start_service(role, process_settings, ready_line=ready, echo=True)
             if stop.is_set():
                 return 0
+        _wait_until_backend_sees(settings, [settings.stage_id, *(e.stage_id for e in settings.extra_stage_settings())])
         print(f"piezolab is up (data in {settings.data_dir.resolve()})")
         print(f"  bus:      Zenoh {settings.zenoh_mode} at {settings.zenoh_endpoint}")
         print(f"  stage:    {settings.stage_id} (simulated {settings.plant}); list it with: piezolab stages")

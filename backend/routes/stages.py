@@ -6,7 +6,7 @@ import zenoh
 from fastapi import APIRouter
 from pydantic import BaseModel, Field
 
-from backend.deps import RunsDep, SessionDep
+from backend.deps import RunsDep, SessionDep, SettingsDep
 from backend.runs.manager import RunManager
 from backend.errors import NotFound
 from services.bus.keys import check_id
@@ -50,8 +50,10 @@ def stage_public(session: zenoh.Session, stage_id: str, runs: RunManager) -> Sta
 
 
 @router.get("", response_model=StagesPublic)
-def read_stages(session: SessionDep, runs: RunsDep) -> StagesPublic:
-    found = [stage_public(session, stage_id, runs) for stage_id in list_stages(session, timeout_s=LIST_TIMEOUT_S)]
+def read_stages(session: SessionDep, runs: RunsDep, settings: SettingsDep) -> StagesPublic:
+    """The stages on the bus; the stack's own stage (setting ``stage_id``) first, the console's default."""
+    ids = sorted(list_stages(session, timeout_s=LIST_TIMEOUT_S), key=lambda stage_id: (stage_id != settings.stage_id, stage_id))
+    found = [stage_public(session, stage_id, runs) for stage_id in ids]
     data = [stage for stage in found if stage is not None]
     return StagesPublic(data=data, count=len(data))
 
