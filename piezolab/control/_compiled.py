@@ -358,6 +358,57 @@ def _preposition_update(state, meas_index, loop_axes, targets, band, hold_sample
     return True
 
 
+@njit(cache=True, inline="always")
+def _apply_and_record(plant_kind, params, state, noise, pos, sat_call, sat_total, low, high, loop_axes, command,
+                      last_applied, guard_counts, record, column, sources, source_axes, r_used, u1, out1):
+    """Check, clamp and apply one row of commands; record it in ``record[:, column]``.
+
+    The :class:`~services.stage.safety.CommandGuard` rules: a non-finite command on any
+    axis is a fault (nothing applied: returns ``COMMAND_FAULT``, the stage axis and the
+    value); otherwise each command is clamped to [low, high] as ``np.clip`` does (kept
+    unless strictly outside), counted in ``guard_counts`` when clamped, and the row goes
+    to the plant kernel (``u1``, ``out1``: one-row buffers) at noise column ``pos``.
+    """
+    na = state.shape[0]
+    for j in range(na):
+        if not math.isfinite(command[j]):
+            return COMMAND_FAULT, j, command[j]
+    for j in range(na):
+        value = command[j]
+        clamped = value
+        if clamped < low:
+            clamped = low
+        if clamped > high:
+            clamped = high
+        if clamped != value:
+            guard_counts[j] += 1
+        u1[0, j] = clamped
+    if plant_kind == XT_PLANT:
+        xt_run(u1, params, state, noise, pos, out1, sat_call, sat_total)
+    else:
+        cc_run(u1, params, state, noise, pos, out1, sat_call, sat_total)
+    for j in range(na):
+        last_applied[j] = u1[0, j]
+    for m in range(sources.shape[0]):
+        source = sources[m]
+        if source == SOURCE_REFERENCE:
+            record[m, column] = r_used[source_axes[m]]
+        elif source == SOURCE_COMMAND:
+            record[m, column] = command[loop_axes[source_axes[m]]]
+        else:
+            record[m, column] = out1[source, 0]
+    return OK, -1, 0.0
+
+
+@njit(cache=True)
+def apply_row(plant_kind, params, state, noise, pos, sat_call, sat_total, low, high, loop_axes, command,
+              last_applied, guard_counts, record, column, sources, source_axes, r_used, u1, out1):
+    """One row of a remote loop (u(k) from the bus): :func:`_apply_and_record`, then y(k+1) is in ``state``."""
+    return _apply_and_record(plant_kind, params, state, noise, pos, sat_call, sat_total, low, high, loop_axes,
+                             command, last_applied, guard_counts, record, column, sources, source_axes, r_used,
+                             u1, out1)
+
+
 @njit(cache=True, nogil=True)
 def closed_loop(plant_kind, params, state, noise, noise_pos, sat_call, sat_total, meas_index,
                 low, high, loop_axes, command, last_applied, guard_counts,
@@ -377,7 +428,6 @@ def closed_loop(plant_kind, params, state, noise, noise_pos, sat_call, sat_total
     Stops at the end of the reference, after ``max_rows`` samples or at a fault
     (``CONTROLLER_FAULT``: loop axis c's controller returned NaN).
     """
-    na = state.shape[0]
     n_loop = loop_axes.shape[0]
     total = reference.shape[0]
     k = progress[LOOP_K]
@@ -402,37 +452,11 @@ def closed_loop(plant_kind, params, state, noise, noise_pos, sat_call, sat_total
             command[j] = u
         if status != OK:
             break
-        for j in range(na):
-            if not math.isfinite(command[j]):
-                status, fault_axis, fault_value = COMMAND_FAULT, j, command[j]
-                break
+        status, fault_axis, fault_value = _apply_and_record(
+            plant_kind, params, state, noise, noise_pos + rows, sat_call, sat_total, low, high, loop_axes, command,
+            last_applied, guard_counts, record, row0 + rows, sources, source_axes, r_used, u1, out1)
         if status != OK:
             break
-        for j in range(na):
-            value = command[j]
-            clamped = value  # np.clip: kept unless strictly outside the range
-            if clamped < low:
-                clamped = low
-            if clamped > high:
-                clamped = high
-            if clamped != value:
-                guard_counts[j] += 1
-            u1[0, j] = clamped
-        if plant_kind == XT_PLANT:
-            xt_run(u1, params, state, noise, noise_pos + rows, out1, sat_call, sat_total)
-        else:
-            cc_run(u1, params, state, noise, noise_pos + rows, out1, sat_call, sat_total)
-        for j in range(na):
-            last_applied[j] = u1[0, j]
-        column = row0 + rows
-        for m in range(sources.shape[0]):
-            source = sources[m]
-            if source == SOURCE_REFERENCE:
-                record[m, column] = r_used[source_axes[m]]
-            elif source == SOURCE_COMMAND:
-                record[m, column] = command[loop_axes[source_axes[m]]]
-            else:
-                record[m, column] = out1[source, 0]
         rows += 1
         if not holding:
             k += 1

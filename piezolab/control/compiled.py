@@ -30,7 +30,7 @@ from piezolab.control.tracking import PrePositioner
 from piezolab.plants import _kernels as plant_kernels
 from piezolab.plants.base import Plant
 
-__all__ = ["CompiledController", "CompiledLoop", "compiled_form", "plant_kind"]
+__all__ = ["CompiledController", "CompiledLoop", "CompiledRow", "CompiledStepper", "compiled_form", "plant_kind", "warm_up"]
 
 _EMPTY_F = np.zeros(0)
 _PRE_STATES = {K.PRE_MOVING: "moving", K.PRE_SETTLED: "settled", K.PRE_TIMEOUT: "timeout"}
@@ -167,31 +167,79 @@ def plant_kind(plant) -> int | None:
     return {plant_kernels.xt_run: K.XT_PLANT, plant_kernels.cc_run: K.CC_PLANT}.get(plant._kernel)
 
 
-class CompiledLoop:
+class CompiledRow:
+    """Check, clamp, apply and record one row of commands on a reference ``plant``, compiled.
+
+    The remote loop's step (:func:`~piezolab.control._compiled.apply_row`), and the part of
+    :class:`CompiledLoop` after the controllers. ``loop_axes``: the plant's axis index of
+    each loop axis; ``command``: the row of commands (every axis; the loop overwrites its
+    axes, the others keep theirs); ``record_names``: the record's rows,
+    ``<axis>.reference``, ``<axis>.command`` (as requested) or any column of the plant's
+    output. ``guard_counts`` (clamped samples per plant axis) and ``last_applied`` follow
+    the rows applied.
+    """
+
+    def __init__(self, plant: Plant, loop_axes: list[int], *, input_range: tuple[float, float],
+                 command: np.ndarray, record_names: list[str]) -> None:
+        kind = plant_kind(plant)
+        if kind is None:
+            raise TypeError(f"{type(self).__name__}: {type(plant).__name__} is not a reference plant")
+        self.plant, self.plant_kind = plant, kind
+        self.loop_axes = _i(loop_axes)
+        self.low, self.high = float(input_range[0]), float(input_range[1])
+        self.command = _f(command)
+        self.last_applied = self.command.copy()
+        self.guard_counts = np.zeros(len(plant.axes), dtype=np.int64)
+        axes = list(plant.axes)
+        loop_names = [axes[j] for j in loop_axes]
+        sources, source_axes = [], []
+        for name in record_names:
+            axis, signal = name.split(".", 1)
+            if signal == "reference":
+                sources.append(K.SOURCE_REFERENCE)
+            elif signal == "command":
+                sources.append(K.SOURCE_COMMAND)
+            else:
+                sources.append(plant.columns.index(name))
+            source_axes.append(loop_names.index(axis) if axis in loop_names else 0)
+        self.sources, self.source_axes = _i(sources), _i(source_axes)
+        self.r_used = np.zeros(len(loop_axes))
+        self.u1 = np.zeros((1, len(axes)))
+        self.out1 = np.zeros((len(plant.columns), 1))
+
+    def _noise_for(self, n: int) -> None:
+        plant = self.plant
+        if plant._noise_pos + n > plant._noise.shape[1]:
+            plant._ensure_noise(n)
+
+    def apply(self, record: np.ndarray, column: int) -> tuple[int, int, float]:
+        """Apply :attr:`command`; record it in ``record[:, column]``: (status, axis, value) as :meth:`CompiledLoop.run`."""
+        plant = self.plant
+        self._noise_for(1)
+        status, axis, value = K.apply_row(
+            self.plant_kind, plant._params, plant._state, plant._noise, plant._noise_pos, plant._sat_call,
+            plant._sat_total, self.low, self.high, self.loop_axes, self.command, self.last_applied, self.guard_counts,
+            record, column, self.sources, self.source_axes, self.r_used, self.u1, self.out1)
+        if status == K.OK:
+            plant._noise_pos += 1
+        return int(status), int(axis), float(value)
+
+
+class CompiledLoop(CompiledRow):
     """The co-located loop on a reference ``plant``, compiled; see :func:`~piezolab.control._compiled.closed_loop`.
 
-    ``loop_axes``: the plant's axis index of each controlled axis (in the order of
-    ``controllers`` and of the columns of ``reference``, (n, n_loop) µm); ``command``: the
-    row of commands the loop starts from (axes without a controller keep theirs);
-    ``record_names``: the record's rows, ``<axis>.reference``, ``<axis>.command`` (as
-    requested) or any column of the plant's output. With ``preposition`` the loop first
-    settles on its targets (:class:`PrePositioner` semantics; its counters are updated).
+    As :class:`CompiledRow`, with the ``controllers`` of the loop axes (in the order of
+    ``loop_axes`` and of the columns of ``reference``, (n, n_loop) µm). With
+    ``preposition`` the loop first settles on its targets (:class:`PrePositioner`
+    semantics; its counters are updated).
     """
 
     def __init__(self, plant: Plant, loop_axes: list[int], controllers: list[CompiledController],
                  reference: np.ndarray, *, input_range: tuple[float, float], command: np.ndarray,
                  record_names: list[str], preposition: PrePositioner | None = None) -> None:
-        kind = plant_kind(plant)
-        if kind is None:
-            raise TypeError(f"CompiledLoop: {type(plant).__name__} is not a reference plant")
-        self.plant, self.plant_kind = plant, kind
+        super().__init__(plant, loop_axes, input_range=input_range, command=command, record_names=record_names)
         self.controllers = controllers
-        self.loop_axes = _i(loop_axes)
         self.reference = np.ascontiguousarray(reference, dtype=np.float64).reshape(-1, len(loop_axes))
-        self.low, self.high = float(input_range[0]), float(input_range[1])
-        self.command = _f(command)
-        self.last_applied = self.command.copy()
-        self.guard_counts = np.zeros(len(plant.axes), dtype=np.int64)
         self.kinds = _i([c.kind for c in controllers])
         self.floats = _flat([a for c in controllers for a in c.floats], np.float64)
         self.ints = _flat([a for c in controllers for a in c.ints], np.int64)
@@ -208,22 +256,6 @@ class CompiledLoop:
             pre = (1.0, 1, 0)
             self.progress = _i([0, 0, 0, K.PRE_SETTLED])
         self.band, self.hold_samples, self.max_samples = float(pre[0]), int(pre[1]), int(pre[2])
-        axes = list(plant.axes)
-        loop_names = [axes[j] for j in loop_axes]
-        sources, source_axes = [], []
-        for name in record_names:
-            axis, signal = name.split(".", 1)
-            if signal == "reference":
-                sources.append(K.SOURCE_REFERENCE)
-            elif signal == "command":
-                sources.append(K.SOURCE_COMMAND)
-            else:
-                sources.append(plant.columns.index(name))
-            source_axes.append(loop_names.index(axis) if axis in loop_names else 0)
-        self.sources, self.source_axes = _i(sources), _i(source_axes)
-        self.r_used = np.zeros(n_loop)
-        self.u1 = np.zeros((1, len(axes)))
-        self.out1 = np.zeros((len(plant.columns), 1))
 
     @property
     def k(self) -> int:
@@ -241,8 +273,7 @@ class CompiledLoop:
         finite (not applied); ``CONTROLLER_FAULT``: loop axis ``axis``'s controller failed.
         """
         plant = self.plant
-        if plant._noise_pos + max_rows > plant._noise.shape[1]:
-            plant._ensure_noise(max_rows)
+        self._noise_for(max_rows)
         rows, status, axis, value = K.closed_loop(
             self.plant_kind, plant._params, plant._state, plant._noise, plant._noise_pos, plant._sat_call,
             plant._sat_total, plant._meas_index, self.low, self.high, self.loop_axes, self.command,
@@ -256,6 +287,48 @@ class CompiledLoop:
             pre.state = _PRE_STATES[int(self.progress[K.LOOP_PRE_STATE])]
             pre._in_band[:] = self.in_band
         return int(rows), int(status), int(axis), float(value)
+
+
+class CompiledStepper:
+    """A controller stepped through its compiled form: ``step(y, r)`` is one kernel call.
+
+    Gives the commands of the controller it was made from bit for bit (the kernels mirror
+    the Python classes; tests/unit/test_compiled_loop.py), for runners that step a
+    controller from Python one sample at a time, such as the remote loop's client. Has
+    the optional ``hold()`` / ``start_reference()`` of the controller protocol.
+    """
+
+    def __init__(self, controller, form: CompiledController) -> None:
+        self.controller = controller
+        self.reference = getattr(controller, "reference", None)
+        self.kind = form.kind
+        self.fault_message = form.fault_message
+        self.floats = _flat(form.floats, np.float64)
+        self.ints = _flat(form.ints, np.int64)
+        buffer, offsets = self.ints
+        self._int_state = buffer[offsets[K.I_ST]:offsets[K.I_ST + 1]]
+
+    @classmethod
+    def of(cls, controller) -> "CompiledStepper | None":
+        form = compiled_form(controller)
+        return None if form is None else cls(controller, form)
+
+    def step(self, y: float, r: float) -> float:
+        u, ok = K.controller_step(self.kind, self.floats, self.ints, 0, y, r)
+        if not ok:
+            raise FloatingPointError(self.fault_message)
+        return u
+
+    def hold(self) -> None:
+        self._int_state[K.IST_TRACKING] = 0
+
+    def start_reference(self) -> None:
+        if self.reference is None:
+            raise ValueError("start_reference: the controller has no reference")
+        self._int_state[K.IST_TRACKING], self._int_state[K.IST_K] = 1, 0
+
+    def to_json(self):
+        return self.controller.to_json()
 
 
 def warm_up(plant_type: type[Plant]) -> None:
@@ -272,3 +345,6 @@ def warm_up(plant_type: type[Plant]) -> None:
         loop = CompiledLoop(plant, loop_axes, [_pid(PID(kp=0.0)) for _ in loop_axes], np.zeros((2, n_loop)),
                             input_range=plant.input_range, command=np.zeros(n_axes), record_names=names)
         loop.run(np.zeros((len(names), 2)), 0, 2)
+        CompiledRow(plant, loop_axes, input_range=plant.input_range, command=np.zeros(n_axes),
+                    record_names=names[1:]).apply(np.zeros((len(names) - 1, 1)), 0)
+    CompiledStepper.of(PID(kp=0.0)).step(0.0, 0.0)

@@ -10,6 +10,7 @@ import numpy as np
 import zenoh
 
 from piezolab.control import Controller, controller_from_json
+from piezolab.control.compiled import CompiledStepper
 from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
 from services.bus import frames, keys
 from services.bus.rpc import RemoteError, error_from
@@ -24,6 +25,8 @@ BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
 ChunkSink = Callable[[dict[str, np.ndarray], int], None]
 # Every chunk of a playback is a reply on the same key: keep them all.
 ALL_REPLIES = zenoh.ConsolidationMode.NONE
+# run_remote_loop hands its rows to on_chunk in blocks of this many.
+REMOTE_CHUNK_SAMPLES = 1000
 
 
 class StageError(RemoteError):
@@ -147,7 +150,13 @@ class StageClient:
 
 
 class RemoteLoop:
-    """A lockstep loop: ``step(u)`` applies u(k) and returns y(k+1), one message each."""
+    """A lockstep loop: ``step(u)`` applies u(k) and returns y(k+1), one message each.
+
+    All step requests of a loop share one frame layout (header ``{"loop": token}``, one
+    row, the loop axes' command columns), and so do the stage's replies: the request's
+    bytes up to the data are encoded once, and a reply with the bytes the first one had is
+    read without decoding its JSON again (docs/stage-protocol.md §13 is unchanged).
+    """
 
     def __init__(self, client: StageClient, opened: LoopOpenReply) -> None:
         self.client = client
@@ -155,17 +164,31 @@ class RemoteLoop:
         self.axes = opened.axes
         self.measured = opened.measured
         self._querier = client.session.declare_querier(client._key(keys.STAGE_LOOP_STEP), timeout=client.timeout_s)
+        names = [f"{axis}.command" for axis in self.axes]
+        template = frames.encode({name: np.zeros(1) for name in names}, header={"loop": self.token})
+        self._request_prefix = template[: len(template) - 8 * len(names)]
+        self._reply_prefix: bytes | None = None
+        self._reply_names: list[str] = []
 
     def step(self, commands: Mapping[str, float]) -> dict[str, float]:
-        columns = {f"{axis}.command": np.array([commands[axis]], dtype=np.float64) for axis in self.axes}
-        replies = list(self._querier.get(payload=frames.encode(columns, header={"loop": self.token}), encoding=BINARY))
+        values = np.array([commands[axis] for axis in self.axes], dtype="<f8")
+        replies = list(self._querier.get(payload=self._request_prefix + values.tobytes(), encoding=BINARY))
         if not replies:
             raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage"))
         reply = replies[0]
         if reply.ok is None:
             raise StageError(error_from(reply.err.payload.to_bytes()))
-        frame = frames.decode(reply.ok.payload.to_bytes())
+        payload = reply.ok.payload.to_bytes()
+        prefix = self._reply_prefix
+        if prefix is not None and len(payload) == len(prefix) + 8 * len(self._reply_names) and payload.startswith(prefix):
+            values = np.frombuffer(payload, dtype="<f8", offset=len(prefix)).tolist()
+            self.measured = dict(zip(self._reply_names, values))
+            return self.measured
+        frame = frames.decode(payload)
         self.measured = {name.split(".")[0]: float(values[0]) for name, values in frame.columns.items()}
+        if frame.n_samples == 1:  # the layout of every later reply
+            self._reply_names = [name.split(".")[0] for name in frame.columns]
+            self._reply_prefix = payload[: len(payload) - 8 * len(self._reply_names)]
         return self.measured
 
     def close(self) -> Recording:
@@ -178,26 +201,52 @@ class RemoteLoop:
 def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | dict], reference: Mapping[str, np.ndarray], *,
                     lease: str | None = None, watchdog_ms: float | None = None, reset: bool = False,
                     preposition: Mapping[str, float] | None = None, preposition_band_um: float = 0.01,
-                    preposition_hold_samples: int = 30, preposition_max_samples: int = 15_000) -> Recording:
+                    preposition_hold_samples: int = 30, preposition_max_samples: int = 15_000,
+                    on_chunk: Callable[[dict[str, np.ndarray], int], None] | None = None) -> Recording:
     """Close the loop over the bus, one message per sample (remote placement).
 
     The controllers (and the pre-positioning state machine) run here; the stage applies
     each command and answers with the next measurement. Gives the same trajectory as
-    :meth:`StageClient.run_colocated`, bit for bit on a deterministic plant.
+    :meth:`StageClient.run_colocated`, bit for bit on a deterministic plant. Controllers
+    with a compiled form are stepped through it (:class:`~piezolab.control.compiled.CompiledStepper`:
+    the same commands, one kernel call each).
+
+    ``on_chunk(columns, start)`` is called every :data:`REMOTE_CHUNK_SAMPLES` rows while the
+    loop runs, and once more with the rest, with ``<axis>.command``, ``<axis>.measured``
+    and ``<axis>.reference`` of the rows recorded since the last call (row k: u(k) as
+    sent, y(k) as received, r(k) used), ``start`` being the first row's index.
     """
     loops = {axis: controller_from_json(c) if isinstance(c, dict) else c for axis, c in controllers.items()}
     stage_axes = [axis.name for axis in client.info().axes]
     axes = [axis for axis in stage_axes if axis in loops]  # the executor's order
+    steppers = {axis: CompiledStepper.of(loops[axis]) or loops[axis] for axis in axes}
     refs = {axis: np.asarray(reference[axis], dtype=np.float64) for axis in axes}
     n_samples = len(refs[axes[0]])
     prepositioner = (PrePositioner([float(preposition[axis]) for axis in axes], band_um=preposition_band_um,
                                    hold_samples=preposition_hold_samples, max_samples=preposition_max_samples)
                      if preposition is not None else None)
     used = {axis: [] for axis in axes}
+    sent = {axis: [] for axis in axes}
+    seen = {axis: [] for axis in axes}
+    handed = 0  # rows already given to on_chunk
+
+    def hand_out(stop: int) -> None:
+        nonlocal handed
+        if on_chunk is None or stop <= handed:
+            return
+        columns = {}
+        for axis in axes:
+            columns[f"{axis}.command"] = np.array(sent[axis][handed:stop])
+            columns[f"{axis}.measured"] = np.array(seen[axis][handed:stop])
+            columns[f"{axis}.reference"] = np.array(used[axis][handed:stop])
+        start, handed = handed, stop
+        on_chunk(columns, start)
+
     holding = prepositioner is not None
-    for controller in (loops.values() if holding else ()):
+    for controller in (steppers.values() if holding else ()):
         begin_hold(controller)
     loop = client.open_loop(axes, lease=lease, watchdog_ms=watchdog_ms, reset=reset)
+    rows = 0
     try:
         measured = loop.measured
         k = 0
@@ -205,17 +254,23 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
             if holding and prepositioner.update(np.array([measured[axis] for axis in axes])):
                 holding = False  # settled (or timed out): this instant is k = 0
             if k == 0 and not holding:
-                for controller in loops.values():
+                for controller in steppers.values():
                     begin_reference(controller)
             row = {axis: float(prepositioner.targets[i]) if holding else float(refs[axis][k])
                    for i, axis in enumerate(axes)}
-            commands = {axis: loops[axis].step(measured[axis], row[axis]) for axis in axes}
-            measured = loop.step(commands)
+            commands = {axis: steppers[axis].step(measured[axis], row[axis]) for axis in axes}
+            before, measured = measured, loop.step(commands)
             for axis in axes:
                 used[axis].append(row[axis])
+                sent[axis].append(commands[axis])
+                seen[axis].append(before[axis])
+            rows += 1
+            if rows - handed >= REMOTE_CHUNK_SAMPLES:
+                hand_out(rows)
             k += 0 if holding else 1
     finally:
         recording = loop.close()
+        hand_out(min(rows, recording.summary.n_samples))
     columns = dict(recording.columns)
     for axis in axes:
         columns[f"{axis}.reference"] = np.asarray(used[axis][: recording.summary.n_samples])
@@ -223,5 +278,3 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
         "preposition_samples": prepositioner.samples if prepositioner else 0,
         "preposition_state": prepositioner.state if prepositioner else "none"})
     return Recording(columns, summary)
-
-

@@ -26,7 +26,7 @@ import numpy as np
 
 from piezolab.control import Controller
 from piezolab.control._compiled import COMMAND_FAULT, CONTROLLER_FAULT
-from piezolab.control.compiled import CompiledLoop, compiled_form, plant_kind, warm_up
+from piezolab.control.compiled import CompiledLoop, CompiledRow, compiled_form, plant_kind, warm_up
 from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
 from services.stage.driver import StageDriver
 from services.stage.safety import CommandFault, CommandGuard
@@ -78,6 +78,8 @@ class RemoteLoop:
     closed: bool = False
     fault: str | None = None
     outcome: Outcome | None = None
+    compiled: CompiledRow | None = None  # on a simulated stage: the step's check-clamp-apply-record, compiled
+    counted: np.ndarray | None = None  # the compiled step's clamped samples per axis, as last counted
 
 
 class Recorder:
@@ -485,9 +487,13 @@ class Executor:
         names = self._loop_column_names(loop_axes, True, False)
         watchdog_s = (watchdog_ms / 1000.0) if watchdog_ms else self.watchdog_s
         loop = RemoteLoop(secrets.token_hex(8), loop_axes, watchdog_s, Recorder(names), {axis: 0 for axis in axes})
+        plant = getattr(self.driver, "compiled_plant", None) if self.compiled_loops else None
+        if plant_kind(plant) is not None:
+            loop.compiled = CompiledRow(plant, loop_axes, input_range=(self.guard.low, self.guard.high),
+                                        command=self.last_applied, record_names=names)
         with self._lock:
             self._loop = loop
-            self._loop_command = self.last_applied.copy()
+            self._loop_command = loop.compiled.command if loop.compiled is not None else self.last_applied.copy()
         return loop, self.driver.measure()
 
     def step_remote(self, token: str, commands: dict[str, float]) -> np.ndarray:
@@ -508,11 +514,32 @@ class Executor:
                     raise ValueError(f"payload: column {axis}.command is missing from the step frame")
                 command[axis_index] = commands[axis]
             try:
-                self._apply_row(command, None, loop.axes_index, loop.recorder, loop.saturated, True)
+                if loop.compiled is not None:
+                    self._apply_compiled_row(loop)
+                else:
+                    self._apply_row(command, None, loop.axes_index, loop.recorder, loop.saturated, True)
             except CommandFault as fault:
                 self._finish_remote(loop, fault=str(fault), aborted=False)
                 raise Faulted(str(fault)) from None
             return self.driver.measure()
+
+    def _apply_compiled_row(self, loop: RemoteLoop) -> None:
+        """:meth:`_apply_row` for a remote loop on a simulated stage, in one kernel call."""
+        row, recorder = loop.compiled, loop.recorder
+        recorder.reserve(1)
+        status, axis, value = row.apply(recorder.buffer, recorder.length)
+        if status == COMMAND_FAULT:
+            raise CommandFault(self.axes[axis], 0, value)
+        recorder.length += 1
+        self.last_applied = row.last_applied.copy()
+        if loop.counted is None:
+            loop.counted = np.zeros_like(row.guard_counts)
+        if row.guard_counts.sum() != loop.counted.sum():  # a clamped sample (rare): count it per axis
+            counts = row.guard_counts - loop.counted
+            self.guard.count({a: int(n) for a, n in zip(self.axes, counts)})
+            for axis_name in loop.saturated:
+                loop.saturated[axis_name] += int(counts[self.axes.index(axis_name)])
+            loop.counted = row.guard_counts.copy()
 
     def check_watchdog(self) -> None:
         """Called periodically by the service: a loop with no command for too long goes safe."""

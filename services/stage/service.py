@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import struct
 import threading
 from typing import Any, Callable
 
@@ -38,6 +39,46 @@ BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
 WATCHDOG_PERIOD_S = 0.005
 
 
+class _StepFrames:
+    """The fixed layout of one remote loop's ``loop/step`` frames (docs/stage-protocol.md §5, §13).
+
+    Every step of a loop carries the same header and columns; only the values change, and
+    likewise every reply. So the first request is decoded in full (:func:`frames.decode`)
+    and its bytes up to the data are kept: a later request with exactly those bytes, and
+    the length of one row, is that same frame with new values, read without JSON. Replies
+    are the bytes :func:`frames.encode` gives, its header encoded once.
+    """
+
+    def __init__(self, token: str, stage_axes: tuple[str, ...]) -> None:
+        self.token = token
+        names = [f"{axis}.measured" for axis in stage_axes]
+        template = frames.encode({name: np.zeros(1) for name in names}, header={"loop": token})
+        self._reply_prefix = template[: len(template) - 8 * len(names)]
+        self._request_prefix: bytes | None = None
+        self._request_axes: list[tuple[int, str]] = []
+        self._request_format: struct.Struct | None = None
+
+    def learn(self, payload: bytes, frame: frames.Frame) -> None:
+        """Keep the layout of a fully decoded one-row request of this loop."""
+        if frame.n_samples != 1 or frame.start_index != 0 or set(frame.header) != {"loop"}:
+            return
+        names = list(frame.columns)
+        self._request_prefix = payload[: len(payload) - 8 * len(names)]
+        self._request_axes = [(i, name.split(".")[0]) for i, name in enumerate(names) if name.endswith(".command")]
+        self._request_format = struct.Struct(f"<{len(names)}d")
+
+    def read(self, payload: bytes) -> dict[str, float] | None:
+        """The commands of a request in the learnt layout, else None (decode it in full)."""
+        prefix = self._request_prefix
+        if prefix is None or len(payload) != len(prefix) + self._request_format.size or not payload.startswith(prefix):
+            return None
+        values = self._request_format.unpack_from(payload, len(prefix))
+        return {axis: values[i] for i, axis in self._request_axes}
+
+    def reply(self, measured: np.ndarray) -> bytes:
+        return self._reply_prefix + np.ascontiguousarray(measured, dtype="<f8").tobytes()
+
+
 class StageService:
     """Serves one :class:`StageDriver` as stage ``stage_id`` on a Zenoh session."""
 
@@ -50,6 +91,7 @@ class StageService:
         self.watchdog_ms = watchdog_ms
         self.leases = LeaseManager()
         self._loop_lease = None  # the lease a remote loop runs under, until loop/close
+        self._step_frames: _StepFrames | None = None  # the open remote loop's step-frame layout
         self._publishers = {
             topic: session.declare_publisher(keys.stage(stage_id, topic))
             for topic in keys.STAGE_PUBLISHED_TOPICS
@@ -75,6 +117,12 @@ class StageService:
         self._threads = []
         for topic, handler in handlers.items():
             key = keys.stage(stage_id, topic)
+            if topic == keys.STAGE_LOOP_STEP:
+                # The remote loop's hot path is answered in Zenoh's own thread, as it arrives:
+                # handing each step to a serving thread costs a thread wake-up per sample.
+                self._queryables.append(session.declare_queryable(
+                    key, lambda query, key=key, handler=handler: self._handle(query, key, handler)))
+                continue
             queryable = session.declare_queryable(key)
             self._queryables.append(queryable)
             thread = threading.Thread(target=self._serve, args=(queryable, key, handler), name=f"stage-{topic}", daemon=True)
@@ -303,6 +351,7 @@ class StageService:
             self.leases.leave(lease)
             raise RequestError("invalid", str(error), field="axes") from None
         self._loop_lease = lease
+        self._step_frames = _StepFrames(loop.token, self.driver.info.axes)
         reply = LoopOpenReply(
             loop=loop.token, axes=request.axes, watchdog_ms=loop.watchdog_s * 1000.0,
             measured={axis: float(measured[self.driver.info.axes.index(axis)]) for axis in request.axes},
@@ -310,14 +359,24 @@ class StageService:
         self._reply_json(query, keys.STAGE_LOOP_OPEN, reply)
 
     def _on_loop_step(self, query: zenoh.Query) -> None:
-        # Hot path of the remote placement: a one-row frame in, a one-row frame out.
-        try:
-            frame = frames.decode(query.payload.to_bytes())
-            token = frame.header["loop"]
-            commands = {name.split(".")[0]: float(values[0]) for name, values in frame.columns.items() if name.endswith(".command")}
-        except (frames.FrameError, KeyError, AttributeError, IndexError, TypeError) as error:
-            raise RequestError("invalid", f"payload: a one-row frame with header 'loop' and the loop's command columns is required ({error})",
-                               field="payload") from None
+        # Hot path of the remote placement: a one-row frame in, a one-row frame out. A loop's
+        # step frames all share one layout (_StepFrames), so after the first one a request is
+        # read and its reply written without JSON; anything else is decoded in full.
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        layout = self._step_frames
+        commands = layout.read(payload) if layout is not None else None
+        if commands is None:
+            try:
+                frame = frames.decode(payload)
+                token = frame.header["loop"]
+                commands = {name.split(".")[0]: float(values[0]) for name, values in frame.columns.items() if name.endswith(".command")}
+            except (frames.FrameError, KeyError, AttributeError, IndexError, TypeError) as error:
+                raise RequestError("invalid", f"payload: a one-row frame with header 'loop' and the loop's command columns is required ({error})",
+                                   field="payload") from None
+            if layout is not None and layout.token == token:
+                layout.learn(payload, frame)
+        else:
+            token = layout.token
         try:
             measured = self.executor.step_remote(token, commands)
             if self._loop_lease is not None:
@@ -330,8 +389,12 @@ class StageService:
             raise RequestError("aborted", str(error)) from None
         except ValueError as error:
             raise RequestError("invalid", str(error), field="payload") from None
-        columns = {f"{axis}.measured": measured[i : i + 1] for i, axis in enumerate(self.driver.info.axes)}
-        query.reply(keys.stage(self.stage_id, keys.STAGE_LOOP_STEP), frames.encode(columns, header={"loop": token}), encoding=BINARY)
+        if layout is not None and layout.token == token:
+            reply = layout.reply(measured)
+        else:
+            columns = {f"{axis}.measured": measured[i : i + 1] for i, axis in enumerate(self.driver.info.axes)}
+            reply = frames.encode(columns, header={"loop": token})
+        query.reply(keys.stage(self.stage_id, keys.STAGE_LOOP_STEP), reply, encoding=BINARY)
 
     def _on_loop_close(self, query: zenoh.Query) -> None:
         request = self._json_request(query, LoopCloseRequest)
