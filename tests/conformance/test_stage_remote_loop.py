@@ -180,3 +180,27 @@ def test_wrong_loop_tokens_and_bad_requests(stage):
         result = _close(stage, opened.loop)
     assert result.summary.n_samples == 1
     stage.expect_error(keys.STAGE_LOOP_CLOSE, json.dumps({"loop": opened.loop}), "not_found")
+
+
+def test_steps_in_any_valid_layout_are_applied_in_order(stage):
+    # §13: other header fields may be ignored and the columns come in any order. A stage may
+    # read steps of one layout faster, but a step in another layout is a step all the same.
+    axes = stage.axes
+    opened = _open(stage, axes, watchdog_ms=10_000)
+    sent = {axis: [] for axis in axes}
+    for k in range(12):
+        commands = {axis: _mid(stage, axis, 0.2 + 0.05 * k) for axis in axes}
+        columns = {f"{axis}.command": [value] for axis, value in commands.items()}
+        if k % 3 == 1:
+            columns = dict(reversed(list(columns.items())))  # the columns in the other order
+        header = {"loop": opened.loop, **({"k": k} if k % 3 == 2 else {})}  # an extra header field
+        replies = stage.query(keys.STAGE_LOOP_STEP, stage.frame(columns, header))
+        assert len(replies) == 1 and replies[0].ok, replies
+        frame = frames.decode(replies[0].payload)
+        assert frame.header.get("loop") == opened.loop and frame.n_samples == 1
+        for axis in axes:
+            sent[axis].append(commands[axis])
+    result = _close(stage, opened.loop)
+    assert result.summary.n_samples == 12
+    for axis in axes:
+        assert result.columns[f"{axis}.command"].tolist() == sent[axis], axis

@@ -78,3 +78,17 @@ def test_the_sandwich_imc_with_preview_is_the_same_in_both_placements(stage):
     start = colocated.summary.preposition_samples
     error = colocated.columns["x.reference"][start + 300:] - colocated.columns["x.measured"][start + 300:]
     assert np.max(np.abs(error)) < 0.05  # tracks on the stage, through the executor, with preview
+
+
+def test_the_remote_loop_hands_out_its_rows_while_it_runs(stage):
+    reference = design("xt_reference", {"n_samples": 2500}, 30000.0).samples
+    controller = {"type": "pid", "kp": 0.02, "ki": 0.02, "kd": 0.0}
+    chunks = []
+    remote = run_remote_loop(stage, {"x": controller}, {"x": reference}, watchdog_ms=5_000, reset=True,
+                             preposition={"x": float(reference[0]) - 3.0}, on_chunk=lambda c, s: chunks.append((s, c)))
+    n = remote.summary.n_samples
+    assert [start for start, _ in chunks] == list(range(0, n, 1000))  # every 1000 rows, then the rest
+    assert all(len(c["x.command"]) == 1000 for _, c in chunks[:-1])
+    for name in ("x.command", "x.measured", "x.reference"):
+        handed = np.concatenate([c[name] for _, c in chunks])
+        assert handed.tobytes() == remote.columns[name].tobytes(), name

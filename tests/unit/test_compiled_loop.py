@@ -169,3 +169,61 @@ def test_controllers_without_a_compiled_form_are_stepped_from_python():
     assert compiled_form(CompoundController(reference=reference)) is None
     _assert_same(lambda: {"x": CompoundController(reference=reference)}, reference[:, None], compiled=False,
                  plant="cc-actuator")
+
+
+def _remote(compiled: bool, controller, reference):
+    executor = Executor(SimulatedStageDriver("xt-stage", seed=0), compiled_loops=compiled)
+    loop, y = executor.open_remote(["x"], watchdog_ms=60_000, reset=True)
+    fault = None
+    for r in reference:
+        try:
+            y = executor.step_remote(loop.token, {"x": controller.step(float(y[0]), float(r))})
+        except Exception as error:  # the stage's fault, as the service would report it
+            fault = str(error)
+            break
+    outcome, columns = executor.close_remote(loop.token)
+    return executor, outcome, columns, fault
+
+
+def test_the_remote_loop_step_is_bit_for_bit_compiled_or_not():
+    # Limits beyond the rated range, a step beyond the stroke (clamped samples), then a NaN (fault).
+    reference = np.concatenate([np.full(300, 20.0), np.full(300, 56.0), np.full(100, 30.0), [np.nan]])
+    runs = [_remote(compiled, PID(kp=0.02, ki=0.02, u_min=-5.0, u_max=20.0), reference) for compiled in (True, False)]
+    (ex_a, out_a, cols_a, fault_a), (ex_b, out_b, cols_b, fault_b) = runs
+    assert out_a == out_b and fault_a == fault_b and "not finite" in fault_a
+    assert out_a.saturated["x"] > 10 and out_a.n_samples == 700
+    assert list(cols_a) == list(cols_b)
+    for name in cols_a:
+        assert cols_a[name].tobytes() == cols_b[name].tobytes(), name
+    assert ex_a.guard.saturation_counts == ex_b.guard.saturation_counts
+    assert ex_a.last_applied.tolist() == ex_b.last_applied.tolist() == [0.0, 0.0]  # ramped to safe state
+
+
+@pytest.mark.parametrize("model", [_bouc_wen_model, _gpi_model, _nn_model], ids=["bouc_wen", "gpi", "nn"])
+def test_a_compiled_stepper_gives_the_controllers_commands(model):
+    # The remote client steps controllers through their compiled form: hold, then the reference.
+    from piezolab.control.compiled import CompiledStepper
+    from piezolab.control.tracking import begin_hold, begin_reference
+    from piezolab.plants import make_plant
+
+    reference = REFERENCE[:1500].copy()
+    reference[700:800] = 49.0  # clamped samples
+    controllers = [IMCController(model(), a_f=0.355, n=1, reference=reference),
+                   FeedforwardPID(model(), kp=0.05, ki=0.01, reference=reference)]
+    for python in controllers:
+        stepper = CompiledStepper.of(python)
+        assert stepper is not None
+        plant = make_plant("xt-stage")
+        for c in (python, stepper):
+            begin_hold(c)
+        row = np.zeros((1, 2))
+        for k in range(300 + len(reference)):
+            holding = k < 300
+            if k == 300:
+                for c in (python, stepper):
+                    begin_reference(c)
+            y, r = float(plant.measure()[0]), 20.0 if holding else float(reference[k - 300])
+            u = python.step(y, r)
+            assert np.float64(stepper.step(y, r)).tobytes() == np.float64(u).tobytes(), (type(python).__name__, k)
+            row[0, 0] = u
+            plant.run(row)
