@@ -323,6 +323,16 @@ def controller_step(kind, F, I, c, y, r):
     return _ff_pid_step(F, I, o, q, y, r)
 
 
+@njit(cache=True)
+def step_controller(kind, f_buffer, f_offsets, i_buffer, i_offsets, y, r):
+    """:func:`controller_step` of one controller, called from Python.
+
+    The slots come as four arrays rather than two tuples: numba types array arguments in
+    C but tuples in Python, which made the call cost more than the step.
+    """
+    return controller_step(kind, (f_buffer, f_offsets), (i_buffer, i_offsets), 0, y, r)
+
+
 @njit(cache=True, inline="always")
 def _start_reference(I, c):
     """:func:`tracking.begin_reference`: follow the stored reference from its sample 0."""

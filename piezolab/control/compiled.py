@@ -314,7 +314,7 @@ class CompiledStepper:
         return None if form is None else cls(controller, form)
 
     def step(self, y: float, r: float) -> float:
-        u, ok = K.controller_step(self.kind, self.floats, self.ints, 0, y, r)
+        u, ok = K.step_controller(self.kind, *self.floats, *self.ints, y, r)
         if not ok:
             raise FloatingPointError(self.fault_message)
         return u

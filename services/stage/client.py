@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import struct
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Mapping
 
@@ -167,12 +168,14 @@ class RemoteLoop:
         names = [f"{axis}.command" for axis in self.axes]
         template = frames.encode({name: np.zeros(1) for name in names}, header={"loop": self.token})
         self._request_prefix = template[: len(template) - 8 * len(names)]
+        self._request_values = struct.Struct(f"<{len(names)}d")
         self._reply_prefix: bytes | None = None
         self._reply_names: list[str] = []
+        self._reply_values: struct.Struct | None = None
 
     def step(self, commands: Mapping[str, float]) -> dict[str, float]:
-        values = np.array([commands[axis] for axis in self.axes], dtype="<f8")
-        replies = list(self._querier.get(payload=self._request_prefix + values.tobytes(), encoding=BINARY))
+        payload = self._request_prefix + self._request_values.pack(*[commands[axis] for axis in self.axes])
+        replies = list(self._querier.get(payload=payload, encoding=BINARY))
         if not replies:
             raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage"))
         reply = replies[0]
@@ -180,15 +183,15 @@ class RemoteLoop:
             raise StageError(error_from(reply.err.payload.to_bytes()))
         payload = reply.ok.payload.to_bytes()
         prefix = self._reply_prefix
-        if prefix is not None and len(payload) == len(prefix) + 8 * len(self._reply_names) and payload.startswith(prefix):
-            values = np.frombuffer(payload, dtype="<f8", offset=len(prefix)).tolist()
-            self.measured = dict(zip(self._reply_names, values))
+        if prefix is not None and len(payload) == len(prefix) + self._reply_values.size and payload.startswith(prefix):
+            self.measured = dict(zip(self._reply_names, self._reply_values.unpack_from(payload, len(prefix))))
             return self.measured
         frame = frames.decode(payload)
         self.measured = {name.split(".")[0]: float(values[0]) for name, values in frame.columns.items()}
         if frame.n_samples == 1:  # the layout of every later reply
             self._reply_names = [name.split(".")[0] for name in frame.columns]
-            self._reply_prefix = payload[: len(payload) - 8 * len(self._reply_names)]
+            self._reply_values = struct.Struct(f"<{len(self._reply_names)}d")
+            self._reply_prefix = payload[: len(payload) - self._reply_values.size]
         return self.measured
 
     def close(self) -> Recording:
@@ -220,7 +223,7 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
     stage_axes = [axis.name for axis in client.info().axes]
     axes = [axis for axis in stage_axes if axis in loops]  # the executor's order
     steppers = {axis: CompiledStepper.of(loops[axis]) or loops[axis] for axis in axes}
-    refs = {axis: np.asarray(reference[axis], dtype=np.float64) for axis in axes}
+    refs = {axis: np.asarray(reference[axis], dtype=np.float64).tolist() for axis in axes}  # floats: quick to index
     n_samples = len(refs[axes[0]])
     prepositioner = (PrePositioner([float(preposition[axis]) for axis in axes], band_um=preposition_band_um,
                                    hold_samples=preposition_hold_samples, max_samples=preposition_max_samples)
@@ -256,8 +259,8 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
             if k == 0 and not holding:
                 for controller in steppers.values():
                     begin_reference(controller)
-            row = {axis: float(prepositioner.targets[i]) if holding else float(refs[axis][k])
-                   for i, axis in enumerate(axes)}
+            row = ({axis: float(prepositioner.targets[i]) for i, axis in enumerate(axes)} if holding
+                   else {axis: refs[axis][k] for axis in axes})
             commands = {axis: steppers[axis].step(measured[axis], row[axis]) for axis in axes}
             before, measured = measured, loop.step(commands)
             for axis in axes:

@@ -120,6 +120,7 @@ class StageService:
             if topic == keys.STAGE_LOOP_STEP:
                 # The remote loop's hot path is answered in Zenoh's own thread, as it arrives:
                 # handing each step to a serving thread costs a thread wake-up per sample.
+                self._step_key = zenoh.KeyExpr(key)
                 self._queryables.append(session.declare_queryable(
                     key, lambda query, key=key, handler=handler: self._handle(query, key, handler)))
                 continue
@@ -394,7 +395,7 @@ class StageService:
         else:
             columns = {f"{axis}.measured": measured[i : i + 1] for i, axis in enumerate(self.driver.info.axes)}
             reply = frames.encode(columns, header={"loop": token})
-        query.reply(keys.stage(self.stage_id, keys.STAGE_LOOP_STEP), reply, encoding=BINARY)
+        query.reply(self._step_key, reply, encoding=BINARY)
 
     def _on_loop_close(self, query: zenoh.Query) -> None:
         request = self._json_request(query, LoopCloseRequest)
