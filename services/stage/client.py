@@ -174,8 +174,21 @@ class RemoteLoop:
         self._reply_values: struct.Struct | None = None
 
     def step(self, commands: Mapping[str, float]) -> dict[str, float]:
+        return self.receive(self.send(commands))
+
+    def send(self, commands: Mapping[str, float]) -> Any:
+        """Send u(k) (per loop axis); return the pending reply for :meth:`receive`.
+
+        Between the two, the caller may do its bookkeeping while the step is on the wire:
+        a pause between receiving y(k+1) and sending u(k+1) lets both ends' network threads
+        go idle, and waking them costs more than the pause.
+        """
         payload = self._request_prefix + self._request_values.pack(*[commands[axis] for axis in self.axes])
-        replies = list(self._querier.get(payload=payload, encoding=BINARY))
+        return self._querier.get(payload=payload, encoding=BINARY)
+
+    def receive(self, pending: Any) -> dict[str, float]:
+        """Wait for the reply of :meth:`send`: y(k+1) per stage axis."""
+        replies = list(pending)
         if not replies:
             raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage"))
         reply = replies[0]
@@ -262,15 +275,16 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
             row = ({axis: float(prepositioner.targets[i]) for i, axis in enumerate(axes)} if holding
                    else {axis: refs[axis][k] for axis in axes})
             commands = {axis: steppers[axis].step(measured[axis], row[axis]) for axis in axes}
-            before, measured = measured, loop.step(commands)
-            for axis in axes:
+            pending = loop.send(commands)
+            for axis in axes:  # bookkeeping while the step is on the wire
                 used[axis].append(row[axis])
                 sent[axis].append(commands[axis])
-                seen[axis].append(before[axis])
+                seen[axis].append(measured[axis])
             rows += 1
             if rows - handed >= REMOTE_CHUNK_SAMPLES:
                 hand_out(rows)
             k += 0 if holding else 1
+            measured = loop.receive(pending)
     finally:
         recording = loop.close()
         hand_out(min(rows, recording.summary.n_samples))
