@@ -332,19 +332,18 @@ class CompiledStepper:
 
 
 def warm_up(plant_type: type[Plant]) -> None:
-    """Compile (or load from numba's cache) the loop kernel for 1…n_axes loop axes.
+    """Compile (or load from numba's cache) the stage's kernels: the loop and the remote step.
 
     Runs a few samples of a PID loop on a throwaway plant of ``plant_type``, so that the
-    first real loop does not wait for the compiler (~20 s on a cold cache).
+    first real loop does not wait for the compiler (~25 s on a cold cache, ~0.2 s from the
+    cache). A remote client compiles :class:`CompiledStepper`'s kernel at its first step.
     """
     plant = plant_type()
     n_axes = len(plant.axes)
-    for n_loop in range(1, n_axes + 1):
-        loop_axes = list(range(n_loop))
-        names = [f"{plant.axes[j]}.{signal}" for j in loop_axes for signal in ("reference", "command", "measured")]
-        loop = CompiledLoop(plant, loop_axes, [_pid(PID(kp=0.0)) for _ in loop_axes], np.zeros((2, n_loop)),
-                            input_range=plant.input_range, command=np.zeros(n_axes), record_names=names)
-        loop.run(np.zeros((len(names), 2)), 0, 2)
-        CompiledRow(plant, loop_axes, input_range=plant.input_range, command=np.zeros(n_axes),
-                    record_names=names[1:]).apply(np.zeros((len(names) - 1, 1)), 0)
-    CompiledStepper.of(PID(kp=0.0)).step(0.0, 0.0)
+    loop_axes = list(range(n_axes))  # the kernels' types do not depend on the number of loop axes
+    names = [f"{plant.axes[j]}.{signal}" for j in loop_axes for signal in ("reference", "command", "measured")]
+    loop = CompiledLoop(plant, loop_axes, [_pid(PID(kp=0.0)) for _ in loop_axes], np.zeros((2, n_axes)),
+                        input_range=plant.input_range, command=np.zeros(n_axes), record_names=names)
+    loop.run(np.zeros((len(names), 2)), 0, 2)
+    CompiledRow(plant, loop_axes, input_range=plant.input_range, command=np.zeros(n_axes),
+                record_names=names[1:]).apply(np.zeros((len(names) - 1, 1)), 0)
