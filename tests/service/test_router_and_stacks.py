@@ -12,11 +12,11 @@ from services.settings import Settings
 from services.stage.client import StageClient, list_stages
 
 
-def _wait_for_stage(session, stage_id, timeout_s=20.0):
+def _wait_for_stage(session, stage_id, timeout_s=20.0, also=()):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         found = list_stages(session, timeout_s=0.5)
-        if stage_id in found:
+        if stage_id in found and set(also) <= set(found):
             return found
         time.sleep(0.1)
     raise AssertionError(f"stage {stage_id} never appeared on the bus")
@@ -52,13 +52,17 @@ def test_two_stacks_side_by_side_do_not_see_each_other(tmp_path):
     try:
         for name in ("a", "b"):
             settings = Settings(data_dir=tmp_path / name, http_port=free_port(), viser_port=free_port(),
-                                zenoh_port=free_port(), stage_id=f"stage-{name}")
+                                zenoh_port=free_port(), stage_id=f"stage-{name}",
+                                extra_stages=[f"extra-{name}:cc-actuator"])
             stacks.append((settings, start_service("up", settings, ready_line="Ctrl-C stops the stack")))
         for settings, _ in stacks:
             session = open_session(settings, listen=False)
             try:
-                found = _wait_for_stage(session, settings.stage_id)
-                assert found == [settings.stage_id], f"stack {settings.stage_id} sees {found}"
+                extra = settings.extra_stages[0].split(":")[0]
+                found = _wait_for_stage(session, settings.stage_id, also=[extra])
+                # its own two stages (the extra one started by `up` too), none of the other stack's
+                assert found == sorted([settings.stage_id, extra]), \
+                    f"stack {settings.stage_id} sees {found}"
             finally:
                 session.close()
             assert settings.data_dir.is_dir()
