@@ -8,10 +8,7 @@ page's screenshot goes to var/screenshots/<page>.png.
 
 from __future__ import annotations
 
-import json
 import time
-import urllib.error
-import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -21,6 +18,7 @@ from playwright.sync_api import Browser, Page, sync_playwright
 
 from services.launch import free_port, start_service, stop_process
 from services.settings import Settings
+from rest_client import request
 
 REPO = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -36,14 +34,7 @@ class Stack:
         self.base, self.settings = base, settings
 
     def call(self, method: str, path: str, body=None):
-        data = json.dumps(body).encode() if body is not None else None
-        request = urllib.request.Request(self.base + path, data=data, method=method,
-                                         headers={"Content-Type": "application/json"} if data else {})
-        try:
-            with urllib.request.urlopen(request, timeout=30) as response:
-                return response.status, json.loads(response.read())
-        except urllib.error.HTTPError as error:
-            return error.code, json.loads(error.read())
+        return request(self.base, method, path, body)[:2]
 
     def get(self, path: str):
         status, body = self.call("GET", path)

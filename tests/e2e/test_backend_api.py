@@ -1,25 +1,17 @@
 """The backend end to end: real stage and backend processes on free ports, HTTP over loopback."""
 
-import json
 import time
-import urllib.error
 import urllib.request
 
 import pytest
 
 from services.launch import free_port, start_service, stop_process
 from services.settings import Settings
+from rest_client import request
 
 
 def _call(base, method, path, body=None):
-    data = json.dumps(body).encode() if body is not None else None
-    request = urllib.request.Request(base + path, data=data, method=method,
-                                     headers={"Content-Type": "application/json"} if data else {})
-    try:
-        with urllib.request.urlopen(request, timeout=30) as response:
-            return response.status, json.loads(response.read())
-    except urllib.error.HTTPError as error:
-        return error.code, json.loads(error.read())
+    return request(base, method, path, body)[:2]
 
 
 @pytest.fixture(scope="module")

@@ -12,11 +12,10 @@ import json
 import tempfile
 import threading
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 import pytest
+from rest_client import request
 from websockets.sync.client import connect
 
 from services.launch import free_port, start_service, stop_process
@@ -32,15 +31,7 @@ IDENT_SPEC = {"kind": "identification", "stage": "xt1", "methods": ["sandwich", 
 
 
 def call(base, method, path, body=None, *, raw=False, headers=None):
-    data = json.dumps(body).encode() if body is not None and not isinstance(body, bytes) else body
-    request = urllib.request.Request(base + path, data=data, method=method,
-                                     headers={"Content-Type": "application/json", **(headers or {})})
-    try:
-        with urllib.request.urlopen(request, timeout=60) as response:
-            payload = response.read()
-            return response.status, (payload if raw else json.loads(payload)), dict(response.headers)
-    except urllib.error.HTTPError as error:
-        return error.code, json.loads(error.read()), dict(error.headers)
+    return request(base, method, path, body, raw=raw, headers=headers)
 
 
 def wait_for(base, run_id, timeout_s=240.0, states=TERMINAL):

@@ -4,12 +4,9 @@ button, and the run it queued is visible through ``GET /api/runs``. A second cli
 viser's websocket protocol, watches the 3D view receive the run's samples.
 """
 
-import json
 import shutil
 import time
 from pathlib import Path
-import urllib.error
-import urllib.request
 
 import numpy as np
 import pytest
@@ -19,6 +16,7 @@ from backend.panels.headless_client import HeadlessViserClient
 from backend.panels.signal_panel import LAUNCH_LABEL, STAGE_LABEL, TYPE_LABEL
 from services.launch import free_port, start_service, stop_process
 from services.settings import Settings
+from rest_client import request
 
 STAGE = "xtv"
 TERMINAL = {"succeeded", "failed", "aborted", "interrupted"}
@@ -29,14 +27,7 @@ UI_TIMEOUT_MS = 60_000
 
 
 def _call(base, method, path, body=None):
-    data = json.dumps(body).encode() if body is not None else None
-    request = urllib.request.Request(base + path, data=data, method=method,
-                                     headers={"Content-Type": "application/json"} if data else {})
-    try:
-        with urllib.request.urlopen(request, timeout=30) as response:
-            return response.status, json.loads(response.read())
-    except urllib.error.HTTPError as error:
-        return error.code, json.loads(error.read())
+    return request(base, method, path, body)[:2]
 
 
 def _until(condition, timeout_s, what):
