@@ -4,7 +4,8 @@ On 127.0.0.1 (the embedded default) only this machine can reach the API and no t
 asked. Bound to any other address, every POST, PUT, PATCH and DELETE needs
 ``Authorization: Bearer <token>``: the ``api_token`` setting, or one generated on first
 start into ``<data_dir>/api-token`` (mode 0600) and printed once. Reads stay open, so a
-dashboard on the lab network can watch without the token.
+dashboard on the lab network can watch without the token. ``api_auth = "token"`` asks for
+the token on loopback too (a backend behind a local reverse proxy).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def install_auth(app: FastAPI, settings: Settings) -> str | None:
     own_origins = [f"http://{host}:{settings.http_port}" for host in {settings.bind, "127.0.0.1", "localhost"}]
     app.add_middleware(CORSMiddleware, allow_origins=own_origins, allow_methods=["*"],
                        allow_headers=["Authorization", "Content-Type"])
-    if is_loopback(settings.bind):
+    if settings.api_auth == "auto" and is_loopback(settings.bind):
         return None
     token, generated = api_token(settings)
     if generated:
@@ -74,3 +75,7 @@ def install_auth(app: FastAPI, settings: Settings) -> str | None:
         return await call_next(request)
 
     return token
+
+
+def auth_required(settings: Settings) -> bool:
+    return settings.api_auth == "token" or not is_loopback(settings.bind)

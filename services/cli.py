@@ -33,7 +33,7 @@ _SETTINGS_FLAGS = {
     "--zenoh-port": "zenoh_port", "--zenoh-mode": "zenoh_mode", "--zenoh-connect": "zenoh_connect",
     "--zenoh-config": "zenoh_config", "--stage-id": "stage_id", "--ident-id": "ident_id", "--control-id": "control_id", "--plant": "plant", "--seed": "seed",
     "--watchdog-ms": "watchdog_ms", "--max-samples": "max_samples", "--api-token": "api_token",
-    "--extra-stages": "extra_stages",
+    "--extra-stages": "extra_stages", "--api-auth": "api_auth", "--max-upload-bytes": "max_upload_bytes",
 }
 
 

@@ -48,6 +48,9 @@ class Settings(BaseSettings):
     max_samples: int = Field(10_000_000, gt=0, description="Longest waveform accepted, in samples.")
     api_token: str | None = Field(None, min_length=16, description="Bearer token of mutating REST requests when the "
                                   "backend listens beyond loopback (generated into <data_dir>/api-token if unset).")
+    api_auth: Literal["auto", "token"] = Field("auto", description="auto: a bearer token beyond loopback only; "
+                                               "token: on loopback too (e.g. behind a local reverse proxy).")
+    max_upload_bytes: int = Field(64 << 20, gt=0, le=512 << 20, description="Largest dataset file accepted, bytes.")
 
     @field_validator("zenoh_connect", "extra_stages", mode="before")
     @classmethod

@@ -8,8 +8,8 @@ preview uses the xt-stage's sample rate and rated ranges (PLANT.md); the run man
 the signal again against the chosen stage when the run is submitted. Launch hands the spec
 (``run_specs.py``) to ``RunManager.submit``, the code path behind ``POST /api/runs``.
 
-Launching is off when the backend listens beyond loopback: there the REST API asks for a
-bearer token, and viser has no login (its GUI state is shared by every connected browser,
+Launching is off whenever the REST API asks for a bearer token (beyond loopback, or
+``api_auth = "token"``), since viser has no login (its GUI state is shared by every connected browser,
 so a token typed into it would reach them all). The panel still designs and previews.
 """
 
@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 import viser
 
-from backend.auth import is_loopback
+from backend.auth import auth_required
 from backend.errors import ApiError
 from backend.panels.run_specs import LaunchRefused, describe_launch, launch_spec, newest_sandwich_model
 from backend.panels.schema_form import ControlSpec, control_specs, params_from_values
@@ -41,7 +41,7 @@ TYPE_LABEL = "Signal type"
 STAGE_LABEL = "Stage"
 LAUNCH_LABEL = "Launch run"
 PARAMETERS_LABEL = "Parameters"
-LAUNCH_OFF_BEYOND_LOOPBACK = ("launching from the panels is off while the backend listens beyond loopback "
+LAUNCH_OFF_BEYOND_LOOPBACK = ("launching from the panels is off while the REST API asks for a token "
                               "(the panels have no login); launch from the console with the API token.")
 
 
@@ -83,7 +83,7 @@ class SignalDesignPanel:
         self._controls: dict[str, Any] = {}
         self._specs: list[ControlSpec] = []
         self._signal: DesignedSignal | None = None
-        self.launch_allowed = is_loopback(settings.bind)
+        self.launch_allowed = not auth_required(settings)
         gui = self._gui
         self.container = gui.add_folder("Signal design")
         with self.container:

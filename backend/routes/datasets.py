@@ -64,10 +64,11 @@ def create_dataset(
     name: Annotated[str, Form(max_length=200, description="Name of the dataset (default: the file name).")] = "",
     axis: Annotated[str, Form(pattern=r"^[A-Za-z0-9_]+$", description="Axis of an MCAP log to take.")] = "x",
 ) -> DatasetPublic:
-    data = file.file.read(MAX_FILE_BYTES + 1)
-    if len(data) > MAX_FILE_BYTES:
-        raise ApiError(413, "too_large", f"file: larger than {MAX_FILE_BYTES} bytes",
-                       [FieldErrorBody(field="file", message="too large", limit=MAX_FILE_BYTES)])
+    limit = min(settings.max_upload_bytes, MAX_FILE_BYTES)  # the setting, within what the ident service takes
+    data = file.file.read(limit + 1)
+    if len(data) > limit:
+        raise ApiError(413, "too_large", f"file: larger than {limit} bytes (setting max_upload_bytes)",
+                       [FieldErrorBody(field="file", message=f"larger than {limit} bytes", limit=limit)])
     try:
         info = ident_client(session, settings).import_file(data, file.filename or "upload.csv", fs=fs, name=name,
                                                           axis=axis)

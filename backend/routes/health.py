@@ -8,7 +8,7 @@ from fastapi import APIRouter, Request
 from pydantic import BaseModel, Field
 
 from backend import __version__
-from backend.auth import is_loopback
+from backend.auth import auth_required
 from backend.deps import SettingsDep
 from services.settings import ZenohMode
 
@@ -31,4 +31,4 @@ class HealthPublic(BaseModel):
 @router.get("/health", response_model=HealthPublic)
 def read_health(request: Request, settings: SettingsDep) -> HealthPublic:
     return HealthPublic(version=__version__, bus=BusPublic(mode=settings.zenoh_mode, endpoint=settings.zenoh_endpoint),
-                        panels_url=request.app.state.panels_url, auth=not is_loopback(settings.bind))
+                        panels_url=request.app.state.panels_url, auth=auth_required(settings))

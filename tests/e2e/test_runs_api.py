@@ -292,7 +292,10 @@ controller = { type = "imc", model = "run:ident/x/sandwich", a_f = 0.355, refere
     assert_error(error, "validation_error", "runs.1.axes.x.controller.model")
 
 
-def test_restart_keeps_every_record_and_interrupts_what_was_running(tmp_path):
+@pytest.mark.parametrize("how", ["terminate", "kill"])
+def test_restart_keeps_every_record_and_interrupts_what_was_running(tmp_path, how):
+    """SIGTERM (a graceful stop) or SIGKILL (a crash) mid-run: after a restart every record
+    is there, the run that was running is interrupted, and what its log flushed is readable."""
     settings = Settings(data_dir=tmp_path / "var", zenoh_port=free_port(), http_port=free_port(),
                         viser_port=free_port(), extra_stages=[])
     base = f"http://127.0.0.1:{settings.http_port}"
@@ -310,7 +313,10 @@ def test_restart_keeps_every_record_and_interrupts_what_was_running(tmp_path):
                 time.sleep(0.2)
             time.sleep(1.2)  # and the log has flushed them (it flushes every second)
         finally:
-            stop_process(backend)
+            if how == "kill":
+                backend.kill()  # our own child, by its PID
+                backend.wait(timeout=30)
+            stop_process(backend, timeout_s=30)
         backend = start_service("backend", settings, ready_line="backend ready")
         try:
             status, run, _ = call(base, "GET", f"/api/runs/{long['id']}")
@@ -319,6 +325,7 @@ def test_restart_keeps_every_record_and_interrupts_what_was_running(tmp_path):
             # What the interrupted run flushed is still there.
             status, data, _ = call(base, "GET", f"/api/runs/{long['id']}/data?max_points=100")
             assert status == 200 and data["n_samples"] > 0
+            assert data["complete"] is (how == "terminate")  # a killed writer leaves no footer
         finally:
             stop_process(backend)
     finally:

@@ -148,9 +148,10 @@ def test_a_run_on_another_stage_adds_that_stage_to_the_choice(panel):
     assert list(options) == ["xtp", "xt7"]
 
 
-def test_beyond_loopback_the_panel_designs_but_does_not_launch(manager):
+def test_with_a_token_required_the_panel_designs_but_does_not_launch(manager):
+    # api_auth = "token" asks for the token as listening beyond loopback does (tests bind to 127.0.0.1 only)
     settings, runs = manager
-    open_settings = settings.model_copy(update={"bind": "0.0.0.0", "viser_port": free_port()})
+    open_settings = settings.model_copy(update={"api_auth": "token", "viser_port": free_port()})
     panels = start_panels(open_settings, runs)
     client = HeadlessViserClient(f"http://127.0.0.1:{panels.port}")
     try:
