@@ -1,4 +1,13 @@
 # One image for every piezolab role; docker-compose.yml picks the subcommand.
+
+# The browser console, built from the repo's npm lock file.
+FROM node:20-slim AS console
+WORKDIR /app/frontend
+COPY frontend/package.json frontend/package-lock.json ./
+RUN npm ci --no-audit --no-fund
+COPY frontend ./
+RUN npm run build
+
 FROM python:3.11-slim
 WORKDIR /app
 COPY pyproject.toml README.md ./
@@ -6,5 +15,8 @@ COPY piezolab ./piezolab
 COPY services ./services
 COPY benchmarks ./benchmarks
 COPY backend ./backend
-RUN pip install --no-cache-dir .
+COPY experiments ./experiments
+COPY --from=console /app/frontend/dist ./frontend/dist
+# Editable, so that the backend finds the console at /app/frontend/dist beside its package.
+RUN pip install --no-cache-dir -e .
 ENTRYPOINT []

@@ -69,12 +69,14 @@ services:
     depends_on: [router]
     volumes: ["piezolab-data:/data"]
     ports:
-      - "8600:8600"
+      - "8600:8600"   # REST API and the browser console
+      - "8601:8601"   # viser panels
     environment:
       PIEZOLAB_ZENOH_MODE: "client"
       PIEZOLAB_ZENOH_CONNECT: "tcp/router:7447"
-      PIEZOLAB_BIND: "0.0.0.0"
+      PIEZOLAB_BIND: "0.0.0.0"   # beyond loopback: mutating requests need the bearer token (printed on first start)
       PIEZOLAB_HTTP_PORT: "8600"
+      PIEZOLAB_VISER_PORT: "8601"
       PIEZOLAB_DATA_DIR: "/data"
 
 volumes:
