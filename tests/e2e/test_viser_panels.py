@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from playwright.sync_api import sync_playwright
 
-from backend.panels.headless_client import HeadlessViserClient
+from viser_client import HeadlessViserClient
 from backend.panels.signal_panel import LAUNCH_LABEL, STAGE_LABEL, TYPE_LABEL
 from services.launch import free_port, start_service, stop_process
 from services.settings import Settings

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from backend.panels import PanelPortInUse, start_panels
-from backend.panels.headless_client import HeadlessViserClient
+from viser_client import HeadlessViserClient
 from backend.panels.signal_panel import LAUNCH_LABEL, STAGE_LABEL, TYPE_LABEL
 from backend.runs.manager import RunManager
 from backend.runs.store import RunStore

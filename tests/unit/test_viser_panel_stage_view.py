@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import viser
 
-from backend.panels.headless_client import HeadlessViserClient
+from viser_client import HeadlessViserClient
 from backend.panels.stage_view import (PLATFORM_SIZE, TRACE_HEIGHT, UM_PER_SCENE_UNIT, StageView, TrajectoryTrace,
                                        xy_columns)
 from services.launch import free_port
