@@ -17,7 +17,6 @@ from backend import __version__
 from backend.auth import install_auth
 from backend.errors import ERROR_RESPONSES, install_error_handlers
 from backend.routes import batches, console, datasets, health, models, runs, signals, stages
-from backend.routes import console
 from backend.panels.viser_app import start_panels
 from backend.runs.manager import RunManager
 from backend.runs.store import RunStore

@@ -24,6 +24,7 @@ from services.settings import Settings
 # Per-sample messages (what Foxglove's Plot panel draws) cost ~7x the blocks; past this
 # many samples a log has blocks only (the reader and our tools need nothing else).
 PER_SAMPLE_LIMIT = 200_000
+STATE_INTERVAL_S = 1.0
 
 
 class RunAborted(Exception):
@@ -32,7 +33,7 @@ class RunAborted(Exception):
 
 class RunActivity:
     def __init__(self, run: dict[str, Any], *, session: zenoh.Session, settings: Settings, store: RunStore,
-                 hub: EventHub) -> None:
+                 hub: EventHub, publish_state: Callable[[], None] = lambda: None) -> None:
         self.run_id: str = run["id"]
         self.spec: dict[str, Any] = run["spec"]
         self.batch: str | None = run.get("batch")
@@ -43,6 +44,8 @@ class RunActivity:
         self.log_path: Path | None = None
         self._live: LiveDecimator | None = None
         self._last_progress_store = 0.0
+        self._publish_state = publish_state  # the run's public state to the watchers (samples so far, …)
+        self._last_state = time.monotonic()
 
     # -- abort --------------------------------------------------------------------------
     def request_abort(self) -> None:
@@ -84,6 +87,10 @@ class RunActivity:
         event = self._live.event(columns, start)
         if event is not None:
             self.hub.publish(event)
+        now = time.monotonic()
+        if now - self._last_state >= STATE_INTERVAL_S:  # watchers see the sample count grow, once a second
+            self._last_state = now
+            self._publish_state()
 
     def progress(self, fraction: float, message: str) -> None:
         fraction = float(min(1.0, max(0.0, fraction)))

@@ -228,7 +228,7 @@ class RunManager:
                 run_id = self._queues[stage].popleft()
                 run = self.store.run(run_id)
                 activity = RunActivity(run, session=self.session, settings=self.settings, store=self.store,
-                                       hub=self.hub)
+                                       hub=self.hub, publish_state=lambda run_id=run_id: self._publish(run_id))
                 self._active[run_id] = activity
             try:
                 self._execute(run, activity)
@@ -237,6 +237,9 @@ class RunManager:
             finally:
                 with self._lock:
                     self._active.pop(run_id, None)
+
+    def _publish(self, run_id: str) -> None:
+        self.hub.publish({"type": "state", "run": self.get(run_id)})
 
     def _execute(self, run: dict[str, Any], activity: RunActivity) -> None:
         run_id = run["id"]

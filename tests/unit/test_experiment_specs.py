@@ -19,7 +19,7 @@ from backend.runs.schemas import BatchCreate, IdentificationRunCreate, RunCreate
 from experiments import PAPER_BATCHES, spec_path
 from experiments.specs import SpecError, load_batch, parse_batch
 from piezolab.control import controller_from_json, ziegler_nichols
-from piezolab.models import LTIModel, SandwichModel, model_from_json
+from piezolab.models import LTIModel, SandwichModel
 from piezolab.models.hysteresis_models import BoucWenHysteresis
 from piezolab.plants.xt_stage import XT_AXES
 from piezolab.models.second_order import SecondOrderModel
