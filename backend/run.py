@@ -8,6 +8,9 @@ from backend.app import create_app
 from services.settings import Settings
 
 
+GRACEFUL_SHUTDOWN_S = 5.0
+
+
 class _Server(uvicorn.Server):
     """Says "backend ready at …" once the socket listens (and the lifespan has opened the bus)."""
 
@@ -20,7 +23,8 @@ class _Server(uvicorn.Server):
 
 
 def serve_backend(settings: Settings) -> int:
+    # A bounded graceful stop: requests still open after it are cut, so SIGTERM always ends the process.
     config = uvicorn.Config(create_app(settings), host=settings.bind, port=settings.http_port,
-                            log_level="info", lifespan="on")
+                            log_level="info", lifespan="on", timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
     _Server(config).run()
     return 0

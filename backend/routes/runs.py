@@ -135,22 +135,36 @@ async def _stream(websocket: WebSocket, runs, run_id: str | None) -> None:
         loop.call_soon_threadsafe(put)
 
     unsubscribe = runs.subscribe(on_event)
-    try:
+
+    async def send_events() -> None:
         if run_id is not None:
             run = runs.get(run_id)
             await websocket.send_text(json.dumps({"type": "state", "run": run}))
             if run["status"] in TERMINAL_STATUSES:
-                await websocket.close()
                 return
         while True:
             event = await queue.get()
             await websocket.send_text(json.dumps(event))
             if run_id is not None and event["type"] == "state" and event["run"]["status"] in TERMINAL_STATUSES:
-                await websocket.close()
                 return
-    except WebSocketDisconnect:
-        pass
+
+    async def until_client_leaves() -> None:
+        # Reading is how a server learns that the client went away (or that uvicorn is
+        # shutting down); without it a quiet socket's task would live for ever.
+        while (await websocket.receive())["type"] != "websocket.disconnect":
+            pass
+
+    sender, watcher = asyncio.create_task(send_events()), asyncio.create_task(until_client_leaves())
+    try:
+        done, _ = await asyncio.wait({sender, watcher}, return_when=asyncio.FIRST_COMPLETED)
+        if sender in done:
+            sender.result()  # raise what went wrong while sending, if anything
+            await websocket.close()
+    except (WebSocketDisconnect, RuntimeError):
+        pass  # the client left while we were sending
     finally:
+        for task in (sender, watcher):
+            task.cancel()
         unsubscribe()
 
 

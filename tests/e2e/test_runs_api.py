@@ -9,6 +9,7 @@ and a restart of the backend with runs in flight.
 from __future__ import annotations
 
 import json
+import signal
 import tempfile
 import threading
 import time
@@ -331,6 +332,23 @@ def test_restart_keeps_every_record_and_interrupts_what_was_running(tmp_path, ho
     finally:
         stop_process(control)
         stop_process(stage)
+
+
+def test_sigterm_ends_a_backend_that_has_quiet_sockets_open(tmp_path):
+    """An open /api/events socket with nothing to say must not keep a stopping backend alive."""
+    settings = Settings(data_dir=tmp_path / "var", zenoh_port=free_port(), http_port=free_port(),
+                        viser_port=free_port(), extra_stages=[])
+    backend = start_service("backend", settings, ready_line="backend ready")
+    try:
+        with connect(f"ws://127.0.0.1:{settings.http_port}/api/events", open_timeout=10) as socket:
+            backend.terminate()
+            # It stops by itself (stop_process below would kill it); uvicorn re-raises the SIGTERM
+            # it handled once it has shut down, hence -SIGTERM rather than 0.
+            assert backend.wait(timeout=60) in (0, -signal.SIGTERM)
+            with pytest.raises(Exception):
+                socket.recv(timeout=10)  # and the server closed the socket on its way out
+    finally:
+        stop_process(backend)
 
 
 def _read_bytes(data: bytes):
