@@ -20,6 +20,8 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
+from piezolab.control.compiled import CompiledStepper
+from piezolab.control.pid import PID
 from services.bus import frames, rpc
 from services.control.messages import TrackingRequest
 from services.control.runner import run_tracking
@@ -30,11 +32,19 @@ from services.jobs import Job
 ROLE = "control"
 
 
+def compile_remote_stepper() -> None:
+    """Compile (or load from numba's cache) the kernel the remote placement steps controllers
+    with, before the service says it is ready: at its first use it takes ~25 s on a cold
+    cache, which inside an open lockstep loop trips the stage's watchdog."""
+    CompiledStepper.of(PID(kp=0.0)).step(0.0, 0.0)
+
+
 class ControlService(JobService):
     role = ROLE
     jobs_topic = "runs"
 
     def __init__(self, session: zenoh.Session, service_id: str, data_dir: Path, *, ident_id: str = "ident1") -> None:
+        compile_remote_stepper()
         self.ident_id = ident_id
         self.runs_dir = Path(data_dir) / "control" / service_id / "runs"
         self.runs_dir.mkdir(parents=True, exist_ok=True)
