@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 
+from services.bus.messages import Message
 from services.control.messages import AxisTracking, Placement
 from services.ident.messages import Method
 
@@ -19,8 +20,8 @@ TERMINAL_STATUSES = ("succeeded", "failed", "aborted", "interrupted")
 METHODS: tuple[str, ...] = ("sandwich", "hammerstein", "pi", "arx")
 
 
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class Strict(Message):
+    """A run spec's part: unknown fields are errors (a typo must not be dropped silently)."""
 
 
 class SignalSpec(Strict):
