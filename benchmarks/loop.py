@@ -19,6 +19,7 @@ import time
 from contextlib import contextmanager
 
 import numpy as np
+import zenoh
 
 from benchmarks.ident import make_records
 from benchmarks.tracking import identify_models
@@ -33,7 +34,7 @@ FS = 30000.0
 COLOCATED_SAMPLES = 30_000
 REMOTE_SAMPLES = 3_000
 PINGS = 3_000
-ROUNDS = 3  # each figure is the best of this many rounds
+ROUNDS = 5  # each figure is the best of this many rounds (the machine is shared: single rounds range ±40 %)
 TARGETS = {"colocated_samples_per_s": 300_000, "remote_over_transport": 0.8}
 
 # The second process of the ping-pong: a queryable that answers every query with its payload.
@@ -59,13 +60,15 @@ def _echo_querier(settings: Settings):
         assert process.stdout.readline().strip() == "echo ready"
         session = open_session(settings, listen=False)
         try:
-            querier = session.declare_querier("piezolab/bench/echo")
+            # Received as RemoteLoop receives a step (no consolidation, the first reply), so that
+            # the ceiling and the loop differ only in what a step does at both ends.
+            querier = session.declare_querier("piezolab/bench/echo", consolidation=zenoh.ConsolidationMode.NONE)
             payload = np.zeros(2).tobytes()
             deadline = time.monotonic() + 10
             while not list(querier.get(payload=payload)):  # wait until the peers have met
                 assert time.monotonic() < deadline, "echo process never answered"
             for _ in range(200):
-                list(querier.get(payload=payload))
+                querier.get(payload=payload).recv()
             yield querier
         finally:
             session.close()
@@ -82,7 +85,7 @@ def _transport_roundtrips(querier) -> float:
     payload = np.zeros(2).tobytes()
     start = time.perf_counter()
     for _ in range(PINGS):
-        list(querier.get(payload=payload))
+        querier.get(payload=payload).recv()
     return PINGS / (time.perf_counter() - start)
 
 

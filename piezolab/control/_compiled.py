@@ -419,6 +419,38 @@ def apply_row(plant_kind, params, state, noise, pos, sat_call, sat_total, low, h
                              u1, out1)
 
 
+@njit(cache=True)
+def remote_step(plant_kind, params, state, noise, pos, sat_call, sat_total, meas_index, low, high, loop_axes, command,
+                last_applied, guard_counts, record, column, sources, source_axes, r_used, u1, out1, request, reply):
+    """A whole remote-loop step in one call: :func:`apply_row` between reading u(k) and writing y(k+1).
+
+    ``request``: the step frame's bytes as float64 words; its last ``n_loop`` words are u(k)
+    per loop axis, in loop order (the frame's data, docs/stage-protocol.md §13). ``reply``:
+    the reply frame's words, whose last ``n_axes`` words get y(k+1) of every plant axis.
+    Returns (status, axis, value) as :func:`apply_row` and the samples clamped in this row
+    (so that the caller counts a clamp without summing ``guard_counts`` every step).
+    """
+    n_loop = loop_axes.shape[0]
+    first = request.shape[0] - n_loop
+    for c in range(n_loop):
+        command[loop_axes[c]] = request[first + c]
+    clamped_before = 0
+    for j in range(guard_counts.shape[0]):
+        clamped_before += guard_counts[j]
+    status, axis, value = _apply_and_record(plant_kind, params, state, noise, pos, sat_call, sat_total, low, high,
+                                            loop_axes, command, last_applied, guard_counts, record, column, sources,
+                                            source_axes, r_used, u1, out1)
+    clamped = -clamped_before
+    for j in range(guard_counts.shape[0]):
+        clamped += guard_counts[j]
+    if status == OK:
+        na = state.shape[0]
+        first = reply.shape[0] - na
+        for j in range(na):
+            reply[first + j] = state[j, meas_index]
+    return status, axis, value, clamped
+
+
 @njit(cache=True, nogil=True)
 def closed_loop(plant_kind, params, state, noise, noise_pos, sat_call, sat_total, meas_index,
                 low, high, loop_axes, command, last_applied, guard_counts,

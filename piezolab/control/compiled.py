@@ -224,6 +224,26 @@ class CompiledRow:
             plant._noise_pos += 1
         return int(status), int(axis), float(value)
 
+    def step(self, request: np.ndarray, reply: np.ndarray, record: np.ndarray, column: int) -> tuple[int, int, float, int]:
+        """A remote loop's step from frame to frame (:func:`~piezolab.control._compiled.remote_step`).
+
+        ``request``: the step frame as float64 words, u(k) of the loop axes in its last
+        words; ``reply``: the reply frame's words, y(k+1) of every axis written into its last
+        ones. The row is recorded in ``record[:, column]``. Returns (status, axis, value,
+        clamped): :meth:`apply`'s triple (the kernel's raw values) and the samples clamped.
+        """
+        plant = self.plant
+        if plant._noise_pos + 1 > plant._noise.shape[1]:
+            plant._ensure_noise(1)
+        result = K.remote_step(
+            self.plant_kind, plant._params, plant._state, plant._noise, plant._noise_pos, plant._sat_call,
+            plant._sat_total, plant._meas_index, self.low, self.high, self.loop_axes, self.command, self.last_applied,
+            self.guard_counts, record, column, self.sources, self.source_axes, self.r_used, self.u1, self.out1,
+            request, reply)
+        if result[0] == K.OK:
+            plant._noise_pos += 1
+        return result
+
 
 class CompiledLoop(CompiledRow):
     """The co-located loop on a reference ``plant``, compiled; see :func:`~piezolab.control._compiled.closed_loop`.
@@ -307,6 +327,7 @@ class CompiledStepper:
         self.ints = _flat(form.ints, np.int64)
         buffer, offsets = self.ints
         self._int_state = buffer[offsets[K.I_ST]:offsets[K.I_ST + 1]]
+        self._kernel_args = (self.kind, *self.floats, *self.ints)  # built once: the arrays are updated in place
 
     @classmethod
     def of(cls, controller) -> "CompiledStepper | None":
@@ -314,7 +335,7 @@ class CompiledStepper:
         return None if form is None else cls(controller, form)
 
     def step(self, y: float, r: float) -> float:
-        u, ok = K.step_controller(self.kind, *self.floats, *self.ints, y, r)
+        u, ok = K.step_controller(*self._kernel_args, y, r)
         if not ok:
             raise FloatingPointError(self.fault_message)
         return u
@@ -345,5 +366,9 @@ def warm_up(plant_type: type[Plant]) -> None:
     loop = CompiledLoop(plant, loop_axes, [_pid(PID(kp=0.0)) for _ in loop_axes], np.zeros((2, n_axes)),
                         input_range=plant.input_range, command=np.zeros(n_axes), record_names=names)
     loop.run(np.zeros((len(names), 2)), 0, 2)
-    CompiledRow(plant, loop_axes, input_range=plant.input_range, command=np.zeros(n_axes),
-                record_names=names[1:]).apply(np.zeros((len(names) - 1, 1)), 0)
+    row = CompiledRow(plant, loop_axes, input_range=plant.input_range, command=np.zeros(n_axes),
+                      record_names=names[1:])
+    row.apply(np.zeros((len(names) - 1, 1)), 0)
+    # the remote step's types: a request read from received bytes (read-only), a reply being written
+    row.step(np.frombuffer(bytes(8 * (n_axes + 3)), dtype="<f8"), np.frombuffer(bytearray(8 * (n_axes + 3)), dtype="<f8"),
+             np.zeros((len(names) - 1, 1)), 0)

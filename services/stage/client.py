@@ -157,6 +157,12 @@ class RemoteLoop:
     row, the loop axes' command columns), and so do the stage's replies: the request's
     bytes up to the data are encoded once, and a reply with the bytes the first one had is
     read without decoding its JSON again (docs/stage-protocol.md §13 is unchanged).
+
+    A step waits for the stage's reply only, not for the end of the query that follows it:
+    the querier does not consolidate (there is one replier), so a reply is handed over as it
+    arrives. :meth:`send_values` / :meth:`receive_values` are the hot path, with plain
+    tuples of the loop axes' values in loop order; :meth:`step`, :meth:`send` and
+    :meth:`receive` the same with dicts by axis.
     """
 
     def __init__(self, client: StageClient, opened: LoopOpenReply) -> None:
@@ -164,14 +170,23 @@ class RemoteLoop:
         self.token = opened.loop
         self.axes = opened.axes
         self.measured = opened.measured
-        self._querier = client.session.declare_querier(client._key(keys.STAGE_LOOP_STEP), timeout=client.timeout_s)
+        self._querier = client.session.declare_querier(client._key(keys.STAGE_LOOP_STEP), timeout=client.timeout_s,
+                                                       consolidation=ALL_REPLIES)
         names = [f"{axis}.command" for axis in self.axes]
         template = frames.encode({name: np.zeros(1) for name in names}, header={"loop": self.token})
         self._request_prefix = template[: len(template) - 8 * len(names)]
         self._request_values = struct.Struct(f"<{len(names)}d")
-        self._reply_prefix: bytes | None = None
-        self._reply_names: list[str] = []
-        self._reply_values: struct.Struct | None = None
+        self._reply_prefix = b""
+        self._reply_length = -1  # no reply layout learnt yet
+        self._reply_data_offset = 0
+        self._reply_names: list[str] = []  # the reply's axes, in its order
+        self._reply_all_values: struct.Struct | None = None
+        self._reply_loop_values: struct.Struct | None = None  # unpacks the loop axes' values only
+
+    @property
+    def measured_values(self) -> tuple[float, ...]:
+        """The last y per loop axis, in loop order."""
+        return tuple(self.measured[axis] for axis in self.axes)
 
     def step(self, commands: Mapping[str, float]) -> dict[str, float]:
         return self.receive(self.send(commands))
@@ -183,29 +198,59 @@ class RemoteLoop:
         a pause between receiving y(k+1) and sending u(k+1) lets both ends' network threads
         go idle, and waking them costs more than the pause.
         """
-        payload = self._request_prefix + self._request_values.pack(*[commands[axis] for axis in self.axes])
-        return self._querier.get(payload=payload, encoding=BINARY)
+        return self.send_values([commands[axis] for axis in self.axes])
+
+    def send_values(self, values) -> Any:
+        """:meth:`send` with u(k) of the loop axes in loop order."""
+        return self._querier.get(payload=self._request_prefix + self._request_values.pack(*values), encoding=BINARY)
 
     def receive(self, pending: Any) -> dict[str, float]:
         """Wait for the reply of :meth:`send`: y(k+1) per stage axis."""
-        replies = list(pending)
-        if not replies:
-            raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage"))
-        reply = replies[0]
-        if reply.ok is None:
-            raise StageError(error_from(reply.err.payload.to_bytes()))
-        payload = reply.ok.payload.to_bytes()
-        prefix = self._reply_prefix
-        if prefix is not None and len(payload) == len(prefix) + self._reply_values.size and payload.startswith(prefix):
-            self.measured = dict(zip(self._reply_names, self._reply_values.unpack_from(payload, len(prefix))))
-            return self.measured
-        frame = frames.decode(payload)
-        self.measured = {name.split(".")[0]: float(values[0]) for name, values in frame.columns.items()}
-        if frame.n_samples == 1:  # the layout of every later reply
-            self._reply_names = [name.split(".")[0] for name in frame.columns]
-            self._reply_values = struct.Struct(f"<{len(self._reply_names)}d")
-            self._reply_prefix = payload[: len(payload) - self._reply_values.size]
+        payload = self._reply_payload(pending)
+        if self._is_learnt(payload):
+            values = self._reply_all_values.unpack_from(payload, self._reply_data_offset)
+            self.measured = dict(zip(self._reply_names, values))
+        else:
+            self.measured = self._decode_reply(payload)
         return self.measured
+
+    def receive_values(self, pending: Any) -> tuple[float, ...]:
+        """:meth:`receive` giving y(k+1) of the loop axes only, in loop order (``measured`` is not updated)."""
+        payload = self._reply_payload(pending)
+        if len(payload) == self._reply_length and payload.startswith(self._reply_prefix):  # the learnt layout
+            return self._reply_loop_values.unpack_from(payload, self._reply_data_offset)
+        measured = self._decode_reply(payload)
+        return tuple(measured[axis] for axis in self.axes)
+
+    def _reply_payload(self, pending: Any) -> bytes:
+        try:
+            reply = pending.recv()
+        except zenoh.ZError:  # the query ended without a reply (it timed out)
+            raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage")) from None
+        sample = reply.ok
+        if sample is None:
+            raise StageError(error_from(reply.err.payload.to_bytes()))
+        return sample.payload.to_bytes()
+
+    def _is_learnt(self, payload: bytes) -> bool:
+        return len(payload) == self._reply_length and payload.startswith(self._reply_prefix)
+
+    def _decode_reply(self, payload: bytes) -> dict[str, float]:
+        frame = frames.decode(payload)
+        measured = {name.split(".")[0]: float(values[0]) for name, values in frame.columns.items()}
+        names = [name.split(".")[0] for name in frame.columns]
+        if frame.n_samples == 1 and frame.start_index == 0 and set(self.axes) <= set(names):
+            # The layout of every later reply: keep its bytes up to the data, and read the loop
+            # axes' values in loop order (pad bytes "8x" skip the other axes').
+            order = [names.index(axis) for axis in self.axes]
+            if order == sorted(order):
+                self._reply_names = names
+                self._reply_all_values = struct.Struct(f"<{len(names)}d")
+                self._reply_loop_values = struct.Struct("<" + "".join("d" if name in self.axes else "8x" for name in names))
+                self._reply_length = len(payload)
+                self._reply_prefix = payload[: len(payload) - 8 * len(names)]
+                self._reply_data_offset = len(self._reply_prefix)
+        return measured
 
     def close(self) -> Recording:
         self._querier.undeclare()
@@ -235,62 +280,84 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
     loops = {axis: controller_from_json(c) if isinstance(c, dict) else c for axis, c in controllers.items()}
     stage_axes = [axis.name for axis in client.info().axes]
     axes = [axis for axis in stage_axes if axis in loops]  # the executor's order
-    steppers = {axis: CompiledStepper.of(loops[axis]) or loops[axis] for axis in axes}
-    refs = {axis: np.asarray(reference[axis], dtype=np.float64).tolist() for axis in axes}  # floats: quick to index
-    n_samples = len(refs[axes[0]])
+    steppers = [CompiledStepper.of(loops[axis]) or loops[axis] for axis in axes]
+    step_fns = [stepper.step for stepper in steppers]
+    # The references as rows of plain floats, one tuple per sample: quick to index.
+    refs = list(zip(*(np.asarray(reference[axis], dtype=np.float64).tolist() for axis in axes)))
+    n_samples = len(refs)
+    n_axes = len(axes)
     prepositioner = (PrePositioner([float(preposition[axis]) for axis in axes], band_um=preposition_band_um,
                                    hold_samples=preposition_hold_samples, max_samples=preposition_max_samples)
                      if preposition is not None else None)
-    used = {axis: [] for axis in axes}
-    sent = {axis: [] for axis in axes}
-    seen = {axis: [] for axis in axes}
+    # Row k of the loop, one tuple per kind and sample (axes in loop order): r(k) used,
+    # u(k) as sent, y(k) as received.
+    used: list[tuple[float, ...]] = []
+    sent: list[tuple[float, ...]] = []
+    seen: list[tuple[float, ...]] = []
     handed = 0  # rows already given to on_chunk
+
+    def column(rows: list[tuple[float, ...]], i: int, start: int, stop: int) -> np.ndarray:
+        return np.array([row[i] for row in rows[start:stop]], dtype=np.float64)
 
     def hand_out(stop: int) -> None:
         nonlocal handed
         if on_chunk is None or stop <= handed:
             return
         columns = {}
-        for axis in axes:
-            columns[f"{axis}.command"] = np.array(sent[axis][handed:stop])
-            columns[f"{axis}.measured"] = np.array(seen[axis][handed:stop])
-            columns[f"{axis}.reference"] = np.array(used[axis][handed:stop])
+        for i, axis in enumerate(axes):
+            columns[f"{axis}.command"] = column(sent, i, handed, stop)
+            columns[f"{axis}.measured"] = column(seen, i, handed, stop)
+            columns[f"{axis}.reference"] = column(used, i, handed, stop)
         start, handed = handed, stop
         on_chunk(columns, start)
 
     holding = prepositioner is not None
-    for controller in (steppers.values() if holding else ()):
+    for controller in (steppers if holding else ()):
         begin_hold(controller)
     loop = client.open_loop(axes, lease=lease, watchdog_ms=watchdog_ms, reset=reset)
     rows = 0
     try:
-        measured = loop.measured
+        measured = loop.measured_values
         k = 0
+        if holding and n_samples:  # pre-positioning: the controllers hold the targets
+            targets = tuple(float(target) for target in prepositioner.targets)
+            while not prepositioner.update(np.array(measured)):  # until settled (or timed out): then k = 0
+                commands = tuple(step_fns[i](measured[i], targets[i]) for i in range(n_axes))
+                pending = loop.send_values(commands)
+                used.append(targets)
+                sent.append(commands)
+                seen.append(measured)
+                rows += 1
+                if rows - handed >= REMOTE_CHUNK_SAMPLES:
+                    hand_out(rows)
+                measured = loop.receive_values(pending)
+        if n_samples:
+            for controller in steppers:
+                begin_reference(controller)
+        # The hot loop: per sample, u(k) from y(k), send it, book-keep while it is on the wire,
+        # wait for y(k+1). One axis (the common case) skips the per-axis comprehension.
+        single = step_fns[0] if n_axes == 1 else None
         while k < n_samples:
-            if holding and prepositioner.update(np.array([measured[axis] for axis in axes])):
-                holding = False  # settled (or timed out): this instant is k = 0
-            if k == 0 and not holding:
-                for controller in steppers.values():
-                    begin_reference(controller)
-            row = ({axis: float(prepositioner.targets[i]) for i, axis in enumerate(axes)} if holding
-                   else {axis: refs[axis][k] for axis in axes})
-            commands = {axis: steppers[axis].step(measured[axis], row[axis]) for axis in axes}
-            pending = loop.send(commands)
-            for axis in axes:  # bookkeeping while the step is on the wire
-                used[axis].append(row[axis])
-                sent[axis].append(commands[axis])
-                seen[axis].append(measured[axis])
+            row = refs[k]
+            if single is not None:
+                commands = (single(measured[0], row[0]),)
+            else:
+                commands = tuple(step_fns[i](measured[i], row[i]) for i in range(n_axes))
+            pending = loop.send_values(commands)
+            used.append(row)  # bookkeeping while the step is on the wire
+            sent.append(commands)
+            seen.append(measured)
             rows += 1
             if rows - handed >= REMOTE_CHUNK_SAMPLES:
                 hand_out(rows)
-            k += 0 if holding else 1
-            measured = loop.receive(pending)
+            k += 1
+            measured = loop.receive_values(pending)
     finally:
         recording = loop.close()
         hand_out(min(rows, recording.summary.n_samples))
     columns = dict(recording.columns)
-    for axis in axes:
-        columns[f"{axis}.reference"] = np.asarray(used[axis][: recording.summary.n_samples])
+    for i, axis in enumerate(axes):
+        columns[f"{axis}.reference"] = column(used, i, 0, recording.summary.n_samples)
     summary = recording.summary.model_copy(update={
         "preposition_samples": prepositioner.samples if prepositioner else 0,
         "preposition_state": prepositioner.state if prepositioner else "none"})

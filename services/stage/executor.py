@@ -491,9 +491,13 @@ class Executor:
         if plant_kind(plant) is not None:
             loop.compiled = CompiledRow(plant, loop_axes, input_range=(self.guard.low, self.guard.high),
                                         command=self.last_applied, record_names=names)
+            loop.counted = np.zeros_like(loop.compiled.guard_counts)
         with self._lock:
             self._loop = loop
             self._loop_command = loop.compiled.command if loop.compiled is not None else self.last_applied.copy()
+            if loop.compiled is not None:
+                # The kernel keeps the applied row up to date in place: no copy per step (detached at the end).
+                self.last_applied = loop.compiled.last_applied
         return loop, self.driver.measure()
 
     def step_remote(self, token: str, commands: dict[str, float]) -> np.ndarray:
@@ -523,6 +527,37 @@ class Executor:
                 raise Faulted(str(fault)) from None
             return self.driver.measure()
 
+    def step_remote_words(self, token: str, request: np.ndarray, reply: np.ndarray) -> bytes | None:
+        """:meth:`step_remote` from frame to frame, for a loop on a simulated stage: one kernel call.
+
+        ``request``: a step frame as float64 words, u(k) of the loop axes (in loop order) its
+        last words; y(k+1) of every axis goes into the last words of ``reply``. The same
+        checks, clamp, record, watchdog and fault as :meth:`step_remote`, without building a
+        dict or an array per step: at ~30 kHz on a shared machine every microsecond of
+        Python on the stage is a few more once the caches have gone cold between steps.
+        Returns the bytes of ``reply``, taken under the executor's lock (two steps sent at
+        once cannot mix their replies). Returns None, having done nothing, unless this is the
+        open loop, running, with a compiled step, and None after a non-finite command has
+        faulted the loop: the caller then takes :meth:`step_remote`, which raises the errors
+        (for the fault: :class:`Faulted` with its reason, the loop being closed).
+        """
+        with self._lock:
+            loop = self._loop
+            if loop is None or loop.token != token or loop.closed or loop.compiled is None:
+                return None
+            loop.last_command = time.monotonic()
+            recorder = loop.recorder
+            if recorder.length >= recorder.buffer.shape[1]:
+                recorder.reserve(1)
+            status, axis, value, clamped = loop.compiled.step(request, reply, recorder.buffer, recorder.length)
+            if status == COMMAND_FAULT:  # the loop ends faulted; step_remote reports it
+                self._finish_remote(loop, fault=str(CommandFault(self.axes[axis], 0, value)), aborted=False)
+                return None
+            recorder.length += 1
+            if clamped:
+                self._count_clamped(loop)
+            return reply.tobytes()
+
     def _apply_compiled_row(self, loop: RemoteLoop) -> None:
         """:meth:`_apply_row` for a remote loop on a simulated stage, in one kernel call."""
         row, recorder = loop.compiled, loop.recorder
@@ -531,15 +566,17 @@ class Executor:
         if status == COMMAND_FAULT:
             raise CommandFault(self.axes[axis], 0, value)
         recorder.length += 1
-        self.last_applied = row.last_applied.copy()
-        if loop.counted is None:
-            loop.counted = np.zeros_like(row.guard_counts)
-        if row.guard_counts.sum() != loop.counted.sum():  # a clamped sample (rare): count it per axis
-            counts = row.guard_counts - loop.counted
-            self.guard.count({a: int(n) for a, n in zip(self.axes, counts)})
-            for axis_name in loop.saturated:
-                loop.saturated[axis_name] += int(counts[self.axes.index(axis_name)])
-            loop.counted = row.guard_counts.copy()
+        if row.guard_counts.sum() != loop.counted.sum():  # a clamped sample (rare)
+            self._count_clamped(loop)
+
+    def _count_clamped(self, loop: RemoteLoop) -> None:
+        """Count the samples the compiled step clamped since the last count, per axis."""
+        row = loop.compiled
+        counts = row.guard_counts - loop.counted
+        self.guard.count({a: int(n) for a, n in zip(self.axes, counts)})
+        for axis_name in loop.saturated:
+            loop.saturated[axis_name] += int(counts[self.axes.index(axis_name)])
+        loop.counted = row.guard_counts.copy()
 
     def check_watchdog(self) -> None:
         """Called periodically by the service: a loop with no command for too long goes safe."""
@@ -567,6 +604,8 @@ class Executor:
                 return loop.outcome
             loop.closed = True
             loop.fault = fault
+            if loop.compiled is not None:
+                self.last_applied = loop.compiled.last_applied.copy()  # detached from the kernel's row
             ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
             loop.outcome = Outcome(loop.recorder.length, dict(loop.saturated), fault=fault, aborted=aborted, safe_ramp_samples=ramp)
             self._end(fault)

@@ -8,6 +8,7 @@ long playback runs.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import struct
@@ -47,16 +48,29 @@ class _StepFrames:
     and its bytes up to the data are kept: a later request with exactly those bytes, and
     the length of one row, is that same frame with new values, read without JSON. Replies
     are the bytes :func:`frames.encode` gives, its header encoded once.
+
+    When the learnt request's columns are the loop axes' commands in loop order (what
+    :class:`~services.stage.client.RemoteLoop` sends), :meth:`compiled_step` hands such a
+    request to the executor as it is, float64 words whose last ones are u(k), and the
+    executor writes y(k+1) straight into :attr:`reply_words`, a buffer holding the reply. (A frame's
+    length is a multiple of 8 bytes: its data starts 8-aligned and is float64.)
     """
 
-    def __init__(self, token: str, stage_axes: tuple[str, ...]) -> None:
+    def __init__(self, token: str, stage_axes: tuple[str, ...], loop_axes: list[str],
+                 step_words: Callable[[str, np.ndarray, np.ndarray], bytes | None]) -> None:
         self.token = token
+        self._step_words = step_words  # Executor.step_remote_words
+        self._loop_columns = [f"{axis}.command" for axis in loop_axes]
         names = [f"{axis}.measured" for axis in stage_axes]
         template = frames.encode({name: np.zeros(1) for name in names}, header={"loop": token})
         self._reply_prefix = template[: len(template) - 8 * len(names)]
+        self._reply_buffer = bytearray(template)
+        self.reply_words = np.frombuffer(self._reply_buffer, dtype="<f8")  # a writable view on the reply
         self._request_prefix: bytes | None = None
+        self._request_length = 0
         self._request_axes: list[tuple[int, str]] = []
         self._request_format: struct.Struct | None = None
+        self._request_in_loop_order = False
 
     def learn(self, payload: bytes, frame: frames.Frame) -> None:
         """Keep the layout of a fully decoded one-row request of this loop."""
@@ -64,15 +78,27 @@ class _StepFrames:
             return
         names = list(frame.columns)
         self._request_prefix = payload[: len(payload) - 8 * len(names)]
+        self._request_length = len(payload)
         self._request_axes = [(i, name.split(".")[0]) for i, name in enumerate(names) if name.endswith(".command")]
         self._request_format = struct.Struct(f"<{len(names)}d")
+        self._request_in_loop_order = names == self._loop_columns
+
+    def _is_learnt(self, payload: bytes) -> bool:
+        prefix = self._request_prefix
+        return prefix is not None and len(payload) == self._request_length and payload.startswith(prefix)
+
+    def compiled_step(self, payload: bytes) -> bytes | None:
+        """The reply to a request in the learnt layout, the loop's commands in loop order, from the
+        executor's compiled step; None where that does not apply (the caller takes the general path)."""
+        if self._request_in_loop_order and len(payload) == self._request_length and payload.startswith(self._request_prefix):
+            return self._step_words(self.token, np.frombuffer(payload, dtype="<f8"), self.reply_words)
+        return None
 
     def read(self, payload: bytes) -> dict[str, float] | None:
         """The commands of a request in the learnt layout, else None (decode it in full)."""
-        prefix = self._request_prefix
-        if prefix is None or len(payload) != len(prefix) + self._request_format.size or not payload.startswith(prefix):
+        if not self._is_learnt(payload):
             return None
-        values = self._request_format.unpack_from(payload, len(prefix))
+        values = self._request_format.unpack_from(payload, len(self._request_prefix))
         return {axis: values[i] for i, axis in self._request_axes}
 
     def reply(self, measured: np.ndarray) -> bytes:
@@ -119,10 +145,10 @@ class StageService:
             key = keys.stage(stage_id, topic)
             if topic == keys.STAGE_LOOP_STEP:
                 # The remote loop's hot path is answered in Zenoh's own thread, as it arrives:
-                # handing each step to a serving thread costs a thread wake-up per sample.
+                # handing each step to a serving thread costs a thread wake-up per sample. (A
+                # partial, not a lambda: one Python frame less per step.)
                 self._step_key = zenoh.KeyExpr(key)
-                self._queryables.append(session.declare_queryable(
-                    key, lambda query, key=key, handler=handler: self._handle(query, key, handler)))
+                self._queryables.append(session.declare_queryable(key, functools.partial(rpc.handle, key=key, handler=handler)))
                 continue
             queryable = session.declare_queryable(key)
             self._queryables.append(queryable)
@@ -352,7 +378,7 @@ class StageService:
             self.leases.leave(lease)
             raise RequestError("invalid", str(error), field="axes") from None
         self._loop_lease = lease
-        self._step_frames = _StepFrames(loop.token, self.driver.info.axes)
+        self._step_frames = _StepFrames(loop.token, self.driver.info.axes, request.axes, self.executor.step_remote_words)
         reply = LoopOpenReply(
             loop=loop.token, axes=request.axes, watchdog_ms=loop.watchdog_s * 1000.0,
             measured={axis: float(measured[self.driver.info.axes.index(axis)]) for axis in request.axes},
@@ -361,10 +387,24 @@ class StageService:
 
     def _on_loop_step(self, query: zenoh.Query) -> None:
         # Hot path of the remote placement: a one-row frame in, a one-row frame out. A loop's
-        # step frames all share one layout (_StepFrames), so after the first one a request is
-        # read and its reply written without JSON; anything else is decoded in full.
-        payload = query.payload.to_bytes() if query.payload is not None else b""
+        # step frames all share one layout (_StepFrames): after the first one, a request goes
+        # to the executor's compiled step as it is and comes back as the reply's bytes (no
+        # JSON, no dict, no array per step). Each microsecond of Python here costs several:
+        # the caches have gone cold while the thread waited for the step.
+        payload = query.payload
+        payload = payload.to_bytes() if payload is not None else b""
         layout = self._step_frames
+        reply = layout.compiled_step(payload) if layout is not None else None
+        if reply is None:
+            reply = self._step_in_full(payload, layout)
+        query.reply(self._step_key, reply, encoding=BINARY)
+        if self._loop_lease is not None:
+            self.leases.renew(self._loop_lease)  # every step renews the loop's lease (after the reply: off the loop's path)
+
+    def _step_in_full(self, payload: bytes, layout: _StepFrames | None) -> bytes:
+        """A step the compiled path declined: any valid frame (read with struct in the learnt
+        layout, else decoded in full), through :meth:`Executor.step_remote`, which also raises
+        the errors of a wrong token, a closed or faulted loop, a missing axis."""
         commands = layout.read(payload) if layout is not None else None
         if commands is None:
             try:
@@ -380,8 +420,6 @@ class StageService:
             token = layout.token
         try:
             measured = self.executor.step_remote(token, commands)
-            if self._loop_lease is not None:
-                self.leases.renew(self._loop_lease)  # every step renews the loop's lease
         except KeyError as error:
             raise RequestError("not_found", str(error.args[0]), field="loop") from None
         except Faulted as error:
@@ -391,11 +429,9 @@ class StageService:
         except ValueError as error:
             raise RequestError("invalid", str(error), field="payload") from None
         if layout is not None and layout.token == token:
-            reply = layout.reply(measured)
-        else:
-            columns = {f"{axis}.measured": measured[i : i + 1] for i, axis in enumerate(self.driver.info.axes)}
-            reply = frames.encode(columns, header={"loop": token})
-        query.reply(self._step_key, reply, encoding=BINARY)
+            return layout.reply(measured)
+        columns = {f"{axis}.measured": measured[i : i + 1] for i, axis in enumerate(self.driver.info.axes)}
+        return frames.encode(columns, header={"loop": token})
 
     def _on_loop_close(self, query: zenoh.Query) -> None:
         request = self._json_request(query, LoopCloseRequest)
