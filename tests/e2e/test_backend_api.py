@@ -16,7 +16,7 @@ def _call(base, method, path, body=None):
 
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
-    settings = Settings(zenoh_port=free_port(), http_port=free_port(), data_dir=tmp_path_factory.mktemp("var"),
+    settings = Settings(zenoh_port=free_port(), http_port=free_port(), viser_port=free_port(), data_dir=tmp_path_factory.mktemp("var"),
                         stage_id="xtb")
     stage = start_service("stage", settings, ready_line="stage xtb ready")
     try:

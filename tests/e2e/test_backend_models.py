@@ -63,7 +63,7 @@ def _error_field(body):
 
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
-    settings = Settings(zenoh_port=free_port(), http_port=free_port(), data_dir=tmp_path_factory.mktemp("var"),
+    settings = Settings(zenoh_port=free_port(), http_port=free_port(), viser_port=free_port(), data_dir=tmp_path_factory.mktemp("var"),
                         ident_id="identb")
     ident = start_service("ident", settings, ready_line="ident identb ready")
     try:
