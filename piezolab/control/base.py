@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any, Callable, Protocol, runtime_checkable
 
+import numpy as np
+
 CONTROLLER_TYPES: dict[str, Callable[[dict[str, Any]], "Controller"]] = {}
 
 
@@ -65,6 +67,15 @@ def controller_from_json(data: dict[str, Any]) -> Controller:
 
 
 
+def resolve_preview(preview, delay: int) -> int:
+    """``"delay"`` → the model's delay; an integer ≥ 0 as given."""
+    if preview == "delay":
+        return int(delay)
+    if isinstance(preview, bool) or not isinstance(preview, int | np.integer) or preview < 0:
+        raise ValueError(f"preview: 'delay' or an integer >= 0 is required, got {preview!r}")
+    return int(preview)
+
+
 class PreviewReference:
     """Mixin of controllers that know the reference in advance and look ``preview_samples`` ahead.
 
@@ -74,6 +85,15 @@ class PreviewReference:
     """
 
     _preview_name = "controller"
+
+    def _set_preview(self, preview, delay: int, reference) -> None:
+        """``preview`` ("delay" or samples ≥ 0) and the known ``reference`` (µm, finite 1-D, or None)."""
+        self.delay, self.preview = delay, preview
+        self.preview_samples = resolve_preview(preview, delay)
+        self.reference = None if reference is None else np.array(reference, dtype=np.float64)
+        if self.reference is not None and (self.reference.ndim != 1 or len(self.reference) < 1
+                                           or not np.all(np.isfinite(self.reference))):
+            raise ValueError(f"{self._preview_name}.reference: a finite, non-empty 1-D array (µm) is required")
 
     def _reset_preview(self) -> None:
         self._k = 0

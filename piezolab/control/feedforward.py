@@ -19,10 +19,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
 
 from piezolab.control.base import PreviewReference, from_json_checked, register_controller
-from piezolab.control.imc import InverseChain, as_sandwich_model, resolve_preview
+from piezolab.control.imc import InverseChain, as_sandwich_model
 
 __all__ = ["FeedforwardPID"]
 
@@ -47,13 +46,7 @@ class FeedforwardPID(PreviewReference):
         self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
         self.u_min, self.u_max = float(u_min), float(u_max)
         self._gc = InverseChain(self.model)
-        self.delay = self._gc.delay
-        self.preview = preview
-        self.preview_samples = resolve_preview(preview, self.delay)
-        self.reference = None if reference is None else np.array(reference, dtype=np.float64)
-        if self.reference is not None and (self.reference.ndim != 1 or len(self.reference) < 1
-                                           or not np.all(np.isfinite(self.reference))):
-            raise ValueError("ff_pid.reference: a finite, non-empty 1-D array (µm) is required")
+        self._set_preview(preview, self._gc.delay, reference)
         self.reset()
 
     def reset(self) -> None:

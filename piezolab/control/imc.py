@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from piezolab.control._stepping import LTIBlock, block_for, solve_input
-from piezolab.control.base import PreviewReference, from_json_checked, register_controller
+from piezolab.control.base import PreviewReference, from_json_checked, register_controller, resolve_preview
 from piezolab.control.imc_filter import imc_filter
 from piezolab.models import model_from_json
 from piezolab.models.lti import LTIModel
@@ -72,15 +72,6 @@ def h_inverse_of(model: SandwichModel):
         return model.h.inverse()
     raise ValueError(f"model.h_inverse: the model carries no Ĥ⁻¹ and {type(model.h).__name__} has no "
                      "analytic inverse; identify it with inverse='selected'")
-
-
-def resolve_preview(preview, delay: int) -> int:
-    """``"delay"`` → the model's delay; an integer ≥ 0 as given."""
-    if preview == "delay":
-        return int(delay)
-    if isinstance(preview, bool) or not isinstance(preview, int | np.integer) or preview < 0:
-        raise ValueError(f"preview: 'delay' or an integer >= 0 is required, got {preview!r}")
-    return int(preview)
 
 
 # --------------------------------------------------------------------------- inverses (XT eq. 26–28)
@@ -235,13 +226,7 @@ class IMCController(PreviewReference):
         self._filter = LTIBlock(b, a)
         self._gp = ModelChain(self.model)
         self._gc = InverseChain(self.model)
-        self.delay = self._gc.delay
-        self.preview = preview
-        self.preview_samples = resolve_preview(preview, self.delay)
-        self.reference = None if reference is None else np.array(reference, dtype=np.float64)
-        if self.reference is not None and (self.reference.ndim != 1 or len(self.reference) < 1
-                                           or not np.all(np.isfinite(self.reference))):
-            raise ValueError("imc.reference: a finite, non-empty 1-D array (µm) is required")
+        self._set_preview(preview, self._gc.delay, reference)
         self._two_dof = form == "two_dof"
         self.reset()
 
