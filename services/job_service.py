@@ -33,7 +33,7 @@ class JobService:
         self.session = session
         self.service_id = keys.check_id(service_id)
         self._events = session.declare_publisher(self.key(f"{self.jobs_topic}/events"))
-        self.queue = JobQueue(self.run_job, on_change=self._publish)
+        self.queue = JobQueue(self.run_job, on_change=self._publish, lane=self.lane)
         self._served: list = []
 
     def key(self, topic: str) -> str:
@@ -53,6 +53,10 @@ class JobService:
 
     def run_job(self, job: Job, progress: Callable[[float, str], None]) -> dict[str, Any]:
         raise NotImplementedError
+
+    def lane(self, spec: dict[str, Any]) -> str:
+        """Jobs of one lane run one at a time, in order; lanes run in parallel (default: one lane)."""
+        return ""
 
     def job(self, query: zenoh.Query) -> Job:
         request = rpc.parse(query, JobRef)

@@ -1,7 +1,7 @@
-"""A FIFO of jobs (identifications, tracking runs) with progress and cancel, run by one worker thread.
+"""A FIFO of jobs (identifications, tracking runs) with progress and cancel, one worker thread per lane.
 
-Jobs are CPU-bound (identification) or hold a stage (tracking), and the machine has two
-cores: one job at a time keeps a job's wall time predictable; the others wait in order.
+Identification jobs are CPU-bound and the machine has two cores: one lane, one job at a
+time, keeps a job's wall time predictable. Tracking jobs hold a stage: one lane per stage.
 """
 
 from __future__ import annotations
@@ -43,22 +43,34 @@ class Job:
 
 
 class JobQueue:
-    def __init__(self, run: JobFunction, on_change: Callable[[Job], None] = lambda job: None) -> None:
+    """Jobs in FIFO order, one at a time per *lane*; lanes run in parallel.
+
+    ``lane(spec)`` names a job's lane: the ident service has one (its fits share two
+    cores), the control service one per stage (a stage is exclusive; two stages are not).
+    """
+
+    def __init__(self, run: JobFunction, on_change: Callable[[Job], None] = lambda job: None,
+                 lane: Callable[[dict[str, Any]], str] = lambda spec: "") -> None:
         self._run = run
         self._on_change = on_change
+        self._lane = lane
         self._jobs: dict[str, Job] = {}
-        self._queue: deque[Job] = deque()
+        self._queues: dict[str, deque[Job]] = {}
+        self._workers: dict[str, threading.Thread] = {}
         self._wake = threading.Condition()
         self._stopping = False
-        self._worker = threading.Thread(target=self._work, name="jobs", daemon=True)
-        self._worker.start()
 
     def submit(self, spec: dict[str, Any]) -> Job:
         job = Job("job-" + secrets.token_hex(6), spec)
+        lane = str(self._lane(spec))
         with self._wake:
             self._jobs[job.id] = job
-            self._queue.append(job)
-            self._wake.notify()
+            self._queues.setdefault(lane, deque()).append(job)
+            if lane not in self._workers:
+                self._workers[lane] = threading.Thread(target=self._work, args=(lane,), name=f"jobs {lane}".strip(),
+                                                       daemon=True)
+                self._workers[lane].start()
+            self._wake.notify_all()
         self._on_change(job)
         return job
 
@@ -74,7 +86,7 @@ class JobQueue:
         job = self.get(job_id)
         with self._wake:
             if job.status == "queued":
-                self._queue.remove(job)
+                next(queue for queue in self._queues.values() if job in queue).remove(job)
                 job.status, job.finished = "cancelled", time.time()
             job.cancel.set()
         self._on_change(job)
@@ -83,18 +95,20 @@ class JobQueue:
     def stop(self) -> None:
         with self._wake:
             self._stopping = True
-            for job in self._queue:
-                job.cancel.set()
-            self._wake.notify()
+            for queue in self._queues.values():
+                for job in queue:
+                    job.cancel.set()
+            self._wake.notify_all()
 
-    def _work(self) -> None:
+    def _work(self, lane: str) -> None:
+        queue = self._queues[lane]
         while True:
             with self._wake:
-                while not self._queue and not self._stopping:
+                while not queue and not self._stopping:
                     self._wake.wait()
                 if self._stopping:
                     return
-                job = self._queue.popleft()
+                job = queue.popleft()
                 job.status, job.started = "running", time.time()
             self._on_change(job)
 

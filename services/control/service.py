@@ -51,6 +51,9 @@ class ControlService(JobService):
         super().__init__(session, service_id)
         self.serve({"runs/submit": self._on_submit, "runs/record": self._on_record})
 
+    def lane(self, spec: dict[str, Any]) -> str:
+        return spec["stage"]  # a stage is exclusive; runs on two stages go in parallel
+
     def _on_submit(self, query: zenoh.Query) -> dict:
         request = rpc.parse(query, TrackingRequest)
         return self.queue.submit(request.model_dump()).public()
