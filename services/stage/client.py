@@ -215,8 +215,17 @@ class RemoteLoop:
         return self.measured
 
     def receive_values(self, pending: Any) -> tuple[float, ...]:
-        """:meth:`receive` giving y(k+1) of the loop axes only, in loop order (``measured`` is not updated)."""
-        payload = self._reply_payload(pending)
+        """:meth:`receive` giving y(k+1) of the loop axes only, in loop order (``measured`` is not updated).
+
+        The hot path: :meth:`_reply_payload` written out (one Python call less per step)."""
+        try:
+            reply = pending.recv()
+        except zenoh.ZError:  # the query ended without a reply (it timed out)
+            raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage")) from None
+        sample = reply.ok
+        if sample is None:
+            raise StageError(error_from(reply.err.payload.to_bytes()))
+        payload = sample.payload.to_bytes()
         if len(payload) == self._reply_length and payload.startswith(self._reply_prefix):  # the learnt layout
             return self._reply_loop_values.unpack_from(payload, self._reply_data_offset)
         measured = self._decode_reply(payload)
@@ -337,13 +346,14 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
         # The hot loop: per sample, u(k) from y(k), send it, book-keep while it is on the wire,
         # wait for y(k+1). One axis (the common case) skips the per-axis comprehension.
         single = step_fns[0] if n_axes == 1 else None
+        send, receive = loop.send_values, loop.receive_values  # bound once: no attribute look-up per step
         while k < n_samples:
             row = refs[k]
             if single is not None:
                 commands = (single(measured[0], row[0]),)
             else:
                 commands = tuple(step_fns[i](measured[i], row[i]) for i in range(n_axes))
-            pending = loop.send_values(commands)
+            pending = send(commands)
             used.append(row)  # bookkeeping while the step is on the wire
             sent.append(commands)
             seen.append(measured)
@@ -351,7 +361,7 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
             if rows - handed >= REMOTE_CHUNK_SAMPLES:
                 hand_out(rows)
             k += 1
-            measured = loop.receive_values(pending)
+            measured = receive(pending)
     finally:
         recording = loop.close()
         hand_out(min(rows, recording.summary.n_samples))

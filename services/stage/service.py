@@ -40,6 +40,14 @@ BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
 WATCHDOG_PERIOD_S = 0.005
 
 
+_FLOAT64 = np.dtype("<f8")  # made once: np.frombuffer parses a dtype string at every call
+
+
+def _reraise(error: BaseException, _query: zenoh.Query) -> None:
+    """An error caught on the step's compiled path, raised again inside :func:`rpc.handle` (which reports it)."""
+    raise error
+
+
 class _StepFrames:
     """The fixed layout of one remote loop's ``loop/step`` frames (docs/stage-protocol.md §5, §13).
 
@@ -91,7 +99,7 @@ class _StepFrames:
         """The reply to a request in the learnt layout, the loop's commands in loop order, from the
         executor's compiled step; None where that does not apply (the caller takes the general path)."""
         if self._request_in_loop_order and len(payload) == self._request_length and payload.startswith(self._request_prefix):
-            return self._step_words(self.token, np.frombuffer(payload, dtype="<f8"), self.reply_words)
+            return self._step_words(self.token, np.frombuffer(payload, _FLOAT64), self.reply_words)
         return None
 
     def read(self, payload: bytes) -> dict[str, float] | None:
@@ -145,10 +153,10 @@ class StageService:
             key = keys.stage(stage_id, topic)
             if topic == keys.STAGE_LOOP_STEP:
                 # The remote loop's hot path is answered in Zenoh's own thread, as it arrives:
-                # handing each step to a serving thread costs a thread wake-up per sample. (A
-                # partial, not a lambda: one Python frame less per step.)
+                # handing each step to a serving thread costs a thread wake-up per sample.
                 self._step_key = zenoh.KeyExpr(key)
-                self._queryables.append(session.declare_queryable(key, functools.partial(rpc.handle, key=key, handler=handler)))
+                self._step_key_name = key
+                self._queryables.append(session.declare_queryable(key, self._on_step_query))
                 continue
             queryable = session.declare_queryable(key)
             self._queryables.append(queryable)
@@ -385,21 +393,46 @@ class StageService:
         )
         self._reply_json(query, keys.STAGE_LOOP_OPEN, reply)
 
+    def _on_step_query(self, query: zenoh.Query) -> None:
+        """Zenoh's callback for ``loop/step``, the hot path of the remote placement.
+
+        A loop's step frames all share one layout (_StepFrames): after the first one, a
+        request in that layout goes to the executor's compiled step as it is and comes back
+        as the reply's bytes (no JSON, no dict, no array per step). This runs in Zenoh's
+        thread after it has waited for the step, its caches cold, where each Python call
+        costs about a microsecond: so the compiled path is written out here, one frame and
+        as few calls as the checks need; anything else (the first step, another layout, any
+        error) is :meth:`_on_loop_step` under :func:`rpc.handle`, which reports the errors.
+        """
+        layout = self._step_frames
+        payload = query.payload
+        if layout is not None and payload is not None:
+            payload = payload.to_bytes()
+            try:
+                reply = layout.compiled_step(payload)
+            except Exception as error:  # a bug: reported as rpc.handle reports one
+                reply, failure = None, error
+            else:
+                failure = None
+            if reply is not None:
+                query.reply(self._step_key, reply, encoding=BINARY)
+                query.drop()
+                lease = self._loop_lease
+                if lease is not None:
+                    self.leases.renew(lease)  # every step renews the loop's lease (after the reply: off the loop's path)
+                return
+            if failure is not None:
+                rpc.handle(query, self._step_key_name, functools.partial(_reraise, failure))
+                return
+        rpc.handle(query, self._step_key_name, self._on_loop_step)
+
     def _on_loop_step(self, query: zenoh.Query) -> None:
-        # Hot path of the remote placement: a one-row frame in, a one-row frame out. A loop's
-        # step frames all share one layout (_StepFrames): after the first one, a request goes
-        # to the executor's compiled step as it is and comes back as the reply's bytes (no
-        # JSON, no dict, no array per step). Each microsecond of Python here costs several:
-        # the caches have gone cold while the thread waited for the step.
+        """A ``loop/step`` the compiled path declined (see :meth:`_on_step_query`)."""
         payload = query.payload
         payload = payload.to_bytes() if payload is not None else b""
-        layout = self._step_frames
-        reply = layout.compiled_step(payload) if layout is not None else None
-        if reply is None:
-            reply = self._step_in_full(payload, layout)
-        query.reply(self._step_key, reply, encoding=BINARY)
+        query.reply(self._step_key, self._step_in_full(payload, self._step_frames), encoding=BINARY)
         if self._loop_lease is not None:
-            self.leases.renew(self._loop_lease)  # every step renews the loop's lease (after the reply: off the loop's path)
+            self.leases.renew(self._loop_lease)
 
     def _step_in_full(self, payload: bytes, layout: _StepFrames | None) -> bytes:
         """A step the compiled path declined: any valid frame (read with struct in the learnt
