@@ -19,9 +19,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-
 from piezolab.control.base import PreviewReference, from_json_checked, register_controller
 from piezolab.control.imc import InverseChain, as_sandwich_model
+from piezolab.control.pid import pid_update
 
 __all__ = ["FeedforwardPID"]
 
@@ -59,23 +59,9 @@ class FeedforwardPID(PreviewReference):
     def step(self, y: float, r: float) -> float:
         ahead = self._ahead(r)
         u_ff = self._gc.step(ahead)
-        error = r - y
-        derivative = 0.0 if self._previous_error is None else error - self._previous_error
-        self._previous_error = error
-        integral = self._integral + error
-        u = u_ff + self.kp * error + self.ki * integral + self.kd * derivative
-        if u > self.u_max:
-            u = self.u_max
-            if error < 0:
-                self._integral = integral
-        elif u < self.u_min:
-            u = self.u_min
-            if error > 0:
-                self._integral = integral
-        elif u != u:
+        u = pid_update(self, r - y, u_ff)
+        if u != u:
             raise FloatingPointError(self.NAN_MESSAGE)
-        else:
-            self._integral = integral
         self.last_feedforward = u_ff
         return u
 

@@ -20,6 +20,30 @@ from typing import Any
 from piezolab.control.base import register_controller
 
 
+def pid_update(state, error: float, offset: float) -> float:
+    """One step of the module docstring's law with ``u_0 = offset``, clamped to
+    [``state.u_min``, ``state.u_max``] with conditional integration; returns u (a NaN passes).
+
+    ``state`` has ``kp``, ``ki``, ``kd``, ``u_min``, ``u_max`` and the memories ``_integral``
+    and ``_previous_error``, updated here: the PID and the feedforward-PID share this law.
+    """
+    derivative = 0.0 if state._previous_error is None else error - state._previous_error
+    state._previous_error = error
+    integral = state._integral + error
+    u = offset + state.kp * error + state.ki * integral + state.kd * derivative
+    if u > state.u_max:
+        u = state.u_max
+        if error < 0:
+            state._integral = integral
+    elif u < state.u_min:
+        u = state.u_min
+        if error > 0:
+            state._integral = integral
+    elif u == u:  # a NaN leaves the integral as it was (the caller faults)
+        state._integral = integral
+    return u
+
+
 @register_controller("pid")
 @dataclass
 class PID:
@@ -45,22 +69,7 @@ class PID:
         self._previous_error = None
 
     def step(self, y: float, r: float) -> float:
-        error = r - y
-        derivative = 0.0 if self._previous_error is None else error - self._previous_error
-        self._previous_error = error
-        integral = self._integral + error
-        u = self.bias + self.kp * error + self.ki * integral + self.kd * derivative
-        if u > self.u_max:
-            u = self.u_max
-            if error < 0:
-                self._integral = integral
-        elif u < self.u_min:
-            u = self.u_min
-            if error > 0:
-                self._integral = integral
-        else:
-            self._integral = integral
-        return u
+        return pid_update(self, r - y, self.bias)
 
     def to_json(self) -> dict[str, Any]:
         return {"type": "pid", "kp": self.kp, "ki": self.ki, "kd": self.kd,
