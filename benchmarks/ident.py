@@ -37,8 +37,8 @@ TARGETS = {"sandwich.max_err_um": 0.03, "sandwich.max_err_nopulse_um": 0.015, "b
            "sandwich.fit_seconds": 5.0}
 
 
-def make_records(seed: int = 0) -> dict[str, Dataset]:
-    """The benchmark's records, each from rest through a fresh ``xt-stage`` (X axis)."""
+def make_records(seed: int = 0, axis: str = "x") -> dict[str, Dataset]:
+    """The benchmark's records, each from rest through a fresh ``xt-stage``, played on ``axis``."""
     commands = identification_signals(FS)
     commands["validation"] = design("xt_validation", {}, FS).samples
     commands["validation_nopulse"] = design("xt_validation", {"n_pulses": 0}, FS).samples
@@ -46,9 +46,10 @@ def make_records(seed: int = 0) -> dict[str, Dataset]:
     for offset, name in enumerate(RECORDS):
         plant = make_plant("xt-stage", seed=seed + offset)
         u = np.asarray(commands[name], dtype=np.float64)
-        columns = plant.run(np.column_stack([u, np.zeros_like(u)])).columns
-        records[name] = make_dataset(columns["x.applied"], columns["x.measured"], FS, name=name, source="stage",
-                                     meta={"plant": "xt-stage", "axis": "x", "seed": seed + offset})
+        played = [u if name_ == axis else np.zeros_like(u) for name_ in plant.axes]
+        columns = plant.run(np.column_stack(played)).columns
+        records[name] = make_dataset(columns[f"{axis}.applied"], columns[f"{axis}.measured"], FS, name=name,
+                                     source="stage", meta={"plant": "xt-stage", "axis": axis, "seed": seed + offset})
     return records
 
 

@@ -35,14 +35,13 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.ident import RECORDS, make_records
+from benchmarks.ident import make_records
 from piezolab.control.certificate import run_compound_experiment
 from piezolab.control.feedforward import FeedforwardPID
 from piezolab.control.imc import IMCController
 from piezolab.control.tracking import run_tracking
 from piezolab.control.tuning import ziegler_nichols
-from piezolab.datasets import Dataset, make_dataset
-from piezolab.identify.step2 import identification_signals
+from piezolab.datasets import Dataset
 from piezolab.metrics import tracking_metrics, transition_time_ms
 from piezolab.models import model_from_json
 from piezolab.plants import make_plant
@@ -63,20 +62,8 @@ TARGETS = {"sandwich_imc.max_err_um": 0.05, "sandwich_imc.settle_ms": 3.0, "pid_
 
 
 def axis_records(axis: str, seed: int = 0) -> dict[str, Dataset]:
-    """bench ident's records, played on ``axis`` (X: :func:`make_records` itself)."""
-    if axis == "x":
-        return make_records(seed)
-    commands = identification_signals(FS)
-    commands["validation"] = design("xt_validation", {}, FS).samples
-    commands["validation_nopulse"] = design("xt_validation", {"n_pulses": 0}, FS).samples
-    records = {}
-    for offset, name in enumerate(RECORDS):
-        plant = make_plant("xt-stage", seed=seed + offset)
-        u = np.asarray(commands[name], dtype=np.float64)
-        columns = plant.run(np.column_stack([np.zeros_like(u), u])).columns
-        records[name] = make_dataset(columns[f"{axis}.applied"], columns[f"{axis}.measured"], FS, name=name,
-                                     source="stage", meta={"plant": "xt-stage", "axis": axis, "seed": seed + offset})
-    return records
+    """bench ident's records, played on ``axis``."""
+    return make_records(seed, axis)
 
 
 def identify_models(records: dict[str, Dataset], hammerstein: bool = True) -> dict[str, Any]:
