@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from piezolab.control._stepping import (_bouc_wen_forward_step, _bouc_wen_inverse_step, _gpi_forward_step,
@@ -65,11 +66,19 @@ ICFG_PREVIEW, ICFG_TWO_DOF, ICFG_H_KIND, ICFG_H_INV_KIND = 0, 1, 2, 3
 # I_ST entries: IST_FLAG is the IMC's "first step" and the PIDs' "has a previous error"
 IST_FLAG, IST_TRACKING, IST_K, IST_SATURATED, IST_HAS_REF = 0, 1, 2, 3, 4
 N_INT_STATE = 5
-# the loop's progress array (kept between blocks)
-LOOP_K, LOOP_HOLDING, LOOP_PRE_SAMPLES, LOOP_PRE_STATE = 0, 1, 2, 3
+# the loop's progress array (kept between blocks); LOOP_ROWS and LOOP_FAULT_AXIS: the remote client's
+LOOP_K, LOOP_HOLDING, LOOP_PRE_SAMPLES, LOOP_PRE_STATE, LOOP_ROWS, LOOP_FAULT_AXIS = 0, 1, 2, 3, 4, 5
+N_PROGRESS = 6
 PRE_MOVING, PRE_SETTLED, PRE_TIMEOUT = 0, 1, 2
 # closed_loop's status
 OK, COMMAND_FAULT, CONTROLLER_FAULT = 0, 1, 2
+# a remote loop's control array (the stage's step counters, shared by the kernels and the executor)
+CTL_OPEN, CTL_GENERATION, CTL_COLUMN, CTL_NOISE_POS, CTL_STEPS = 0, 1, 2, 3, 4
+N_CONTROL = 5
+# remote_frame_step's status
+STEP_OK, STEP_CLAMPED, STEP_DECLINED = 0, 1, 2
+# client_step's status when it sends nothing (otherwise it returns the rows recorded, >= 1)
+CLIENT_DONE, CLIENT_LAYOUT, CLIENT_FAULT = 0, -1, -2
 # record sources other than a row of the plant's output
 SOURCE_REFERENCE, SOURCE_COMMAND = -1, -2
 
@@ -346,13 +355,13 @@ def _start_reference(I, c):
 
 
 @njit(cache=True, inline="always")
-def _preposition_update(state, meas_index, loop_axes, targets, band, hold_samples, max_samples, in_band, progress):
-    """:meth:`PrePositioner.update` on y(k) of the loop axes; True when pre-positioning is over."""
+def _preposition_update(ys, targets, band, hold_samples, max_samples, in_band, progress):
+    """:meth:`PrePositioner.update` on ``ys``, y(k) of the loop axes; True when pre-positioning is over."""
     if progress[LOOP_PRE_STATE] != PRE_MOVING:
         return True
     settled = True
-    for c in range(loop_axes.shape[0]):
-        if abs(state[loop_axes[c], meas_index] - targets[c]) <= band:
+    for c in range(ys.shape[0]):
+        if abs(ys[c] - targets[c]) <= band:
             in_band[c] += 1
         else:
             in_band[c] = 0
@@ -366,6 +375,35 @@ def _preposition_update(state, meas_index, loop_axes, targets, band, hold_sample
         progress[LOOP_PRE_SAMPLES] += 1
         return False
     return True
+
+
+@njit(cache=True, inline="always")
+def _row_commands(kinds, F, I, ys, reference, k, holding, progress, targets, band, hold_samples, max_samples,
+                  in_band, r_used, out, out_index):
+    """The controllers' row at sample k of a loop, from ``ys`` = y(k) of the loop axes: both placements' logic.
+
+    While ``holding`` (pre-positioning), the :class:`PrePositioner` update first (its
+    counters in ``progress``, ``in_band``); at k = 0, once not holding, the controllers
+    start their stored references; then loop axis c's controller steps on (y(k), r) with
+    r its target while holding, else ``reference[k, c]`` (kept in ``r_used[c]``), and its
+    command goes to ``out[out_index[c]]``. Returns (status, axis, value, holding): ``OK``,
+    or ``CONTROLLER_FAULT`` with loop axis c and its NaN (the other axes' commands may be
+    written; nothing is to be applied).
+    """
+    if holding and _preposition_update(ys, targets, band, hold_samples, max_samples, in_band, progress):
+        holding = False  # settled (or timed out): this instant is k = 0
+    n_loop = ys.shape[0]
+    if k == 0 and not holding:
+        for c in range(n_loop):
+            _start_reference(I, c)
+    for c in range(n_loop):
+        r = targets[c] if holding else reference[k, c]
+        r_used[c] = r
+        u, ok = controller_step(kinds[c], F, I, c, ys[c], r)
+        if not ok:
+            return CONTROLLER_FAULT, c, u, holding
+        out[out_index[c]] = u
+    return OK, -1, 0.0, holding
 
 
 @njit(cache=True, inline="always")
@@ -410,33 +448,22 @@ def _apply_and_record(plant_kind, params, state, noise, pos, sat_call, sat_total
     return OK, -1, 0.0
 
 
-@njit(cache=True)
-def apply_row(plant_kind, params, state, noise, pos, sat_call, sat_total, low, high, loop_axes, command,
-              last_applied, guard_counts, record, column, sources, source_axes, r_used, u1, out1):
-    """One row of a remote loop (u(k) from the bus): :func:`_apply_and_record`, then y(k+1) is in ``state``."""
-    return _apply_and_record(plant_kind, params, state, noise, pos, sat_call, sat_total, low, high, loop_axes,
-                             command, last_applied, guard_counts, record, column, sources, source_axes, r_used,
-                             u1, out1)
+@njit(cache=True, inline="always")
+def _remote_row(plant_kind, params, state, noise, sat_call, sat_total, low, high, loop_axes, command, last_applied,
+                guard_counts, record, sources, source_axes, r_used, u1, out1, control, values):
+    """One row of a remote loop: u(k) of the loop axes from ``values`` (loop order) applied and recorded.
 
-
-@njit(cache=True)
-def remote_step(plant_kind, params, state, noise, pos, sat_call, sat_total, meas_index, low, high, loop_axes, command,
-                last_applied, guard_counts, record, column, sources, source_axes, r_used, u1, out1, request, reply):
-    """A whole remote-loop step in one call: :func:`apply_row` between reading u(k) and writing y(k+1).
-
-    ``request``: the step frame's bytes as float64 words; its last ``n_loop`` words are u(k)
-    per loop axis, in loop order (the frame's data, docs/stage-protocol.md §13). ``reply``:
-    the reply frame's words, whose last ``n_axes`` words get y(k+1) of every plant axis.
-    Returns (status, axis, value) as :func:`apply_row` and the samples clamped in this row
-    (so that the caller counts a clamp without summing ``guard_counts`` every step).
+    The record column and the noise column are ``control``'s (``CTL_COLUMN``,
+    ``CTL_NOISE_POS``), bumped with ``CTL_STEPS`` when the row is applied. Returns
+    (status, axis, value, clamped): :func:`_apply_and_record`'s triple and the samples
+    clamped in this row.
     """
-    n_loop = loop_axes.shape[0]
-    first = request.shape[0] - n_loop
-    for c in range(n_loop):
-        command[loop_axes[c]] = request[first + c]
+    for c in range(loop_axes.shape[0]):
+        command[loop_axes[c]] = values[c]
     clamped_before = 0
     for j in range(guard_counts.shape[0]):
         clamped_before += guard_counts[j]
+    column, pos = control[CTL_COLUMN], control[CTL_NOISE_POS]
     status, axis, value = _apply_and_record(plant_kind, params, state, noise, pos, sat_call, sat_total, low, high,
                                             loop_axes, command, last_applied, guard_counts, record, column, sources,
                                             source_axes, r_used, u1, out1)
@@ -444,11 +471,120 @@ def remote_step(plant_kind, params, state, noise, pos, sat_call, sat_total, meas
     for j in range(guard_counts.shape[0]):
         clamped += guard_counts[j]
     if status == OK:
-        na = state.shape[0]
-        first = reply.shape[0] - na
-        for j in range(na):
-            reply[first + j] = state[j, meas_index]
+        control[CTL_COLUMN] = column + 1
+        control[CTL_NOISE_POS] = pos + 1
+        control[CTL_STEPS] += 1
     return status, axis, value, clamped
+
+
+@njit(cache=True)
+def apply_row(plant_kind, params, state, noise, sat_call, sat_total, low, high, loop_axes, command, last_applied,
+              guard_counts, record, sources, source_axes, r_used, u1, out1, control, values):
+    """:func:`_remote_row` called from Python (the executor's general path); then y(k+1) is in ``state``.
+
+    The caller has made room: a record column and a noise column free at ``control``'s.
+    """
+    return _remote_row(plant_kind, params, state, noise, sat_call, sat_total, low, high, loop_axes, command,
+                       last_applied, guard_counts, record, sources, source_axes, r_used, u1, out1, control, values)
+
+
+@njit(cache=True)
+def remote_frame_step(plant_kind, params, state, noise, sat_call, sat_total, meas_index, low, high, loop_axes,
+                      command, last_applied, guard_counts, record, sources, source_axes, r_used, u1, out1, control,
+                      generation, prefix, request, reply):
+    """A remote loop's step from the request's bytes to the reply's, in one call (the stage's hot path).
+
+    ``request``: a step frame's bytes; it is this loop's when it has ``prefix``'s bytes
+    (header and columns, docs/stage-protocol.md §13) and one float64 word per loop axis
+    after them, u(k) in loop order. ``reply``: a copy of the reply frame to write y(k+1) of
+    every plant axis into, its last words. Returns ``STEP_OK``, ``STEP_CLAMPED`` (applied,
+    a command clamped: the caller counts it), or ``STEP_DECLINED`` having done nothing:
+    the loop is not open, ``generation`` is not ``control``'s (the record or noise buffer
+    bound with this call was replaced), the frame is another, a command is not finite, no
+    record or noise column is free. The caller's general path then does or refuses the step
+    and reports the errors.
+
+    Called without the executor's lock: a numba call without ``nogil`` holds the GIL from
+    its first instruction to its last, so no Python thread sees it half done, and the
+    executor closes the loop (``CTL_OPEN`` = 0) or replaces a buffer (``CTL_GENERATION``
+    bumped first) between two such calls.
+    """
+    if control[CTL_OPEN] == 0 or control[CTL_GENERATION] != generation:
+        return STEP_DECLINED
+    n_prefix, n_loop = prefix.shape[0], loop_axes.shape[0]
+    if len(request) != n_prefix + 8 * n_loop:
+        return STEP_DECLINED
+    for i in range(n_prefix):
+        if request[i] != prefix[i]:
+            return STEP_DECLINED
+    if control[CTL_COLUMN] >= record.shape[1] or control[CTL_NOISE_POS] >= noise.shape[1]:
+        return STEP_DECLINED
+    words = np.frombuffer(request, np.float64)
+    values = words[words.shape[0] - n_loop:]
+    for c in range(n_loop):
+        if not math.isfinite(values[c]):
+            return STEP_DECLINED  # the general path faults the loop and says why
+    status, _, _, clamped = _remote_row(plant_kind, params, state, noise, sat_call, sat_total, low, high, loop_axes,
+                                        command, last_applied, guard_counts, record, sources, source_axes, r_used,
+                                        u1, out1, control, values)
+    if status != OK:
+        return STEP_DECLINED
+    out = np.frombuffer(reply, np.float64)
+    na = state.shape[0]
+    first = out.shape[0] - na
+    for j in range(na):
+        out[first + j] = state[j, meas_index]
+    return STEP_CLAMPED if clamped else STEP_OK
+
+
+@njit(cache=True)
+def client_step(kinds, f_buffer, f_offsets, i_buffer, i_offsets, reference, progress, targets, band, hold_samples,
+                max_samples, in_band, r_used, ys, record, reply_prefix, reply_length, reply_positions,
+                request_positions, request, reply):
+    """The controller side of a remote loop's step, from the reply's bytes to the next request's (one call).
+
+    ``reply``: the bytes of the frame that brought y(k): it is in the learnt layout when
+    it is ``reply_length`` long and starts with ``reply_prefix``, y of loop axis c in its
+    float64 word ``reply_positions[c]``; empty: ``ys`` already holds y(k) (the first step,
+    or a reply the caller decoded). Then :func:`_row_commands`, as the co-located loop runs
+    it, writes u(k) of loop axis c into word ``request_positions[c]`` of ``request``
+    (the next request's bytes), and row ``LOOP_ROWS`` of ``record`` gets r(k), u(k), y(k)
+    (rows c, n + c, 2n + c). Returns the rows recorded (>= 1; send ``request``), or, having
+    sent nothing: ``CLIENT_DONE`` (the reference is over), ``CLIENT_LAYOUT`` (another
+    layout: decode it, fill ``ys``, call again with no bytes), ``CLIENT_FAULT`` (loop axis
+    ``progress[LOOP_FAULT_AXIS]``'s controller gave NaN).
+    """
+    n_loop = ys.shape[0]
+    if len(reply) > 0:
+        n_prefix = reply_prefix.shape[0]
+        if len(reply) != reply_length or n_prefix == 0:
+            return CLIENT_LAYOUT
+        for i in range(n_prefix):
+            if reply[i] != reply_prefix[i]:
+                return CLIENT_LAYOUT
+        words = np.frombuffer(reply, np.float64)
+        for c in range(n_loop):
+            ys[c] = words[reply_positions[c]]
+    k = progress[LOOP_K]
+    if k >= reference.shape[0]:
+        return CLIENT_DONE
+    out = np.frombuffer(request, np.float64)
+    status, axis, _, holding = _row_commands(kinds, (f_buffer, f_offsets), (i_buffer, i_offsets), ys, reference, k,
+                                             progress[LOOP_HOLDING] == 1, progress, targets, band, hold_samples,
+                                             max_samples, in_band, r_used, out, request_positions)
+    if status != OK:
+        progress[LOOP_FAULT_AXIS] = axis
+        return CLIENT_FAULT
+    rows = progress[LOOP_ROWS]
+    for c in range(n_loop):
+        record[c, rows] = r_used[c]
+        record[n_loop + c, rows] = out[request_positions[c]]
+        record[2 * n_loop + c, rows] = ys[c]
+    progress[LOOP_ROWS] = rows + 1
+    progress[LOOP_HOLDING] = 1 if holding else 0
+    if not holding:
+        progress[LOOP_K] = k + 1
+    return rows + 1
 
 
 @njit(cache=True, nogil=True)
@@ -476,22 +612,13 @@ def closed_loop(plant_kind, params, state, noise, noise_pos, sat_call, sat_total
     holding = progress[LOOP_HOLDING] == 1
     rows = 0
     status, fault_axis, fault_value = OK, -1, 0.0
+    ys = np.empty(n_loop)
     while rows < max_rows and k < total:
-        if holding and _preposition_update(state, meas_index, loop_axes, targets, band, hold_samples, max_samples,
-                                           in_band, progress):
-            holding = False  # settled (or timed out): this instant is k = 0
-        if k == 0 and not holding:
-            for c in range(n_loop):
-                _start_reference(I, c)
         for c in range(n_loop):
-            j = loop_axes[c]
-            r = targets[c] if holding else reference[k, c]
-            r_used[c] = r
-            u, ok = controller_step(kinds[c], F, I, c, state[j, meas_index], r)
-            if not ok:
-                status, fault_axis, fault_value = CONTROLLER_FAULT, c, u
-                break
-            command[j] = u
+            ys[c] = state[loop_axes[c], meas_index]
+        status, fault_axis, fault_value, holding = _row_commands(
+            kinds, F, I, ys, reference, k, holding, progress, targets, band, hold_samples, max_samples, in_band,
+            r_used, command, loop_axes)
         if status != OK:
             break
         status, fault_axis, fault_value = _apply_and_record(

@@ -17,6 +17,7 @@ reference plants of :mod:`piezolab.plants`.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +31,7 @@ from piezolab.control.tracking import PrePositioner
 from piezolab.plants import _kernels as plant_kernels
 from piezolab.plants.base import Plant
 
-__all__ = ["CompiledController", "CompiledLoop", "CompiledRow", "CompiledStepper", "compiled_form", "plant_kind", "warm_up"]
+__all__ = ["CompiledController", "CompiledLoop", "CompiledRemoteClient", "CompiledRow", "CompiledStepper", "compiled_form", "plant_kind", "warm_up"]
 
 _EMPTY_F = np.zeros(0)
 _PRE_STATES = {K.PRE_MOVING: "moving", K.PRE_SETTLED: "settled", K.PRE_TIMEOUT: "timeout"}
@@ -167,16 +168,14 @@ def plant_kind(plant) -> int | None:
     return {plant_kernels.xt_run: K.XT_PLANT, plant_kernels.cc_run: K.CC_PLANT}.get(plant._kernel)
 
 
-class CompiledRow:
-    """Check, clamp, apply and record one row of commands on a reference ``plant``, compiled.
+class _PlantRow:
+    """What every compiled row on a reference ``plant`` needs: the plant's kernel, the rated range and the record's sources.
 
-    The remote loop's step (:func:`~piezolab.control._compiled.apply_row`), and the part of
-    :class:`CompiledLoop` after the controllers. ``loop_axes``: the plant's axis index of
-    each loop axis; ``command``: the row of commands (every axis; the loop overwrites its
-    axes, the others keep theirs); ``record_names``: the record's rows,
-    ``<axis>.reference``, ``<axis>.command`` (as requested) or any column of the plant's
-    output. ``guard_counts`` (clamped samples per plant axis) and ``last_applied`` follow
-    the rows applied.
+    ``loop_axes``: the plant's axis index of each loop axis; ``command``: the row of
+    commands (every axis; the loop overwrites its axes, the others keep theirs);
+    ``record_names``: the record's rows, ``<axis>.reference``, ``<axis>.command`` (as
+    requested) or any column of the plant's output. ``guard_counts`` (clamped samples per
+    plant axis) and ``last_applied`` follow the rows applied.
     """
 
     def __init__(self, plant: Plant, loop_axes: list[int], *, input_range: tuple[float, float],
@@ -212,79 +211,216 @@ class CompiledRow:
         if plant._noise_pos + n > plant._noise.shape[1]:
             plant._ensure_noise(n)
 
-    def apply(self, record: np.ndarray, column: int) -> tuple[int, int, float]:
-        """Apply :attr:`command`; record it in ``record[:, column]``: (status, axis, value) as :meth:`CompiledLoop.run`."""
-        plant = self.plant
-        self._noise_for(1)
-        status, axis, value = K.apply_row(
-            self.plant_kind, plant._params, plant._state, plant._noise, plant._noise_pos, plant._sat_call,
-            plant._sat_total, self.low, self.high, self.loop_axes, self.command, self.last_applied, self.guard_counts,
-            record, column, self.sources, self.source_axes, self.r_used, self.u1, self.out1)
-        if status == K.OK:
-            plant._noise_pos += 1
-        return int(status), int(axis), float(value)
 
-    def step(self, request: np.ndarray, reply: np.ndarray, record: np.ndarray, column: int) -> tuple[int, int, float, int]:
-        """A remote loop's step from frame to frame (:func:`~piezolab.control._compiled.remote_step`).
+class CompiledRow(_PlantRow):
+    """A remote loop's rows on a reference ``plant``: check, clamp, apply, record (:func:`~piezolab.control._compiled.apply_row`).
 
-        ``request``: the step frame as float64 words, u(k) of the loop axes in its last
-        words; ``reply``: the reply frame's words, y(k+1) of every axis written into its last
-        ones. The row is recorded in ``record[:, column]``. Returns (status, axis, value,
-        clamped): :meth:`apply`'s triple (the kernel's raw values) and the samples clamped.
-        """
-        plant = self.plant
-        if plant._noise_pos + 1 > plant._noise.shape[1]:
-            plant._ensure_noise(1)
-        result = K.remote_step(
-            self.plant_kind, plant._params, plant._state, plant._noise, plant._noise_pos, plant._sat_call,
-            plant._sat_total, plant._meas_index, self.low, self.high, self.loop_axes, self.command, self.last_applied,
-            self.guard_counts, record, column, self.sources, self.source_axes, self.r_used, self.u1, self.out1,
-            request, reply)
-        if result[0] == K.OK:
-            plant._noise_pos += 1
-        return result
-
-
-class CompiledLoop(CompiledRow):
-    """The co-located loop on a reference ``plant``, compiled; see :func:`~piezolab.control._compiled.closed_loop`.
-
-    As :class:`CompiledRow`, with the ``controllers`` of the loop axes (in the order of
-    ``loop_axes`` and of the columns of ``reference``, (n, n_loop) µm). With
-    ``preposition`` the loop first settles on its targets (:class:`PrePositioner`
-    semantics; its counters are updated).
+    From :meth:`__init__` to :meth:`detach` the row owns the loop's counters, in
+    :attr:`control` (``K.CTL_*``): whether the loop is open, the next record column, the
+    plant's noise position (the plant's own ``_noise_pos`` is stale meanwhile) and the
+    steps applied (the stage's watchdog reads it). Two ways in, both under the GIL: the
+    executor's :meth:`apply` under its lock, and the service's hot path
+    :attr:`frame_step` (a step frame's bytes to the reply's, no lock: see
+    :func:`~piezolab.control._compiled.remote_frame_step`), which exists once
+    :meth:`bind_frames` has been given the frames' layout.
     """
 
-    def __init__(self, plant: Plant, loop_axes: list[int], controllers: list[CompiledController],
-                 reference: np.ndarray, *, input_range: tuple[float, float], command: np.ndarray,
-                 record_names: list[str], preposition: PrePositioner | None = None) -> None:
+    def __init__(self, plant: Plant, loop_axes: list[int], *, input_range: tuple[float, float],
+                 command: np.ndarray, record_names: list[str], record: np.ndarray, column: int = 0) -> None:
         super().__init__(plant, loop_axes, input_range=input_range, command=command, record_names=record_names)
+        self.control = np.zeros(K.N_CONTROL, dtype=np.int64)
+        self.control[K.CTL_OPEN] = 1
+        self.control[K.CTL_COLUMN] = column
+        self.control[K.CTL_NOISE_POS] = plant._noise_pos
+        self._record = record
+        self._prefix: np.ndarray | None = None
+        self.frame_step = None  # frame_step(request bytes, reply bytearray) -> STEP_*: see bind_frames
+
+    @property
+    def rows(self) -> int:
+        """Rows recorded so far (the next record column)."""
+        return int(self.control[K.CTL_COLUMN])
+
+    @property
+    def steps(self) -> int:
+        """Rows applied since the loop opened, by either way in (the watchdog's clock)."""
+        return int(self.control[K.CTL_STEPS])
+
+    def bind_frames(self, request_prefix: bytes) -> None:
+        """Enable :attr:`frame_step` for requests of ``request_prefix``'s bytes and one float64 word per loop axis."""
+        self._prefix = np.frombuffer(request_prefix, dtype=np.uint8).copy()
+        self._rebind()
+
+    def _rebind(self) -> None:
+        # A new generation first: a frame_step bound to the buffers being replaced declines from now on.
+        self.control[K.CTL_GENERATION] += 1
+        if self._prefix is None:
+            return
+        plant = self.plant
+        self.frame_step = functools.partial(
+            K.remote_frame_step, self.plant_kind, plant._params, plant._state, plant._noise, plant._sat_call,
+            plant._sat_total, plant._meas_index, self.low, self.high, self.loop_axes, self.command, self.last_applied,
+            self.guard_counts, self._record, self.sources, self.source_axes, self.r_used, self.u1, self.out1,
+            self.control, int(self.control[K.CTL_GENERATION]), self._prefix)
+
+    def make_room(self, record: np.ndarray) -> None:
+        """Before a row: the record's buffer (``record``, maybe grown) and a noise column; rebinds what changed."""
+        plant = self.plant
+        changed = record is not self._record
+        if self.control[K.CTL_NOISE_POS] >= plant._noise.shape[1]:
+            self.control[K.CTL_GENERATION] += 1  # before the old buffer goes: see _rebind
+            plant._noise_pos = int(self.control[K.CTL_NOISE_POS])
+            plant._ensure_noise(1)
+            self.control[K.CTL_NOISE_POS] = plant._noise_pos
+            changed = True
+        if changed:
+            self.control[K.CTL_GENERATION] += 1
+            self._record = record
+            self._rebind()
+
+    def apply(self, values: np.ndarray, record: np.ndarray) -> tuple[int, int, float, int]:
+        """Apply u(k) of the loop axes (``values``, loop order), recorded in ``record``'s next column.
+
+        Returns (status, axis, value, clamped): ``K.OK`` or ``K.COMMAND_FAULT`` with the
+        stage axis and its non-finite value (nothing applied), and the samples clamped.
+        """
+        self.make_room(record)
+        plant = self.plant
+        status, axis, value, clamped = K.apply_row(
+            self.plant_kind, plant._params, plant._state, plant._noise, plant._sat_call, plant._sat_total, self.low,
+            self.high, self.loop_axes, self.command, self.last_applied, self.guard_counts, record, self.sources,
+            self.source_axes, self.r_used, self.u1, self.out1, self.control, _f(values))
+        return int(status), int(axis), float(value), int(clamped)
+
+    def detach(self) -> int:
+        """Close the loop to both ways in, hand the noise position back to the plant; return the rows recorded."""
+        self.control[K.CTL_OPEN] = 0  # frame_step declines from now on (kept: the service may still hold it)
+        self.plant._noise_pos = int(self.control[K.CTL_NOISE_POS])
+        return self.rows
+
+
+class CompiledRemoteClient:
+    """The controller side of a remote loop, compiled: from a reply's bytes to the next request's in one call.
+
+    The loop axes' ``controllers`` (compiled forms, loop order) follow ``reference``
+    ((n, n_loop) µm), after pre-positioning with ``preposition`` — the rows of
+    :func:`~piezolab.control._compiled._row_commands`, as the co-located loop runs them,
+    so both placements give the same commands bit for bit. :attr:`request` is the next
+    request's bytes (``request_prefix`` then u(k) per loop axis); :attr:`record` gets
+    r(k), u(k), y(k) per row (rows c, n + c, 2n + c). Call :meth:`learn_reply` with the
+    layout of the stage's replies; until then (and for any other layout) :attr:`step`
+    asks for the reply to be decoded (``K.CLIENT_LAYOUT``).
+    """
+
+    def __init__(self, controllers: list[CompiledController], reference: np.ndarray, y0, request_prefix: bytes, *,
+                 preposition: PrePositioner | None = None) -> None:
+        self.plan = _LoopPlan(controllers, reference, preposition)
+        n_loop = len(controllers)
+        self.ys = _f(y0)
+        extra = preposition.max_samples + 1 if preposition is not None else 0
+        self.record = np.zeros((3 * n_loop, len(self.plan.reference) + extra))
+        if len(request_prefix) % 8:
+            raise ValueError("request_prefix: a frame's data starts on a multiple of 8 bytes")
+        self.request = bytearray(request_prefix + bytes(8 * n_loop))
+        self._request_positions = _i(np.arange(n_loop) + len(request_prefix) // 8)
+        self._reply_prefix = np.zeros(0, dtype=np.uint8)
+        self._reply_length = -1
+        self._reply_positions = np.zeros(n_loop, dtype=np.int64)
+        self.fault_messages = [c.fault_message for c in controllers]
+        self._bind()
+
+    def learn_reply(self, prefix: bytes, length: int, positions: list[int]) -> None:
+        """Replies ``length`` bytes long, ``prefix``'s first, y of loop axis c in float64 word ``positions[c]``."""
+        self._reply_prefix = np.frombuffer(prefix, dtype=np.uint8).copy()
+        self._reply_length = int(length)
+        self._reply_positions = _i(positions)
+        self._bind()
+
+    def _bind(self) -> None:
+        p = self.plan
+        self.step = functools.partial(
+            K.client_step, p.kinds, *p.floats, *p.ints, p.reference, p.progress, p.targets, p.band, p.hold_samples,
+            p.max_samples, p.in_band, p.r_used, self.ys, self.record, self._reply_prefix, self._reply_length,
+            self._reply_positions, self._request_positions, self.request)
+
+    @property
+    def rows(self) -> int:
+        return int(self.plan.progress[K.LOOP_ROWS])
+
+    def fault_message(self) -> str:
+        return self.fault_messages[int(self.plan.progress[K.LOOP_FAULT_AXIS])]
+
+    def sync_preposition(self) -> None:
+        self.plan.sync_preposition()
+
+
+class _LoopPlan:
+    """What a loop's controllers run: their compiled forms, the reference and the pre-positioning, with its progress.
+
+    ``controllers`` in the order of the loop axes and of the columns of ``reference``
+    ((n, n_loop) µm). With ``preposition`` the loop first settles on its targets
+    (:class:`PrePositioner` semantics; :meth:`sync_preposition` updates its counters).
+    """
+
+    def __init__(self, controllers: list[CompiledController], reference: np.ndarray,
+                 preposition: PrePositioner | None) -> None:
+        n_loop = len(controllers)
         self.controllers = controllers
-        self.reference = np.ascontiguousarray(reference, dtype=np.float64).reshape(-1, len(loop_axes))
+        # A writable copy: a read-only array is another numba type, which would compile the kernel anew.
+        self.reference = np.array(reference, dtype=np.float64, order="C").reshape(-1, n_loop)
         self.kinds = _i([c.kind for c in controllers])
         self.floats = _flat([a for c in controllers for a in c.floats], np.float64)
         self.ints = _flat([a for c in controllers for a in c.ints], np.int64)
         self.preposition = preposition
-        n_loop = len(loop_axes)
+        self.progress = np.zeros(K.N_PROGRESS, dtype=np.int64)
         if preposition is not None:
             self.targets = _f(preposition.targets)
             self.in_band = preposition._in_band.astype(np.int64).copy()
             pre = (preposition.band_um, preposition.hold_samples, preposition.max_samples)
             state = {v: k for k, v in _PRE_STATES.items()}[preposition.state]
-            self.progress = _i([0, 0 if preposition.done else 1, preposition.samples, state])
+            self.progress[[K.LOOP_HOLDING, K.LOOP_PRE_SAMPLES, K.LOOP_PRE_STATE]] = (
+                0 if preposition.done else 1, preposition.samples, state)
         else:
             self.targets, self.in_band = np.zeros(n_loop), np.zeros(n_loop, dtype=np.int64)
             pre = (1.0, 1, 0)
-            self.progress = _i([0, 0, 0, K.PRE_SETTLED])
+            self.progress[K.LOOP_PRE_STATE] = K.PRE_SETTLED
         self.band, self.hold_samples, self.max_samples = float(pre[0]), int(pre[1]), int(pre[2])
+        self.r_used = np.zeros(n_loop)
 
     @property
     def k(self) -> int:
         """Index into the reference of the next sample (the run proper)."""
         return int(self.progress[K.LOOP_K])
 
+    def sync_preposition(self) -> None:
+        pre = self.preposition
+        if pre is not None:
+            pre.samples = int(self.progress[K.LOOP_PRE_SAMPLES])
+            pre.state = _PRE_STATES[int(self.progress[K.LOOP_PRE_STATE])]
+            pre._in_band[:] = self.in_band
+
+
+class CompiledLoop(_PlantRow):
+    """The co-located loop on a reference ``plant``, compiled; see :func:`~piezolab.control._compiled.closed_loop`.
+
+    As :class:`_PlantRow`, with the ``controllers``, ``reference`` and ``preposition`` of
+    :class:`_LoopPlan`.
+    """
+
+    def __init__(self, plant: Plant, loop_axes: list[int], controllers: list[CompiledController],
+                 reference: np.ndarray, *, input_range: tuple[float, float], command: np.ndarray,
+                 record_names: list[str], preposition: PrePositioner | None = None) -> None:
+        super().__init__(plant, loop_axes, input_range=input_range, command=command, record_names=record_names)
+        self.plan = _LoopPlan(controllers, reference, preposition)
+
+    @property
+    def k(self) -> int:
+        """Index into the reference of the next sample (the run proper)."""
+        return self.plan.k
+
     @property
     def done(self) -> bool:
-        return self.k >= len(self.reference)
+        return self.k >= len(self.plan.reference)
 
     def run(self, record: np.ndarray, row0: int, max_rows: int) -> tuple[int, int, int, float]:
         """Up to ``max_rows`` samples into columns ``row0…`` of ``record``: (rows, status, axis, value).
@@ -292,20 +428,16 @@ class CompiledLoop(CompiledRow):
         status ``OK``; ``COMMAND_FAULT``: stage axis ``axis``'s command ``value`` is not
         finite (not applied); ``CONTROLLER_FAULT``: loop axis ``axis``'s controller failed.
         """
-        plant = self.plant
+        plant, p = self.plant, self.plan
         self._noise_for(max_rows)
         rows, status, axis, value = K.closed_loop(
             self.plant_kind, plant._params, plant._state, plant._noise, plant._noise_pos, plant._sat_call,
             plant._sat_total, plant._meas_index, self.low, self.high, self.loop_axes, self.command,
-            self.last_applied, self.guard_counts, self.kinds, self.floats, self.ints, self.reference, self.progress,
-            self.targets, self.band, self.hold_samples, self.max_samples, self.in_band, record, row0, self.sources,
+            self.last_applied, self.guard_counts, p.kinds, p.floats, p.ints, p.reference, p.progress,
+            p.targets, p.band, p.hold_samples, p.max_samples, p.in_band, record, row0, self.sources,
             self.source_axes, self.r_used, self.u1, self.out1, max_rows)
         plant._noise_pos += rows
-        pre = self.preposition
-        if pre is not None:
-            pre.samples = int(self.progress[K.LOOP_PRE_SAMPLES])
-            pre.state = _PRE_STATES[int(self.progress[K.LOOP_PRE_STATE])]
-            pre._in_band[:] = self.in_band
+        p.sync_preposition()
         return int(rows), int(status), int(axis), float(value)
 
 
@@ -353,11 +485,11 @@ class CompiledStepper:
 
 
 def warm_up(plant_type: type[Plant]) -> None:
-    """Compile (or load from numba's cache) the stage's kernels: the loop and the remote step.
+    """Compile (or load from numba's cache) the stage's kernels: the loop and the remote loop's steps.
 
     Runs a few samples of a PID loop on a throwaway plant of ``plant_type``, so that the
     first real loop does not wait for the compiler (~25 s on a cold cache, ~0.2 s from the
-    cache). A remote client compiles :class:`CompiledStepper`'s kernel at its first step.
+    cache). The remote client's kernel: :func:`warm_up_client`.
     """
     plant = plant_type()
     n_axes = len(plant.axes)
@@ -366,9 +498,19 @@ def warm_up(plant_type: type[Plant]) -> None:
     loop = CompiledLoop(plant, loop_axes, [_pid(PID(kp=0.0)) for _ in loop_axes], np.zeros((2, n_axes)),
                         input_range=plant.input_range, command=np.zeros(n_axes), record_names=names)
     loop.run(np.zeros((len(names), 2)), 0, 2)
+    record = np.zeros((len(names) - 1, 2))
     row = CompiledRow(plant, loop_axes, input_range=plant.input_range, command=np.zeros(n_axes),
-                      record_names=names[1:])
-    row.apply(np.zeros((len(names) - 1, 1)), 0)
-    # the remote step's types: a request read from received bytes (read-only), a reply being written
-    row.step(np.frombuffer(bytes(8 * (n_axes + 3)), dtype="<f8"), np.frombuffer(bytearray(8 * (n_axes + 3)), dtype="<f8"),
-             np.zeros((len(names) - 1, 1)), 0)
+                      record_names=names[1:], record=record)
+    row.apply(np.zeros(n_axes), record)
+    # the hot path's types: a request as received bytes (read-only), a reply being written
+    row.bind_frames(bytes(8))
+    row.frame_step(bytes(8 * (n_axes + 1)), bytearray(8 * (n_axes + 1)))
+    row.detach()
+
+
+def warm_up_client() -> None:
+    """Compile (or load from numba's cache) :class:`CompiledRemoteClient`'s kernel, as the first remote loop would."""
+    client = CompiledRemoteClient([_pid(PID(kp=0.0))], np.zeros((2, 1)), [0.0], bytes(8))
+    client.learn_reply(bytes(8), 16, [1])
+    client.step(b"")
+    client.step(bytes(16))

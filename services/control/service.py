@@ -20,7 +20,7 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
-from piezolab.control.compiled import CompiledStepper
+from piezolab.control.compiled import CompiledStepper, warm_up_client
 from piezolab.control.pid import PID
 from services.bus import frames, rpc
 from services.control.messages import TrackingRequest
@@ -33,10 +33,11 @@ ROLE = "control"
 
 
 def compile_remote_stepper() -> None:
-    """Compile (or load from numba's cache) the kernel the remote placement steps controllers
-    with, before the service says it is ready: at its first use it takes ~25 s on a cold
+    """Compile (or load from numba's cache) the kernels the remote placement steps controllers
+    with, before the service says it is ready: at their first use they take ~25 s on a cold
     cache, which inside an open lockstep loop trips the stage's watchdog."""
-    CompiledStepper.of(PID(kp=0.0)).step(0.0, 0.0)
+    warm_up_client()  # all axes' controllers compiled
+    CompiledStepper.of(PID(kp=0.0)).step(0.0, 0.0)  # a mix of compiled and Python controllers
 
 
 class ControlService(JobService):

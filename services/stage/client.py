@@ -11,7 +11,8 @@ import numpy as np
 import zenoh
 
 from piezolab.control import Controller, controller_from_json
-from piezolab.control.compiled import CompiledStepper
+from piezolab.control import _compiled as K
+from piezolab.control.compiled import CompiledRemoteClient, CompiledStepper, compiled_form, warm_up_client
 from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
 from services.bus import frames, keys
 from services.bus.rpc import RemoteError, error_from
@@ -160,9 +161,11 @@ class RemoteLoop:
 
     A step waits for the stage's reply only, not for the end of the query that follows it:
     the querier does not consolidate (there is one replier), so a reply is handed over as it
-    arrives. :meth:`send_values` / :meth:`receive_values` are the hot path, with plain
-    tuples of the loop axes' values in loop order; :meth:`step`, :meth:`send` and
-    :meth:`receive` the same with dicts by axis.
+    arrives. :meth:`send_values` / :meth:`receive_values` take plain tuples of the loop
+    axes' values in loop order; :meth:`step`, :meth:`send` and :meth:`receive` the same
+    with dicts by axis. The compiled client (:func:`run_remote_loop`) sends
+    :attr:`request_prefix` and the values itself on :attr:`querier` and reads the bytes
+    :meth:`wait_reply` gives.
     """
 
     def __init__(self, client: StageClient, opened: LoopOpenReply) -> None:
@@ -206,7 +209,7 @@ class RemoteLoop:
 
     def receive(self, pending: Any) -> dict[str, float]:
         """Wait for the reply of :meth:`send`: y(k+1) per stage axis."""
-        payload = self._reply_payload(pending)
+        payload = self.wait_reply(pending)
         if self._is_learnt(payload):
             values = self._reply_all_values.unpack_from(payload, self._reply_data_offset)
             self.measured = dict(zip(self._reply_names, values))
@@ -215,23 +218,15 @@ class RemoteLoop:
         return self.measured
 
     def receive_values(self, pending: Any) -> tuple[float, ...]:
-        """:meth:`receive` giving y(k+1) of the loop axes only, in loop order (``measured`` is not updated).
-
-        The hot path: :meth:`_reply_payload` written out (one Python call less per step)."""
-        try:
-            reply = pending.recv()
-        except zenoh.ZError:  # the query ended without a reply (it timed out)
-            raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage")) from None
-        sample = reply.ok
-        if sample is None:
-            raise StageError(error_from(reply.err.payload.to_bytes()))
-        payload = sample.payload.to_bytes()
-        if len(payload) == self._reply_length and payload.startswith(self._reply_prefix):  # the learnt layout
+        """:meth:`receive` giving y(k+1) of the loop axes only, in loop order (``measured`` is not updated)."""
+        payload = self.wait_reply(pending)
+        if self._is_learnt(payload):
             return self._reply_loop_values.unpack_from(payload, self._reply_data_offset)
         measured = self._decode_reply(payload)
         return tuple(measured[axis] for axis in self.axes)
 
-    def _reply_payload(self, pending: Any) -> bytes:
+    def wait_reply(self, pending: Any) -> bytes:
+        """The bytes of the reply to a step sent on :attr:`querier` (raises the stage's error)."""
         try:
             reply = pending.recv()
         except zenoh.ZError:  # the query ended without a reply (it timed out)
@@ -243,6 +238,25 @@ class RemoteLoop:
 
     def _is_learnt(self, payload: bytes) -> bool:
         return len(payload) == self._reply_length and payload.startswith(self._reply_prefix)
+
+    @property
+    def request_prefix(self) -> bytes:
+        """Every step request's bytes up to its data (the loop axes' u(k), float64, loop order)."""
+        return self._request_prefix
+
+    def read_reply(self, payload: bytes) -> tuple[tuple[float, ...], tuple[bytes, int, list[int]] | None]:
+        """y(k+1) of the loop axes from a reply in any layout, and the learnt layout, if any:
+        (its bytes up to the data, its length, the float64 word of each loop axis' y)."""
+        measured = self._decode_reply(payload)
+        values = tuple(measured[axis] for axis in self.axes)
+        if self._reply_length < 0:
+            return values, None
+        first = self._reply_data_offset // 8
+        return values, (self._reply_prefix, self._reply_length, [first + self._reply_names.index(a) for a in self.axes])
+
+    @property
+    def querier(self) -> Any:
+        return self._querier
 
     def _decode_reply(self, payload: bytes) -> dict[str, float]:
         frame = frames.decode(payload)
@@ -277,9 +291,11 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
 
     The controllers (and the pre-positioning state machine) run here; the stage applies
     each command and answers with the next measurement. Gives the same trajectory as
-    :meth:`StageClient.run_colocated`, bit for bit on a deterministic plant. Controllers
-    with a compiled form are stepped through it (:class:`~piezolab.control.compiled.CompiledStepper`:
-    the same commands, one kernel call each).
+    :meth:`StageClient.run_colocated`, bit for bit on a deterministic plant. When every
+    controller has a compiled form, a step here is one kernel call from the reply's bytes
+    to the next request's (:class:`~piezolab.control.compiled.CompiledRemoteClient`, the
+    co-located loop's row logic); otherwise the controllers are stepped from Python
+    (:class:`~piezolab.control.compiled.CompiledStepper` for those with a compiled form).
 
     ``on_chunk(columns, start)`` is called every :data:`REMOTE_CHUNK_SAMPLES` rows while the
     loop runs, and once more with the rest, with ``<axis>.command``, ``<axis>.measured``
@@ -289,86 +305,126 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
     loops = {axis: controller_from_json(c) if isinstance(c, dict) else c for axis, c in controllers.items()}
     stage_axes = [axis.name for axis in client.info().axes]
     axes = [axis for axis in stage_axes if axis in loops]  # the executor's order
-    steppers = [CompiledStepper.of(loops[axis]) or loops[axis] for axis in axes]
-    step_fns = [stepper.step for stepper in steppers]
-    # The references as rows of plain floats, one tuple per sample: quick to index.
-    refs = list(zip(*(np.asarray(reference[axis], dtype=np.float64).tolist() for axis in axes)))
-    n_samples = len(refs)
-    n_axes = len(axes)
+    references = np.column_stack([np.asarray(reference[axis], dtype=np.float64) for axis in axes])
     prepositioner = (PrePositioner([float(preposition[axis]) for axis in axes], band_um=preposition_band_um,
                                    hold_samples=preposition_hold_samples, max_samples=preposition_max_samples)
                      if preposition is not None else None)
-    # Row k of the loop, one tuple per kind and sample (axes in loop order): r(k) used,
-    # u(k) as sent, y(k) as received.
-    used: list[tuple[float, ...]] = []
-    sent: list[tuple[float, ...]] = []
-    seen: list[tuple[float, ...]] = []
-    handed = 0  # rows already given to on_chunk
-
-    def column(rows: list[tuple[float, ...]], i: int, start: int, stop: int) -> np.ndarray:
-        return np.array([row[i] for row in rows[start:stop]], dtype=np.float64)
-
-    def hand_out(stop: int) -> None:
-        nonlocal handed
-        if on_chunk is None or stop <= handed:
-            return
-        columns = {}
-        for i, axis in enumerate(axes):
-            columns[f"{axis}.command"] = column(sent, i, handed, stop)
-            columns[f"{axis}.measured"] = column(seen, i, handed, stop)
-            columns[f"{axis}.reference"] = column(used, i, handed, stop)
-        start, handed = handed, stop
-        on_chunk(columns, start)
-
-    holding = prepositioner is not None
-    for controller in (steppers if holding else ()):
-        begin_hold(controller)
+    if prepositioner is not None:
+        for axis in axes:
+            begin_hold(loops[axis])
+    forms = [compiled_form(loops[axis]) for axis in axes]
+    compiled = all(form is not None for form in forms)
+    if compiled:
+        warm_up_client()  # compiled before the loop opens (~25 s on a cold cache: the stage's watchdog would fire)
     loop = client.open_loop(axes, lease=lease, watchdog_ms=watchdog_ms, reset=reset)
-    rows = 0
+    book = _RemoteRows(axes, on_chunk)
     try:
-        measured = loop.measured_values
-        k = 0
-        if holding and n_samples:  # pre-positioning: the controllers hold the targets
-            targets = tuple(float(target) for target in prepositioner.targets)
-            while not prepositioner.update(np.array(measured)):  # until settled (or timed out): then k = 0
-                commands = tuple(step_fns[i](measured[i], targets[i]) for i in range(n_axes))
-                pending = loop.send_values(commands)
-                used.append(targets)
-                sent.append(commands)
-                seen.append(measured)
-                rows += 1
-                if rows - handed >= REMOTE_CHUNK_SAMPLES:
-                    hand_out(rows)
-                measured = loop.receive_values(pending)
-        if n_samples:
-            for controller in steppers:
-                begin_reference(controller)
-        # The hot loop: per sample, u(k) from y(k), send it, book-keep while it is on the wire,
-        # wait for y(k+1). One axis (the common case) skips the per-axis comprehension.
-        single = step_fns[0] if n_axes == 1 else None
-        send, receive = loop.send_values, loop.receive_values  # bound once: no attribute look-up per step
-        while k < n_samples:
-            row = refs[k]
-            if single is not None:
-                commands = (single(measured[0], row[0]),)
-            else:
-                commands = tuple(step_fns[i](measured[i], row[i]) for i in range(n_axes))
-            pending = send(commands)
-            used.append(row)  # bookkeeping while the step is on the wire
-            sent.append(commands)
-            seen.append(measured)
-            rows += 1
-            if rows - handed >= REMOTE_CHUNK_SAMPLES:
-                hand_out(rows)
-            k += 1
-            measured = receive(pending)
+        if compiled:
+            _run_compiled_client(loop, forms, references, prepositioner, book)
+        else:
+            _run_python_client(loop, [loops[axis] for axis in axes], references, prepositioner, book)
     finally:
         recording = loop.close()
-        hand_out(min(rows, recording.summary.n_samples))
+        book.hand_out(min(book.rows, recording.summary.n_samples))
     columns = dict(recording.columns)
     for i, axis in enumerate(axes):
-        columns[f"{axis}.reference"] = column(used, i, 0, recording.summary.n_samples)
+        columns[f"{axis}.reference"] = book.column(i, 0, recording.summary.n_samples)
     summary = recording.summary.model_copy(update={
         "preposition_samples": prepositioner.samples if prepositioner else 0,
         "preposition_state": prepositioner.state if prepositioner else "none"})
     return Recording(columns, summary)
+
+
+class _RemoteRows:
+    """The remote loop's rows as the client sees them: r(k) used, u(k) sent, y(k) received, per loop axis.
+
+    ``record`` is (3 n, capacity): rows c, n + c, 2n + c for loop axis c, filled up to
+    :attr:`rows` by the runner; :meth:`hand_out` gives ``on_chunk`` what it has not had.
+    """
+
+    def __init__(self, axes: list[str], on_chunk: ChunkSink | None) -> None:
+        self.axes = axes
+        self.on_chunk = on_chunk
+        self.record = np.zeros((3 * len(axes), 0))
+        self.rows = 0
+        self.handed = 0
+
+    def column(self, i: int, start: int, stop: int, kind: int = 0) -> np.ndarray:
+        return self.record[kind * len(self.axes) + i, start:stop].copy()
+
+    def hand_out(self, stop: int) -> None:
+        if self.on_chunk is None or stop <= self.handed:
+            return
+        columns = {}
+        for i, axis in enumerate(self.axes):
+            columns[f"{axis}.command"] = self.column(i, self.handed, stop, 1)
+            columns[f"{axis}.measured"] = self.column(i, self.handed, stop, 2)
+            columns[f"{axis}.reference"] = self.column(i, self.handed, stop, 0)
+        start, self.handed = self.handed, stop
+        self.on_chunk(columns, start)
+
+
+def _run_compiled_client(loop: RemoteLoop, forms: list, references: np.ndarray,
+                         prepositioner: PrePositioner | None, book: _RemoteRows) -> None:
+    """The remote loop with every controller compiled: per step one kernel call, then the query and its reply."""
+    runner = CompiledRemoteClient(forms, references, loop.measured_values, loop.request_prefix, preposition=prepositioner)
+    book.record = runner.record
+    get, request, wait_reply = loop.querier.get, runner.request, loop.wait_reply
+    step = runner.step
+    payload = b""  # y(0) came with the loop's opening: runner.ys holds it
+    try:
+        while True:
+            rows = step(payload)  # y(k) from the reply's bytes, u(k) into the request's, the row recorded
+            if rows <= 0:
+                if rows == K.CLIENT_DONE:
+                    break
+                if rows == K.CLIENT_FAULT:
+                    raise FloatingPointError(runner.fault_message())
+                measured, layout = loop.read_reply(payload)  # K.CLIENT_LAYOUT: the first reply, or another layout
+                runner.ys[:] = measured
+                if layout is not None:
+                    runner.learn_reply(*layout)
+                    step = runner.step
+                payload = b""
+                continue
+            if rows - book.handed >= REMOTE_CHUNK_SAMPLES:
+                book.rows = rows
+                book.hand_out(rows)
+            payload = wait_reply(get(payload=request, encoding=BINARY))
+    finally:
+        book.rows = runner.rows
+        runner.sync_preposition()
+
+
+def _run_python_client(loop: RemoteLoop, controllers: list, references: np.ndarray,
+                       prepositioner: PrePositioner | None, book: _RemoteRows) -> None:
+    """The remote loop with a controller stepped from Python (the compound controller): the same rows."""
+    n_samples, n_axes = references.shape
+    steppers = [CompiledStepper.of(controller) or controller for controller in controllers]
+    step_fns = [stepper.step for stepper in steppers]
+    extra = prepositioner.max_samples + 1 if prepositioner is not None else 0
+    book.record = record = np.zeros((3 * n_axes, n_samples + extra))
+    refs = references.tolist()
+    measured = loop.measured_values
+    rows = 0
+
+    def step(targets) -> Any:
+        nonlocal rows
+        commands = tuple(step_fns[i](measured[i], targets[i]) for i in range(n_axes))
+        pending = loop.send_values(commands)
+        record[:, rows] = (*targets, *commands, *measured)  # while the step is on the wire
+        rows += 1
+        book.rows = rows
+        if rows - book.handed >= REMOTE_CHUNK_SAMPLES:
+            book.hand_out(rows)
+        return pending
+
+    if prepositioner is not None and n_samples:  # pre-positioning: the controllers hold the targets
+        targets = tuple(float(target) for target in prepositioner.targets)
+        while not prepositioner.update(np.array(measured)):  # until settled (or timed out): then k = 0
+            measured = loop.receive_values(step(targets))
+    if n_samples:
+        for controller in steppers:
+            begin_reference(controller)
+    for k in range(n_samples):
+        measured = loop.receive_values(step(refs[k]))

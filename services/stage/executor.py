@@ -80,6 +80,7 @@ class RemoteLoop:
     outcome: Outcome | None = None
     compiled: CompiledRow | None = None  # on a simulated stage: the step's check-clamp-apply-record, compiled
     counted: np.ndarray | None = None  # the compiled step's clamped samples per axis, as last counted
+    steps_seen: int = 0  # the compiled row's step counter at the watchdog's last check
 
 
 class Recorder:
@@ -490,7 +491,7 @@ class Executor:
         plant = getattr(self.driver, "compiled_plant", None) if self.compiled_loops else None
         if plant_kind(plant) is not None:
             loop.compiled = CompiledRow(plant, loop_axes, input_range=(self.guard.low, self.guard.high),
-                                        command=self.last_applied, record_names=names)
+                                        command=self.last_applied, record_names=names, record=loop.recorder.buffer)
             loop.counted = np.zeros_like(loop.compiled.guard_counts)
         with self._lock:
             self._loop = loop
@@ -511,62 +512,59 @@ class Executor:
                     raise Aborted("loop: the loop was aborted; close it to collect its record")
                 raise Faulted(loop.fault or "loop closed")
             loop.last_command = time.monotonic()
-            command = self._loop_command
+            values = []
             for axis_index in loop.axes_index:
                 axis = self.axes[axis_index]
                 if axis not in commands:
                     raise ValueError(f"payload: column {axis}.command is missing from the step frame")
-                command[axis_index] = commands[axis]
+                values.append(commands[axis])
             try:
                 if loop.compiled is not None:
-                    self._apply_compiled_row(loop)
+                    self._apply_compiled_row(loop, values)
                 else:
+                    command = self._loop_command
+                    command[loop.axes_index] = values
                     self._apply_row(command, None, loop.axes_index, loop.recorder, loop.saturated, True)
             except CommandFault as fault:
                 self._finish_remote(loop, fault=str(fault), aborted=False)
                 raise Faulted(str(fault)) from None
             return self.driver.measure()
 
-    def step_remote_words(self, token: str, request: np.ndarray, reply: np.ndarray) -> bytes | None:
-        """:meth:`step_remote` from frame to frame, for a loop on a simulated stage: one kernel call.
+    def frame_stepper(self, token: str, request_prefix: bytes) -> CompiledRow | None:
+        """The open loop's compiled row, its hot path enabled for step frames of ``request_prefix``.
 
-        ``request``: a step frame as float64 words, u(k) of the loop axes (in loop order) its
-        last words; y(k+1) of every axis goes into the last words of ``reply``. The same
-        checks, clamp, record, watchdog and fault as :meth:`step_remote`, without building a
-        dict or an array per step: at ~30 kHz on a shared machine every microsecond of
-        Python on the stage is a few more once the caches have gone cold between steps.
-        Returns the bytes of ``reply``, taken under the executor's lock (two steps sent at
-        once cannot mix their replies). Returns None, having done nothing, unless this is the
-        open loop, running, with a compiled step, and None after a non-finite command has
-        faulted the loop: the caller then takes :meth:`step_remote`, which raises the errors
-        (for the fault: :class:`Faulted` with its reason, the loop being closed).
+        For a loop on a simulated stage: the service then hands each step frame of this
+        layout to ``row.frame_step`` (request bytes to reply bytes in one kernel call, no
+        lock: :func:`~piezolab.control._compiled.remote_frame_step`) and anything it declines
+        to :meth:`step_remote`. None unless ``token`` is the open loop and it has a compiled
+        row. At ~30 kHz on a shared machine every Python call on the stage's path costs a
+        microsecond or so once the caches have gone cold between steps: the hot path has
+        none but the kernel's.
         """
         with self._lock:
             loop = self._loop
             if loop is None or loop.token != token or loop.closed or loop.compiled is None:
                 return None
-            loop.last_command = time.monotonic()
-            recorder = loop.recorder
-            if recorder.length >= recorder.buffer.shape[1]:
-                recorder.reserve(1)
-            status, axis, value, clamped = loop.compiled.step(request, reply, recorder.buffer, recorder.length)
-            if status == COMMAND_FAULT:  # the loop ends faulted; step_remote reports it
-                self._finish_remote(loop, fault=str(CommandFault(self.axes[axis], 0, value)), aborted=False)
-                return None
-            recorder.length += 1
-            if clamped:
-                self._count_clamped(loop)
-            return reply.tobytes()
+            loop.compiled.bind_frames(request_prefix)
+            return loop.compiled
 
-    def _apply_compiled_row(self, loop: RemoteLoop) -> None:
+    def note_clamped(self, token: str) -> None:
+        """The hot path clamped a command: count it (as :meth:`step_remote` does)."""
+        with self._lock:
+            loop = self._loop
+            if loop is not None and loop.token == token and loop.compiled is not None:
+                self._count_clamped(loop)
+
+    def _apply_compiled_row(self, loop: RemoteLoop, values: list[float]) -> None:
         """:meth:`_apply_row` for a remote loop on a simulated stage, in one kernel call."""
         row, recorder = loop.compiled, loop.recorder
+        recorder.length = row.rows  # the hot path records too
         recorder.reserve(1)
-        status, axis, value = row.apply(recorder.buffer, recorder.length)
+        status, axis, value, clamped = row.apply(np.asarray(values, dtype=np.float64), recorder.buffer)
         if status == COMMAND_FAULT:
             raise CommandFault(self.axes[axis], 0, value)
-        recorder.length += 1
-        if row.guard_counts.sum() != loop.counted.sum():  # a clamped sample (rare)
+        recorder.length = row.rows
+        if clamped:  # rare
             self._count_clamped(loop)
 
     def _count_clamped(self, loop: RemoteLoop) -> None:
@@ -578,15 +576,28 @@ class Executor:
             loop.saturated[axis_name] += int(counts[self.axes.index(axis_name)])
         loop.counted = row.guard_counts.copy()
 
-    def check_watchdog(self) -> None:
-        """Called periodically by the service: a loop with no command for too long goes safe."""
+    def check_watchdog(self) -> bool:
+        """Called periodically by the service: a loop with no command for too long goes safe.
+
+        A compiled loop's hot path stamps no time (a Python call per step): the check sees
+        its step counter move and stamps the time then, so the watchdog fires between
+        ``watchdog_s`` and ``watchdog_s`` plus one check period after the last step.
+        Returns True when the open loop has stepped since the last check.
+        """
         with self._lock:
             loop = self._loop
-            late = loop is not None and not loop.closed and time.monotonic() - loop.last_command > loop.watchdog_s
+            if loop is None or loop.closed:
+                return False
+            now = time.monotonic()
+            advanced = False
+            if loop.compiled is not None and loop.compiled.steps != loop.steps_seen:
+                loop.steps_seen, loop.last_command, advanced = loop.compiled.steps, now, True
+            late = now - loop.last_command > loop.watchdog_s
         if late:
             detail = f"watchdog: no command for more than {loop.watchdog_s * 1000:.0f} ms"
             self._on_event("watchdog", detail)
             self._finish_remote(loop, fault=detail, aborted=False)
+        return advanced
 
     def close_remote(self, token: str) -> tuple[Outcome, Columns]:
         with self._lock:
@@ -605,6 +616,7 @@ class Executor:
             loop.closed = True
             loop.fault = fault
             if loop.compiled is not None:
+                loop.recorder.length = loop.compiled.detach()  # no step from now on; the plant has its noise back
                 self.last_applied = loop.compiled.last_applied.copy()  # detached from the kernel's row
             ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
             loop.outcome = Outcome(loop.recorder.length, dict(loop.saturated), fault=fault, aborted=aborted, safe_ramp_samples=ramp)

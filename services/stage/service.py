@@ -30,6 +30,8 @@ from services.bus.messages import (
     StageEvent, StageInfo, StageStatus,
 )
 from services.stage.driver import StageDriver
+from piezolab.control._compiled import STEP_CLAMPED, STEP_OK
+from piezolab.control.compiled import CompiledRow
 from services.stage.executor import Aborted, Busy, Executor, Faulted, Outcome
 from services.stage.leases import BadLease, Lease, LeaseManager, StageBusy
 
@@ -38,9 +40,6 @@ log = logging.getLogger("piezolab.stage")
 JSON = zenoh.Encoding.APPLICATION_JSON
 BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
 WATCHDOG_PERIOD_S = 0.005
-
-
-_FLOAT64 = np.dtype("<f8")  # made once: np.frombuffer parses a dtype string at every call
 
 
 def _reraise(error: BaseException, _query: zenoh.Query) -> None:
@@ -55,30 +54,25 @@ class _StepFrames:
     likewise every reply. So the first request is decoded in full (:func:`frames.decode`)
     and its bytes up to the data are kept: a later request with exactly those bytes, and
     the length of one row, is that same frame with new values, read without JSON. Replies
-    are the bytes :func:`frames.encode` gives, its header encoded once.
+    are the bytes :func:`frames.encode` gives, its header encoded once (:attr:`reply_template`,
+    whose last words are y(k+1) of every stage axis). A frame's data starts 8-aligned and is float64.
 
     When the learnt request's columns are the loop axes' commands in loop order (what
-    :class:`~services.stage.client.RemoteLoop` sends), :meth:`compiled_step` hands such a
-    request to the executor as it is, float64 words whose last ones are u(k), and the
-    executor writes y(k+1) straight into :attr:`reply_words`, a buffer holding the reply. (A frame's
-    length is a multiple of 8 bytes: its data starts 8-aligned and is float64.)
+    :class:`~services.stage.client.RemoteLoop` sends), :attr:`hot_prefix` is its bytes up
+    to the data: the executor's compiled row can take such requests as they are.
     """
 
-    def __init__(self, token: str, stage_axes: tuple[str, ...], loop_axes: list[str],
-                 step_words: Callable[[str, np.ndarray, np.ndarray], bytes | None]) -> None:
+    def __init__(self, token: str, stage_axes: tuple[str, ...], loop_axes: list[str]) -> None:
         self.token = token
-        self._step_words = step_words  # Executor.step_remote_words
         self._loop_columns = [f"{axis}.command" for axis in loop_axes]
         names = [f"{axis}.measured" for axis in stage_axes]
-        template = frames.encode({name: np.zeros(1) for name in names}, header={"loop": token})
-        self._reply_prefix = template[: len(template) - 8 * len(names)]
-        self._reply_buffer = bytearray(template)
-        self.reply_words = np.frombuffer(self._reply_buffer, dtype="<f8")  # a writable view on the reply
+        self.reply_template = frames.encode({name: np.zeros(1) for name in names}, header={"loop": token})
+        self._reply_prefix = self.reply_template[: len(self.reply_template) - 8 * len(names)]
         self._request_prefix: bytes | None = None
         self._request_length = 0
         self._request_axes: list[tuple[int, str]] = []
         self._request_format: struct.Struct | None = None
-        self._request_in_loop_order = False
+        self.hot_prefix: bytes | None = None
 
     def learn(self, payload: bytes, frame: frames.Frame) -> None:
         """Keep the layout of a fully decoded one-row request of this loop."""
@@ -89,18 +83,11 @@ class _StepFrames:
         self._request_length = len(payload)
         self._request_axes = [(i, name.split(".")[0]) for i, name in enumerate(names) if name.endswith(".command")]
         self._request_format = struct.Struct(f"<{len(names)}d")
-        self._request_in_loop_order = names == self._loop_columns
+        self.hot_prefix = self._request_prefix if names == self._loop_columns else None
 
     def _is_learnt(self, payload: bytes) -> bool:
         prefix = self._request_prefix
         return prefix is not None and len(payload) == self._request_length and payload.startswith(prefix)
-
-    def compiled_step(self, payload: bytes) -> bytes | None:
-        """The reply to a request in the learnt layout, the loop's commands in loop order, from the
-        executor's compiled step; None where that does not apply (the caller takes the general path)."""
-        if self._request_in_loop_order and len(payload) == self._request_length and payload.startswith(self._request_prefix):
-            return self._step_words(self.token, np.frombuffer(payload, _FLOAT64), self.reply_words)
-        return None
 
     def read(self, payload: bytes) -> dict[str, float] | None:
         """The commands of a request in the learnt layout, else None (decode it in full)."""
@@ -126,6 +113,9 @@ class StageService:
         self.leases = LeaseManager()
         self._loop_lease = None  # the lease a remote loop runs under, until loop/close
         self._step_frames: _StepFrames | None = None  # the open remote loop's step-frame layout
+        # The hot path of loop/step (_on_step_query): the open loop's compiled row and its reply frame.
+        self._frame_row: CompiledRow | None = None
+        self._frame_reply = b""
         self._publishers = {
             topic: session.declare_publisher(keys.stage(stage_id, topic))
             for topic in keys.STAGE_PUBLISHED_TOPICS
@@ -185,7 +175,10 @@ class StageService:
 
     def _watchdog(self) -> None:
         while not self._stopping.wait(WATCHDOG_PERIOD_S):
-            self.executor.check_watchdog()
+            if self.executor.check_watchdog():
+                lease = self._loop_lease
+                if lease is not None:
+                    self.leases.renew(lease)  # a loop stepping on the hot path keeps its lease from here
 
     def _serve(self, queryable: Any, key: str, handler: Callable[[zenoh.Query], None]) -> None:
         long_running = key.endswith((f"/{keys.STAGE_PLAYBACK}", f"/{keys.STAGE_LOOP_RUN}"))
@@ -386,7 +379,8 @@ class StageService:
             self.leases.leave(lease)
             raise RequestError("invalid", str(error), field="axes") from None
         self._loop_lease = lease
-        self._step_frames = _StepFrames(loop.token, self.driver.info.axes, request.axes, self.executor.step_remote_words)
+        self._frame_row = None
+        self._step_frames = _StepFrames(loop.token, self.driver.info.axes, request.axes)
         reply = LoopOpenReply(
             loop=loop.token, axes=request.axes, watchdog_ms=loop.watchdog_s * 1000.0,
             measured={axis: float(measured[self.driver.info.axes.index(axis)]) for axis in request.axes},
@@ -396,33 +390,33 @@ class StageService:
     def _on_step_query(self, query: zenoh.Query) -> None:
         """Zenoh's callback for ``loop/step``, the hot path of the remote placement.
 
-        A loop's step frames all share one layout (_StepFrames): after the first one, a
-        request in that layout goes to the executor's compiled step as it is and comes back
-        as the reply's bytes (no JSON, no dict, no array per step). This runs in Zenoh's
-        thread after it has waited for the step, its caches cold, where each Python call
-        costs about a microsecond: so the compiled path is written out here, one frame and
-        as few calls as the checks need; anything else (the first step, another layout, any
-        error) is :meth:`_on_loop_step` under :func:`rpc.handle`, which reports the errors.
+        Once the loop's layout is learnt (_StepFrames) and the executor's compiled row has
+        taken it (:meth:`Executor.frame_stepper`), a step is one kernel call from the
+        request's bytes to the reply's: check, clamp, apply, record, count. This runs in
+        Zenoh's thread after it has waited for the step, its caches cold, where each Python
+        call costs about a microsecond: so the path is written out here, one frame and five
+        calls. Whatever the kernel declines (the first step, another layout, a closed loop, a
+        non-finite command, a full buffer) is :meth:`_on_loop_step` under :func:`rpc.handle`,
+        which does it or reports why not. The loop's lease is renewed by the watchdog thread,
+        which sees the steps counted.
         """
-        layout = self._step_frames
+        row = self._frame_row
         payload = query.payload
-        if layout is not None and payload is not None:
-            payload = payload.to_bytes()
+        if row is not None and payload is not None:
+            reply = bytearray(self._frame_reply)  # one per step: two steps sent at once cannot mix their replies
             try:
-                reply = layout.compiled_step(payload)
+                status = row.frame_step(payload.to_bytes(), reply)
             except Exception as error:  # a bug: reported as rpc.handle reports one
-                reply, failure = None, error
-            else:
-                failure = None
-            if reply is not None:
+                rpc.handle(query, self._step_key_name, functools.partial(_reraise, error))
+                return
+            if status == STEP_OK:
                 query.reply(self._step_key, reply, encoding=BINARY)
                 query.drop()
-                lease = self._loop_lease
-                if lease is not None:
-                    self.leases.renew(lease)  # every step renews the loop's lease (after the reply: off the loop's path)
                 return
-            if failure is not None:
-                rpc.handle(query, self._step_key_name, functools.partial(_reraise, failure))
+            if status == STEP_CLAMPED:
+                query.reply(self._step_key, reply, encoding=BINARY)
+                query.drop()
+                self.executor.note_clamped(self._step_frames.token)
                 return
         rpc.handle(query, self._step_key_name, self._on_loop_step)
 
@@ -449,6 +443,11 @@ class StageService:
                                    field="payload") from None
             if layout is not None and layout.token == token:
                 layout.learn(payload, frame)
+                if layout.hot_prefix is not None and self._frame_row is None:
+                    row = self.executor.frame_stepper(token, layout.hot_prefix)
+                    if row is not None:
+                        self._frame_reply = layout.reply_template
+                        self._frame_row = row
         else:
             token = layout.token
         try:
@@ -473,6 +472,7 @@ class StageService:
         except KeyError as error:
             # A wrong token must not end the lease of the loop that is open.
             raise RequestError("not_found", str(error.args[0]), field="loop") from None
+        self._frame_row = None
         lease = self._loop_lease
         if lease is not None:
             self.leases.leave(lease)

@@ -227,3 +227,68 @@ def test_a_compiled_stepper_gives_the_controllers_commands(model):
             assert np.float64(stepper.step(y, r)).tobytes() == np.float64(u).tobytes(), (type(python).__name__, k)
             row[0, 0] = u
             plant.run(row)
+
+
+def _remote_frames(controller, reference):
+    """:func:`_remote` through the stage's hot path: each step frame to ``frame_step``, the general path where it declines."""
+    from piezolab.control._compiled import STEP_CLAMPED, STEP_DECLINED, STEP_OK
+    from services.bus import frames
+
+    executor = Executor(SimulatedStageDriver("xt-stage", seed=0))
+    loop, y = executor.open_remote(["x"], watchdog_ms=60_000, reset=True)
+    template = frames.encode({"x.command": np.zeros(1)}, header={"loop": loop.token})
+    prefix = template[:-8]
+    row = executor.frame_stepper(loop.token, prefix)
+    reply_template = frames.encode({"x.measured": np.zeros(1), "y.measured": np.zeros(1)}, header={"loop": loop.token})
+    statuses = {STEP_OK: 0, STEP_CLAMPED: 0, STEP_DECLINED: 0}
+    fault = None
+    for r in reference:
+        u = controller.step(float(y[0]), float(r))
+        reply = bytearray(reply_template)
+        status = row.frame_step(prefix + np.float64(u).tobytes(), reply)
+        statuses[status] += 1
+        if status == STEP_CLAMPED:
+            executor.note_clamped(loop.token)
+        if status != STEP_DECLINED:
+            y = np.frombuffer(bytes(reply), dtype="<f8")[-2:]
+            continue
+        try:
+            y = executor.step_remote(loop.token, {"x": u})
+        except Exception as error:  # the stage's fault, as the service would report it
+            fault = str(error)
+            break
+    outcome, columns = executor.close_remote(loop.token)
+    return executor, outcome, columns, fault, statuses
+
+
+def test_the_remote_hot_path_is_bit_for_bit_the_general_path():
+    # Longer than the recorder's first buffer (4096) and the plant's noise block (8192): the hot
+    # path declines when either is full and the general path makes room; clamped samples; a NaN.
+    reference = np.concatenate([np.full(4000, 20.0), np.full(300, 56.0), np.full(6000, 30.0), [np.nan]])
+    ex_a, out_a, cols_a, fault_a, statuses = _remote_frames(PID(kp=0.02, ki=0.02, u_min=-5.0, u_max=20.0), reference)
+    ex_b, out_b, cols_b, fault_b = _remote(False, PID(kp=0.02, ki=0.02, u_min=-5.0, u_max=20.0), reference)
+    assert out_a == out_b and fault_a == fault_b and "not finite" in fault_a
+    assert out_a.n_samples == 10_300 and out_a.saturated["x"] > 10
+    assert statuses[1] > 10 and 3 <= statuses[2] <= 10, statuses  # STEP_CLAMPED, STEP_DECLINED
+    for name in cols_a:
+        assert cols_a[name].tobytes() == cols_b[name].tobytes(), name
+    assert ex_a.guard.saturation_counts == ex_b.guard.saturation_counts
+    assert ex_a.last_applied.tolist() == ex_b.last_applied.tolist() == [0.0, 0.0]
+
+
+def test_the_remote_hot_path_declines_once_the_loop_is_closed():
+    from piezolab.control._compiled import STEP_DECLINED, STEP_OK
+    from services.bus import frames
+
+    executor = Executor(SimulatedStageDriver("xt-stage", seed=0))
+    loop, _ = executor.open_remote(["x"], watchdog_ms=60_000, reset=True)
+    prefix = frames.encode({"x.command": np.zeros(1)}, header={"loop": loop.token})[:-8]
+    row = executor.frame_stepper(loop.token, prefix)
+    reply = bytearray(frames.encode({"x.measured": np.zeros(1), "y.measured": np.zeros(1)}, header={"loop": loop.token}))
+    assert row.frame_step(prefix + np.float64(1.0).tobytes(), reply) == STEP_OK
+    assert row.frame_step(b"another frame" + bytes(3), reply) == STEP_DECLINED  # not this layout
+    assert row.frame_step(prefix + np.float64(np.inf).tobytes(), reply) == STEP_DECLINED  # the general path faults it
+    executor.abort("test")
+    before = row.steps
+    assert row.frame_step(prefix + np.float64(1.0).tobytes(), reply) == STEP_DECLINED
+    assert row.steps == before and executor.frame_stepper(loop.token, prefix) is None
