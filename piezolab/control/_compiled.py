@@ -79,6 +79,17 @@ N_CONTROL = 5
 STEP_OK, STEP_CLAMPED, STEP_DECLINED = 0, 1, 2
 # client_step's status when it sends nothing (otherwise it returns the rows recorded, >= 1)
 CLIENT_DONE, CLIENT_LAYOUT, CLIENT_FAULT = 0, -1, -2
+# client_step's packed arguments: the pieces of its int64 and float64 arrays
+(CI_KINDS, CI_F_OFFSETS, CI_I_OFFSETS, CI_I_BUFFER, CI_PROGRESS, CI_IN_BAND, CI_REPLY_POSITIONS,
+ CI_REQUEST_POSITIONS, CI_REPLY_PREFIX, CI_CONSTANTS) = range(10)
+N_CLIENT_INT_PIECES = 10
+CF_F_BUFFER, CF_TARGETS, CF_R_USED, CF_YS, CF_CONSTANTS = range(5)
+N_CLIENT_FLOAT_PIECES = 5
+# remote_frame_step's packed arguments
+RI_LOOP_AXES, RI_GUARD_COUNTS, RI_SOURCES, RI_SOURCE_AXES, RI_CONTROL, RI_PREFIX, RI_CONSTANTS = range(7)
+N_REMOTE_INT_PIECES = 7
+RF_COMMAND, RF_LAST_APPLIED, RF_R_USED, RF_U1, RF_OUT1, RF_CONSTANTS = range(6)
+N_REMOTE_FLOAT_PIECES = 6
 # record sources other than a row of the plant's output
 SOURCE_REFERENCE, SOURCE_COMMAND = -1, -2
 
@@ -489,17 +500,22 @@ def apply_row(plant_kind, params, state, noise, sat_call, sat_total, low, high, 
 
 
 @njit(cache=True)
-def remote_frame_step(plant_kind, params, state, noise, sat_call, sat_total, meas_index, low, high, loop_axes,
-                      command, last_applied, guard_counts, record, sources, source_axes, r_used, u1, out1, control,
-                      generation, prefix, request, reply):
+def remote_frame_step(params, state, noise, sat_call, sat_total, ints, floats, record, generation, request, reply):
     """A remote loop's step from the request's bytes to the reply's, in one call (the stage's hot path).
 
-    ``request``: a step frame's bytes; it is this loop's when it has ``prefix``'s bytes
+    The plant's arrays (``params`` … ``sat_total``) and the row's, packed (a numba call
+    unboxes each array argument, which costs several times more when the caches have gone
+    cold between steps): ``ints`` starts with the offsets of its ``RI_*`` pieces then of
+    ``floats``' ``RF_*`` pieces (:func:`_piece`), the arrays of :func:`_remote_row`, the
+    request's ``RI_PREFIX`` and the constants (``RI_CONSTANTS``: plant kernel, measurement
+    column, the prefix's length; ``RF_CONSTANTS``: the rated range).
+
+    ``request``: a step frame's bytes; it is this loop's when it has the prefix's bytes
     (header and columns, docs/stage-protocol.md §13) and one float64 word per loop axis
     after them, u(k) in loop order. ``reply``: a copy of the reply frame to write y(k+1) of
     every plant axis into, its last words. Returns ``STEP_OK``, ``STEP_CLAMPED`` (applied,
     a command clamped: the caller counts it), or ``STEP_DECLINED`` having done nothing:
-    the loop is not open, ``generation`` is not ``control``'s (the record or noise buffer
+    the loop is not open, ``generation`` is not the control's (the record or noise buffer
     bound with this call was replaced), the frame is another, a command is not finite, no
     record or noise column is free. The caller's general path then does or refuses the step
     and reports the errors.
@@ -509,9 +525,13 @@ def remote_frame_step(plant_kind, params, state, noise, sat_call, sat_total, mea
     executor closes the loop (``CTL_OPEN`` = 0) or replaces a buffer (``CTL_GENERATION``
     bumped first) between two such calls.
     """
+    fh = N_REMOTE_INT_PIECES + 1  # where floats' offsets start in ints' head
+    control = _piece(ints, ints, RI_CONTROL)
     if control[CTL_OPEN] == 0 or control[CTL_GENERATION] != generation:
         return STEP_DECLINED
-    n_prefix, n_loop = prefix.shape[0], loop_axes.shape[0]
+    constants, loop_axes = _piece(ints, ints, RI_CONSTANTS), _piece(ints, ints, RI_LOOP_AXES)
+    n_prefix, n_loop = constants[2], loop_axes.shape[0]
+    prefix = _piece(ints, ints, RI_PREFIX)
     if len(request) != n_prefix + 8 * n_loop:
         return STEP_DECLINED
     for i in range(n_prefix):
@@ -524,54 +544,84 @@ def remote_frame_step(plant_kind, params, state, noise, sat_call, sat_total, mea
     for c in range(n_loop):
         if not math.isfinite(values[c]):
             return STEP_DECLINED  # the general path faults the loop and says why
-    status, _, _, clamped = _remote_row(plant_kind, params, state, noise, sat_call, sat_total, low, high, loop_axes,
-                                        command, last_applied, guard_counts, record, sources, source_axes, r_used,
-                                        u1, out1, control, values)
+    rated = _piece(floats, ints[fh:], RF_CONSTANTS)
+    na = state.shape[0]
+    u1 = _piece(floats, ints[fh:], RF_U1).reshape((1, na))
+    out1 = _piece(floats, ints[fh:], RF_OUT1).reshape((-1, 1))
+    status, _, _, clamped = _remote_row(
+        constants[0], params, state, noise, sat_call, sat_total, rated[0], rated[1], loop_axes,
+        _piece(floats, ints[fh:], RF_COMMAND), _piece(floats, ints[fh:], RF_LAST_APPLIED),
+        _piece(ints, ints, RI_GUARD_COUNTS), record, _piece(ints, ints, RI_SOURCES), _piece(ints, ints, RI_SOURCE_AXES),
+        _piece(floats, ints[fh:], RF_R_USED), u1, out1, control, values)
     if status != OK:
         return STEP_DECLINED
     out = np.frombuffer(reply, np.float64)
-    na = state.shape[0]
     first = out.shape[0] - na
+    meas_index = constants[1]
     for j in range(na):
         out[first + j] = state[j, meas_index]
     return STEP_CLAMPED if clamped else STEP_OK
 
 
+@njit(cache=True, inline="always")
+def _piece(buffer, head, j):
+    """Piece j of a packed argument: ``buffer[head[j]:head[j + 1]]`` (see :data:`N_CLIENT_INT_PIECES`)."""
+    return buffer[head[j]:head[j + 1]]
+
+
 @njit(cache=True)
-def client_step(kinds, f_buffer, f_offsets, i_buffer, i_offsets, reference, progress, targets, band, hold_samples,
-                max_samples, in_band, r_used, ys, record, reply_prefix, reply_length, reply_positions,
-                request_positions, request, reply):
+def client_step(ints, floats, reference, record, request, reply):
     """The controller side of a remote loop's step, from the reply's bytes to the next request's (one call).
 
+    ``ints`` and ``floats`` are the step's arrays packed (a numba call unboxes each array
+    argument, which costs several times more when the caches have gone cold between steps):
+    ``ints`` starts with the offsets of its ``CI_*`` pieces then of ``floats``' ``CF_*``
+    pieces (:func:`_piece`); the pieces are the controllers' slots (``CI_KINDS``,
+    ``CI_I_OFFSETS``, ``CI_I_BUFFER``, ``CF_F_BUFFER`` with ``CI_F_OFFSETS``), the loop's
+    ``progress``, pre-positioning's ``targets``, ``in_band`` and constants
+    (``CI_CONSTANTS``: hold samples, max samples, reply length; ``CF_CONSTANTS``: band),
+    ``r_used``, ``ys`` (y(k) of the loop axes) and the frames' layouts.
+
     ``reply``: the bytes of the frame that brought y(k): it is in the learnt layout when
-    it is ``reply_length`` long and starts with ``reply_prefix``, y of loop axis c in its
-    float64 word ``reply_positions[c]``; empty: ``ys`` already holds y(k) (the first step,
-    or a reply the caller decoded). Then :func:`_row_commands`, as the co-located loop runs
-    it, writes u(k) of loop axis c into word ``request_positions[c]`` of ``request``
-    (the next request's bytes), and row ``LOOP_ROWS`` of ``record`` gets r(k), u(k), y(k)
-    (rows c, n + c, 2n + c). Returns the rows recorded (>= 1; send ``request``), or, having
-    sent nothing: ``CLIENT_DONE`` (the reference is over), ``CLIENT_LAYOUT`` (another
-    layout: decode it, fill ``ys``, call again with no bytes), ``CLIENT_FAULT`` (loop axis
-    ``progress[LOOP_FAULT_AXIS]``'s controller gave NaN).
+    it is the reply length long and starts with the ``CI_REPLY_PREFIX`` bytes, y of loop
+    axis c in its float64 word ``CI_REPLY_POSITIONS[c]``; empty: ``ys`` already holds y(k)
+    (the first step, or a reply the caller decoded). Then :func:`_row_commands`, as the
+    co-located loop runs it, writes u(k) of loop axis c into word ``CI_REQUEST_POSITIONS[c]``
+    of ``request`` (the next request's bytes), and column ``LOOP_ROWS`` of ``record`` gets
+    r(k), u(k), y(k) (rows c, n + c, 2n + c). Returns the rows recorded (>= 1; send
+    ``request``), or, having sent nothing: ``CLIENT_DONE`` (the reference is over),
+    ``CLIENT_LAYOUT`` (another layout: decode it, fill ``ys``, call again with no bytes),
+    ``CLIENT_FAULT`` (loop axis ``progress[LOOP_FAULT_AXIS]``'s controller gave NaN).
     """
+    fh = N_CLIENT_INT_PIECES + 1  # where floats' offsets start in ints' head
+    ys = _piece(floats, ints[fh:], CF_YS)
+    constants = _piece(ints, ints, CI_CONSTANTS)
     n_loop = ys.shape[0]
     if len(reply) > 0:
-        n_prefix = reply_prefix.shape[0]
-        if len(reply) != reply_length or n_prefix == 0:
+        prefix = _piece(ints, ints, CI_REPLY_PREFIX)
+        n_prefix = prefix.shape[0]
+        if len(reply) != constants[2] or n_prefix == 0:
             return CLIENT_LAYOUT
         for i in range(n_prefix):
-            if reply[i] != reply_prefix[i]:
+            if reply[i] != prefix[i]:
                 return CLIENT_LAYOUT
         words = np.frombuffer(reply, np.float64)
+        positions = _piece(ints, ints, CI_REPLY_POSITIONS)
         for c in range(n_loop):
-            ys[c] = words[reply_positions[c]]
+            ys[c] = words[positions[c]]
+    progress = _piece(ints, ints, CI_PROGRESS)
     k = progress[LOOP_K]
     if k >= reference.shape[0]:
         return CLIENT_DONE
+    F = (_piece(floats, ints[fh:], CF_F_BUFFER), _piece(ints, ints, CI_F_OFFSETS))
+    I = (_piece(ints, ints, CI_I_BUFFER), _piece(ints, ints, CI_I_OFFSETS))
+    r_used = _piece(floats, ints[fh:], CF_R_USED)
+    request_positions = _piece(ints, ints, CI_REQUEST_POSITIONS)
     out = np.frombuffer(request, np.float64)
-    status, axis, _, holding = _row_commands(kinds, (f_buffer, f_offsets), (i_buffer, i_offsets), ys, reference, k,
-                                             progress[LOOP_HOLDING] == 1, progress, targets, band, hold_samples,
-                                             max_samples, in_band, r_used, out, request_positions)
+    status, axis, _, holding = _row_commands(_piece(ints, ints, CI_KINDS), F, I, ys, reference, k,
+                                             progress[LOOP_HOLDING] == 1, progress, _piece(floats, ints[fh:], CF_TARGETS),
+                                             _piece(floats, ints[fh:], CF_CONSTANTS)[0], constants[0], constants[1],
+                                             _piece(ints, ints, CI_IN_BAND), r_used, out, request_positions)
     if status != OK:
         progress[LOOP_FAULT_AXIS] = axis
         return CLIENT_FAULT

@@ -212,6 +212,10 @@ class _PlantRow:
             plant._ensure_noise(n)
 
 
+# The longest step-frame prefix (header and columns) the stage's hot path takes: a loop's is ~100 bytes.
+MAX_FRAME_PREFIX = 1024
+
+
 class CompiledRow(_PlantRow):
     """A remote loop's rows on a reference ``plant``: check, clamp, apply, record (:func:`~piezolab.control._compiled.apply_row`).
 
@@ -228,13 +232,28 @@ class CompiledRow(_PlantRow):
     def __init__(self, plant: Plant, loop_axes: list[int], *, input_range: tuple[float, float],
                  command: np.ndarray, record_names: list[str], record: np.ndarray, column: int = 0) -> None:
         super().__init__(plant, loop_axes, input_range=input_range, command=command, record_names=record_names)
-        self.control = np.zeros(K.N_CONTROL, dtype=np.int64)
-        self.control[K.CTL_OPEN] = 1
-        self.control[K.CTL_COLUMN] = column
-        self.control[K.CTL_NOISE_POS] = plant._noise_pos
+        control = np.zeros(K.N_CONTROL, dtype=np.int64)
+        control[K.CTL_OPEN], control[K.CTL_COLUMN], control[K.CTL_NOISE_POS] = 1, column, plant._noise_pos
         self._record = record
-        self._prefix: np.ndarray | None = None
+        self._pack_row(control)
         self.frame_step = None  # frame_step(request bytes, reply bytearray) -> STEP_*: see bind_frames
+
+    def _pack_row(self, control: np.ndarray) -> None:
+        """The row's arrays packed for :func:`~piezolab.control._compiled.remote_frame_step`; the attributes become views."""
+        ints = [None] * K.N_REMOTE_INT_PIECES
+        ints[K.RI_LOOP_AXES], ints[K.RI_GUARD_COUNTS], ints[K.RI_CONTROL] = self.loop_axes, self.guard_counts, control
+        ints[K.RI_SOURCES], ints[K.RI_SOURCE_AXES] = self.sources, self.source_axes
+        ints[K.RI_PREFIX] = np.zeros(MAX_FRAME_PREFIX, dtype=np.int64)  # bind_frames writes it (in place)
+        ints[K.RI_CONSTANTS] = [self.plant_kind, self.plant._meas_index, 0]
+        floats = [None] * K.N_REMOTE_FLOAT_PIECES
+        floats[K.RF_COMMAND], floats[K.RF_LAST_APPLIED], floats[K.RF_R_USED] = self.command, self.last_applied, self.r_used
+        floats[K.RF_U1], floats[K.RF_OUT1], floats[K.RF_CONSTANTS] = self.u1, self.out1, [self.low, self.high]
+        self._ints, self._floats, iv, fv = _pack(ints, floats)
+        self.loop_axes, self.guard_counts, self.control = iv[K.RI_LOOP_AXES], iv[K.RI_GUARD_COUNTS], iv[K.RI_CONTROL]
+        self.sources, self.source_axes = iv[K.RI_SOURCES], iv[K.RI_SOURCE_AXES]
+        self.command, self.last_applied, self.r_used = fv[K.RF_COMMAND], fv[K.RF_LAST_APPLIED], fv[K.RF_R_USED]
+        self.u1, self.out1 = fv[K.RF_U1].reshape(self.u1.shape), fv[K.RF_OUT1].reshape(self.out1.shape)
+        self._prefix, self._constants = iv[K.RI_PREFIX], iv[K.RI_CONSTANTS]
 
     @property
     def rows(self) -> int:
@@ -246,22 +265,24 @@ class CompiledRow(_PlantRow):
         """Rows applied since the loop opened, by either way in (the watchdog's clock)."""
         return int(self.control[K.CTL_STEPS])
 
-    def bind_frames(self, request_prefix: bytes) -> None:
-        """Enable :attr:`frame_step` for requests of ``request_prefix``'s bytes and one float64 word per loop axis."""
-        self._prefix = np.frombuffer(request_prefix, dtype=np.uint8).copy()
+    def bind_frames(self, request_prefix: bytes) -> bool:
+        """Enable :attr:`frame_step` for requests of ``request_prefix``'s bytes and one float64 word per loop axis.
+
+        False (nothing enabled) for a prefix longer than :data:`MAX_FRAME_PREFIX` bytes."""
+        if len(request_prefix) > len(self._prefix):
+            return False
+        self._prefix[: len(request_prefix)] = np.frombuffer(request_prefix, dtype=np.uint8)
+        self._constants[2] = len(request_prefix)
         self._rebind()
+        return True
 
     def _rebind(self) -> None:
         # A new generation first: a frame_step bound to the buffers being replaced declines from now on.
         self.control[K.CTL_GENERATION] += 1
-        if self._prefix is None:
-            return
         plant = self.plant
         self.frame_step = functools.partial(
-            K.remote_frame_step, self.plant_kind, plant._params, plant._state, plant._noise, plant._sat_call,
-            plant._sat_total, plant._meas_index, self.low, self.high, self.loop_axes, self.command, self.last_applied,
-            self.guard_counts, self._record, self.sources, self.source_axes, self.r_used, self.u1, self.out1,
-            self.control, int(self.control[K.CTL_GENERATION]), self._prefix)
+            K.remote_frame_step, plant._params, plant._state, plant._noise, plant._sat_call, plant._sat_total,
+            self._ints, self._floats, self._record, int(self.control[K.CTL_GENERATION]))
 
     def make_room(self, record: np.ndarray) -> None:
         """Before a row: the record's buffer (``record``, maybe grown) and a noise column; rebinds what changed."""
@@ -276,7 +297,8 @@ class CompiledRow(_PlantRow):
         if changed:
             self.control[K.CTL_GENERATION] += 1
             self._record = record
-            self._rebind()
+            if self.frame_step is not None:
+                self._rebind()
 
     def apply(self, values: np.ndarray, record: np.ndarray) -> tuple[int, int, float, int]:
         """Apply u(k) of the loop axes (``values``, loop order), recorded in ``record``'s next column.
@@ -299,6 +321,24 @@ class CompiledRow(_PlantRow):
         return self.rows
 
 
+def _pack(int_pieces: list[np.ndarray], float_pieces: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, list, list]:
+    """Arrays packed into one int64 and one float64 buffer for a kernel (``_compiled._piece``): (ints, floats, views).
+
+    ``ints`` starts with the offsets of its pieces, then of ``floats``' pieces; the views
+    are the pieces in the new buffers (their values copied), for the caller to keep
+    instead of the arrays it packed.
+    """
+    head = len(int_pieces) + 1 + len(float_pieces) + 1
+    int_offsets = head + np.concatenate([[0], np.cumsum([np.size(p) for p in int_pieces])])
+    float_offsets = np.concatenate([[0], np.cumsum([np.size(p) for p in float_pieces])])
+    ints = np.concatenate([int_offsets, float_offsets, *[np.asarray(p, dtype=np.int64).ravel() for p in int_pieces]])
+    floats = np.concatenate([np.zeros(0), *[np.asarray(p, dtype=np.float64).ravel() for p in float_pieces]])
+    ints, floats = ints.astype(np.int64), floats.astype(np.float64)
+    int_views = [ints[int_offsets[j]:int_offsets[j + 1]] for j in range(len(int_pieces))]
+    float_views = [floats[float_offsets[j]:float_offsets[j + 1]] for j in range(len(float_pieces))]
+    return ints, floats, int_views, float_views
+
+
 class CompiledRemoteClient:
     """The controller side of a remote loop, compiled: from a reply's bytes to the next request's in one call.
 
@@ -309,39 +349,46 @@ class CompiledRemoteClient:
     request's bytes (``request_prefix`` then u(k) per loop axis); :attr:`record` gets
     r(k), u(k), y(k) per row (rows c, n + c, 2n + c). Call :meth:`learn_reply` with the
     layout of the stage's replies; until then (and for any other layout) :attr:`step`
-    asks for the reply to be decoded (``K.CLIENT_LAYOUT``).
+    asks for the reply to be decoded (``K.CLIENT_LAYOUT``). :attr:`ys` is y(k) of the
+    loop axes, to be set where a reply was decoded.
     """
 
     def __init__(self, controllers: list[CompiledController], reference: np.ndarray, y0, request_prefix: bytes, *,
                  preposition: PrePositioner | None = None) -> None:
         self.plan = _LoopPlan(controllers, reference, preposition)
         n_loop = len(controllers)
-        self.ys = _f(y0)
         extra = preposition.max_samples + 1 if preposition is not None else 0
         self.record = np.zeros((3 * n_loop, len(self.plan.reference) + extra))
         if len(request_prefix) % 8:
             raise ValueError("request_prefix: a frame's data starts on a multiple of 8 bytes")
         self.request = bytearray(request_prefix + bytes(8 * n_loop))
-        self._request_positions = _i(np.arange(n_loop) + len(request_prefix) // 8)
-        self._reply_prefix = np.zeros(0, dtype=np.uint8)
-        self._reply_length = -1
-        self._reply_positions = np.zeros(n_loop, dtype=np.int64)
         self.fault_messages = [c.fault_message for c in controllers]
-        self._bind()
+        self._pack(y0, np.arange(n_loop) + len(request_prefix) // 8, b"", -1, np.zeros(n_loop))
+
+    def _pack(self, ys, request_positions, reply_prefix: bytes, reply_length: int, reply_positions) -> None:
+        p = self.plan
+        (f_buffer, f_offsets), (i_buffer, i_offsets) = p.floats, p.ints
+        int_pieces = [None] * K.N_CLIENT_INT_PIECES
+        int_pieces[K.CI_KINDS], int_pieces[K.CI_F_OFFSETS], int_pieces[K.CI_I_OFFSETS] = p.kinds, f_offsets, i_offsets
+        int_pieces[K.CI_I_BUFFER], int_pieces[K.CI_PROGRESS], int_pieces[K.CI_IN_BAND] = i_buffer, p.progress, p.in_band
+        int_pieces[K.CI_REPLY_POSITIONS], int_pieces[K.CI_REQUEST_POSITIONS] = reply_positions, request_positions
+        int_pieces[K.CI_REPLY_PREFIX] = np.frombuffer(reply_prefix, dtype=np.uint8)
+        int_pieces[K.CI_CONSTANTS] = [p.hold_samples, p.max_samples, reply_length]
+        float_pieces = [None] * K.N_CLIENT_FLOAT_PIECES
+        float_pieces[K.CF_F_BUFFER], float_pieces[K.CF_TARGETS], float_pieces[K.CF_R_USED] = f_buffer, p.targets, p.r_used
+        float_pieces[K.CF_YS], float_pieces[K.CF_CONSTANTS] = ys, [p.band]
+        self._ints, self._floats, iv, fv = _pack(int_pieces, float_pieces)
+        # From here the plan's state lives in the packed buffers.
+        p.kinds, p.progress, p.in_band = iv[K.CI_KINDS], iv[K.CI_PROGRESS], iv[K.CI_IN_BAND]
+        p.ints = (iv[K.CI_I_BUFFER], iv[K.CI_I_OFFSETS])
+        p.floats = (fv[K.CF_F_BUFFER], iv[K.CI_F_OFFSETS])
+        p.targets, p.r_used, self.ys = fv[K.CF_TARGETS], fv[K.CF_R_USED], fv[K.CF_YS]
+        self._request_positions = iv[K.CI_REQUEST_POSITIONS]
+        self.step = functools.partial(K.client_step, self._ints, self._floats, p.reference, self.record, self.request)
 
     def learn_reply(self, prefix: bytes, length: int, positions: list[int]) -> None:
         """Replies ``length`` bytes long, ``prefix``'s first, y of loop axis c in float64 word ``positions[c]``."""
-        self._reply_prefix = np.frombuffer(prefix, dtype=np.uint8).copy()
-        self._reply_length = int(length)
-        self._reply_positions = _i(positions)
-        self._bind()
-
-    def _bind(self) -> None:
-        p = self.plan
-        self.step = functools.partial(
-            K.client_step, p.kinds, *p.floats, *p.ints, p.reference, p.progress, p.targets, p.band, p.hold_samples,
-            p.max_samples, p.in_band, p.r_used, self.ys, self.record, self._reply_prefix, self._reply_length,
-            self._reply_positions, self._request_positions, self.request)
+        self._pack(self.ys, self._request_positions, prefix, length, positions)
 
     @property
     def rows(self) -> int:

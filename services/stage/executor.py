@@ -545,8 +545,7 @@ class Executor:
             loop = self._loop
             if loop is None or loop.token != token or loop.closed or loop.compiled is None:
                 return None
-            loop.compiled.bind_frames(request_prefix)
-            return loop.compiled
+            return loop.compiled if loop.compiled.bind_frames(request_prefix) else None
 
     def note_clamped(self, token: str) -> None:
         """The hot path clamped a command: count it (as :meth:`step_remote` does)."""
