@@ -369,7 +369,7 @@ def _run_compiled_client(loop: RemoteLoop, forms: list, references: np.ndarray,
     """The remote loop with every controller compiled: per step one kernel call, then the query and its reply."""
     runner = CompiledRemoteClient(forms, references, loop.measured_values, loop.request_prefix, preposition=prepositioner)
     book.record = runner.record
-    get, request, wait_reply = loop.querier.get, runner.request, loop.wait_reply
+    get, request = loop.querier.get, runner.request
     step = runner.step
     payload = b""  # y(0) came with the loop's opening: runner.ys holds it
     try:
@@ -390,7 +390,15 @@ def _run_compiled_client(loop: RemoteLoop, forms: list, references: np.ndarray,
             if rows - book.handed >= REMOTE_CHUNK_SAMPLES:
                 book.rows = rows
                 book.hand_out(rows)
-            payload = wait_reply(get(payload=request, encoding=BINARY))
+            # RemoteLoop.wait_reply written out (one Python call less per step)
+            try:
+                reply = get(payload=request, encoding=BINARY).recv()
+            except zenoh.ZError:  # the query ended without a reply (it timed out)
+                raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage")) from None
+            sample = reply.ok
+            if sample is None:
+                raise StageError(error_from(reply.err.payload.to_bytes()))
+            payload = sample.payload.to_bytes()
     finally:
         book.rows = runner.rows
         runner.sync_preposition()
