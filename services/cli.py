@@ -7,7 +7,7 @@
     piezolab backend   serve the REST API
     piezolab stages    list the stages on the bus
     piezolab router    a Zenoh router for a stack spread over several hosts
-    piezolab bench N   run benchmark N (stage, ident, tracking), write benchmarks/results/N.json
+    piezolab bench N   run benchmark N (ident, loop, runs, stage, tracking), write benchmarks/results/N.json
     piezolab batch F   submit batch spec F (experiments/*.toml) over REST, wait, write its report
 
 Every subcommand takes the settings flags below; each flag has a ``PIEZOLAB_*``
@@ -237,7 +237,9 @@ def build_parser() -> argparse.ArgumentParser:
     router.set_defaults(run=cmd_router)
 
     bench = commands.add_parser("bench", help="run a benchmark and write benchmarks/results/NAME.json")
-    bench.add_argument("name", help="benchmark name: stage, ident or tracking")
+    from benchmarks import BENCHMARKS
+
+    bench.add_argument("name", help=f"benchmark name: {', '.join(sorted(BENCHMARKS))}")
     bench.add_argument("--json", action="store_true", help="print the result JSON as the last stdout line")
     bench.add_argument("--out", default="benchmarks/results", help="directory for NAME.json")
     bench.set_defaults(run=cmd_bench)

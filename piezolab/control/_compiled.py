@@ -3,7 +3,10 @@
 The co-located executor's per-sample Python loop (``y = measure(); u = step(y, r);
 check; apply``) costs microseconds a sample; :func:`closed_loop` runs the same loop in
 machine code, block by block, with the same arithmetic in the same order, so it gives
-the same trajectory bit for bit (tests/unit/test_compiled_loop.py). The controllers'
+the same trajectory bit for bit (tests/unit/test_compiled_loop.py). The remote loop's
+two ends are one kernel call per step each: :func:`remote_frame_step` on the stage,
+:func:`client_step` on the controller's side, which runs the co-located loop's row of
+controllers (:func:`_row_commands`), so both placements give the same commands. The controllers'
 Python classes stay the reference implementation; the kernels here mirror them line by
 line, so change both together.
 

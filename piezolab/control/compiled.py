@@ -10,6 +10,10 @@ stage executor steps them from Python.
 :class:`CompiledLoop` is the co-located loop of the stage executor — plant, rated-range
 clamp, pre-positioning, controllers — in one numba loop, run block by block so that the
 executor can check for an abort, publish telemetry and stream the record in between.
+The remote loop's step is compiled at both ends, one kernel call each: the stage's
+:class:`CompiledRow` (request bytes → check, clamp, apply, record → reply bytes) and the
+client's :class:`CompiledRemoteClient` (reply bytes → the co-located loop's own row of
+controllers → next request bytes). Their kernels take their arrays packed (:func:`_pack`).
 It reaches into the plant's kernel, parameters, state and noise buffer (the
 :class:`~piezolab.plants.base.Plant` machinery), which is why it only runs on the
 reference plants of :mod:`piezolab.plants`.

@@ -92,3 +92,49 @@ def test_the_remote_loop_hands_out_its_rows_while_it_runs(stage):
     for name in ("x.command", "x.measured", "x.reference"):
         handed = np.concatenate([c[name] for _, c in chunks])
         assert handed.tobytes() == remote.columns[name].tobytes(), name
+
+
+def test_an_xy_loop_with_a_python_stepped_controller_is_the_same_in_both_placements(stage):
+    # The compound controller has no compiled form: the remote client steps both axes from
+    # Python (the PID on x through its compiled stepper), the stage's hot path still applies them.
+    from piezolab.control.compound import CompoundController
+
+    reference = design("xt_reference", {"n_samples": 1200}, 30000.0).samples
+    controllers = {"x": {"type": "pid", "kp": 0.02, "ki": 0.02, "kd": 0.0},
+                   "y": CompoundController(reference=reference).to_json()}
+    references = {"x": reference, "y": reference - 5.0}
+    kwargs = dict(reset=True, preposition={"x": float(reference[0]) - 3.0, "y": float(reference[0]) - 8.0})
+    colocated = stage.run_colocated(controllers, references, **kwargs)
+    remote = run_remote_loop(stage, controllers, references, watchdog_ms=5_000, **kwargs)
+    assert colocated.summary.preposition_samples == remote.summary.preposition_samples > 0
+    assert colocated.summary.n_samples == remote.summary.n_samples
+    for axis in ("x", "y"):
+        for signal in ("reference", "command", "applied", "measured"):
+            name = f"{axis}.{signal}"
+            assert colocated.columns[name].tobytes() == remote.columns[name].tobytes(), name
+
+
+def test_an_xy_loop_of_compiled_controllers_is_the_same_in_both_placements(stage):
+    reference = design("xt_reference", {"n_samples": 1200}, 30000.0).samples
+    controllers = {"x": {"type": "pid", "kp": 0.02, "ki": 0.02, "kd": 0.0},
+                   "y": {"type": "pid", "kp": 0.03, "ki": 0.01, "kd": 0.0}}
+    references = {"x": reference, "y": reference[::-1].copy()}
+    kwargs = dict(reset=True, preposition={"x": float(reference[0]) - 3.0, "y": float(reference[-1]) + 2.0})
+    colocated = stage.run_colocated(controllers, references, **kwargs)
+    remote = run_remote_loop(stage, controllers, references, watchdog_ms=5_000, **kwargs)
+    assert colocated.summary == remote.summary
+    for name in colocated.columns:
+        if name in remote.columns:
+            assert colocated.columns[name].tobytes() == remote.columns[name].tobytes(), name
+
+
+def test_a_non_finite_command_from_the_compiled_client_faults_the_loop(stage):
+    from services.stage.client import StageError
+
+    controller = {"type": "pid", "kp": 0.02, "ki": 0.02, "kd": 0.0}
+    reference = np.concatenate([np.full(50, 20.0), [np.nan], np.full(10, 20.0)])  # the PID passes NaN on
+    with pytest.raises(StageError) as error:
+        run_remote_loop(stage, {"x": controller}, {"x": reference}, watchdog_ms=5_000, reset=True)
+    assert error.value.reply.code == "fault" and "not finite" in error.value.reply.message
+    assert stage.status().state == "fault"
+    stage.abort()  # clears the fault for the next test
