@@ -1,4 +1,4 @@
-"""Compiled forms of the controllers, and the compiled co-located loop that runs them.
+"""Compiled forms of the controllers, the compiled co-located loop that runs them, and both ends of the remote loop's step.
 
 :func:`compiled_form` packs a controller's constants and current state into the flat
 arrays the kernels of :mod:`piezolab.control._compiled` step (a snapshot: the Python
@@ -14,9 +14,9 @@ The remote loop's step is compiled at both ends, one kernel call each: the stage
 :class:`CompiledRow` (request bytes → check, clamp, apply, record → reply bytes) and the
 client's :class:`CompiledRemoteClient` (reply bytes → the co-located loop's own row of
 controllers → next request bytes). Their kernels take their arrays packed (:func:`_pack`).
-It reaches into the plant's kernel, parameters, state and noise buffer (the
-:class:`~piezolab.plants.base.Plant` machinery), which is why it only runs on the
-reference plants of :mod:`piezolab.plants`.
+The loop and the stage's row step the plant's own kernel on its arrays in place
+(:meth:`~piezolab.plants.base.Plant.kernel_arrays`, :meth:`~piezolab.plants.base.Plant.noise_ahead`),
+which is why they only run on the reference plants of :mod:`piezolab.plants`.
 """
 
 from __future__ import annotations
@@ -169,7 +169,7 @@ def plant_kind(plant) -> int | None:
     """Which plant kernel the compiled loop calls for ``plant`` (None: not a reference plant)."""
     if not isinstance(plant, Plant):
         return None
-    return {plant_kernels.xt_run: K.XT_PLANT, plant_kernels.cc_run: K.CC_PLANT}.get(plant._kernel)
+    return {plant_kernels.xt_run: K.XT_PLANT, plant_kernels.cc_run: K.CC_PLANT}.get(plant.kernel_arrays().kernel)
 
 
 class _PlantRow:
@@ -188,6 +188,7 @@ class _PlantRow:
         if kind is None:
             raise TypeError(f"{type(self).__name__}: {type(plant).__name__} is not a reference plant")
         self.plant, self.plant_kind = plant, kind
+        self.arrays = plant.kernel_arrays()
         self.loop_axes = _i(loop_axes)
         self.low, self.high = float(input_range[0]), float(input_range[1])
         self.command = _f(command)
@@ -209,11 +210,6 @@ class _PlantRow:
         self.r_used = np.zeros(len(loop_axes))
         self.u1 = np.zeros((1, len(axes)))
         self.out1 = np.zeros((len(plant.columns), 1))
-
-    def _noise_for(self, n: int) -> None:
-        plant = self.plant
-        if plant._noise_pos + n > plant._noise.shape[1]:
-            plant._ensure_noise(n)
 
 
 # The longest step-frame prefix (header and columns) the stage's hot path takes: a loop's is ~100 bytes.
@@ -237,7 +233,7 @@ class CompiledRow(_PlantRow):
                  command: np.ndarray, record_names: list[str], record: np.ndarray, column: int = 0) -> None:
         super().__init__(plant, loop_axes, input_range=input_range, command=command, record_names=record_names)
         control = np.zeros(K.N_CONTROL, dtype=np.int64)
-        control[K.CTL_OPEN], control[K.CTL_COLUMN], control[K.CTL_NOISE_POS] = 1, column, plant._noise_pos
+        control[K.CTL_OPEN], control[K.CTL_COLUMN], control[K.CTL_NOISE_POS] = 1, column, plant.noise_position
         self._record = record
         self._pack_row(control)
         self.frame_step = None  # frame_step(request bytes, reply bytearray) -> STEP_*: see bind_frames
@@ -248,7 +244,7 @@ class CompiledRow(_PlantRow):
         ints[K.RI_LOOP_AXES], ints[K.RI_GUARD_COUNTS], ints[K.RI_CONTROL] = self.loop_axes, self.guard_counts, control
         ints[K.RI_SOURCES], ints[K.RI_SOURCE_AXES] = self.sources, self.source_axes
         ints[K.RI_PREFIX] = np.zeros(MAX_FRAME_PREFIX, dtype=np.int64)  # bind_frames writes it (in place)
-        ints[K.RI_CONSTANTS] = [self.plant_kind, self.plant._meas_index, 0]
+        ints[K.RI_CONSTANTS] = [self.plant_kind, self.arrays.meas_index, 0]
         floats = [None] * K.N_REMOTE_FLOAT_PIECES
         floats[K.RF_COMMAND], floats[K.RF_LAST_APPLIED], floats[K.RF_R_USED] = self.command, self.last_applied, self.r_used
         floats[K.RF_U1], floats[K.RF_OUT1], floats[K.RF_CONSTANTS] = self.u1, self.out1, [self.low, self.high]
@@ -283,20 +279,20 @@ class CompiledRow(_PlantRow):
     def _rebind(self) -> None:
         # A new generation first: a frame_step bound to the buffers being replaced declines from now on.
         self.control[K.CTL_GENERATION] += 1
-        plant = self.plant
+        a, (noise, _) = self.arrays, self.plant.noise_ahead(0)
         self.frame_step = functools.partial(
-            K.remote_frame_step, plant._params, plant._state, plant._noise, plant._sat_call, plant._sat_total,
+            K.remote_frame_step, a.params, a.state, noise, a.sat_call, a.sat_total,
             self._ints, self._floats, self._record, int(self.control[K.CTL_GENERATION]))
 
     def make_room(self, record: np.ndarray) -> None:
         """Before a row: the record's buffer (``record``, maybe grown) and a noise column; rebinds what changed."""
         plant = self.plant
         changed = record is not self._record
-        if self.control[K.CTL_NOISE_POS] >= plant._noise.shape[1]:
+        noise, _ = plant.noise_ahead(0)  # the buffer as it is (the row holds the position)
+        if self.control[K.CTL_NOISE_POS] >= noise.shape[1]:
             self.control[K.CTL_GENERATION] += 1  # before the old buffer goes: see _rebind
-            plant._noise_pos = int(self.control[K.CTL_NOISE_POS])
-            plant._ensure_noise(1)
-            self.control[K.CTL_NOISE_POS] = plant._noise_pos
+            plant.noise_position = int(self.control[K.CTL_NOISE_POS])
+            _, self.control[K.CTL_NOISE_POS] = plant.noise_ahead(1)
             changed = True
         if changed:
             self.control[K.CTL_GENERATION] += 1
@@ -311,9 +307,9 @@ class CompiledRow(_PlantRow):
         stage axis and its non-finite value (nothing applied), and the samples clamped.
         """
         self.make_room(record)
-        plant = self.plant
+        a, (noise, _) = self.arrays, self.plant.noise_ahead(0)
         status, axis, value, clamped = K.apply_row(
-            self.plant_kind, plant._params, plant._state, plant._noise, plant._sat_call, plant._sat_total, self.low,
+            self.plant_kind, a.params, a.state, noise, a.sat_call, a.sat_total, self.low,
             self.high, self.loop_axes, self.command, self.last_applied, self.guard_counts, record, self.sources,
             self.source_axes, self.r_used, self.u1, self.out1, self.control, _f(values))
         return int(status), int(axis), float(value), int(clamped)
@@ -321,7 +317,7 @@ class CompiledRow(_PlantRow):
     def detach(self) -> int:
         """Close the loop to both ways in, hand the noise position back to the plant; return the rows recorded."""
         self.control[K.CTL_OPEN] = 0  # frame_step declines from now on (kept: the service may still hold it)
-        self.plant._noise_pos = int(self.control[K.CTL_NOISE_POS])
+        self.plant.noise_position = int(self.control[K.CTL_NOISE_POS])
         return self.rows
 
 
@@ -479,15 +475,15 @@ class CompiledLoop(_PlantRow):
         status ``OK``; ``COMMAND_FAULT``: stage axis ``axis``'s command ``value`` is not
         finite (not applied); ``CONTROLLER_FAULT``: loop axis ``axis``'s controller failed.
         """
-        plant, p = self.plant, self.plan
-        self._noise_for(max_rows)
+        a, p = self.arrays, self.plan
+        noise, position = self.plant.noise_ahead(max_rows)
         rows, status, axis, value = K.closed_loop(
-            self.plant_kind, plant._params, plant._state, plant._noise, plant._noise_pos, plant._sat_call,
-            plant._sat_total, plant._meas_index, self.low, self.high, self.loop_axes, self.command,
+            self.plant_kind, a.params, a.state, noise, position, a.sat_call,
+            a.sat_total, a.meas_index, self.low, self.high, self.loop_axes, self.command,
             self.last_applied, self.guard_counts, p.kinds, p.floats, p.ints, p.reference, p.progress,
             p.targets, p.band, p.hold_samples, p.max_samples, p.in_band, record, row0, self.sources,
             self.source_axes, self.r_used, self.u1, self.out1, max_rows)
-        plant._noise_pos += rows
+        self.plant.noise_position = position + int(rows)
         p.sync_preposition()
         return int(rows), int(status), int(axis), float(value)
 

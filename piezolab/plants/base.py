@@ -43,6 +43,22 @@ SAFE_RATE_V_PER_S = 1000.0  # 1 V/ms
 NOISE_BLOCK = 8192
 
 
+@dataclass(frozen=True)
+class KernelArrays:
+    """A reference plant's kernel and the arrays it steps in place (:meth:`Plant.kernel_arrays`).
+
+    ``kernel(u, params, state, noise, noise_pos, out, sat_call, sat_total) -> bad``;
+    ``meas_index``: the column of ``state`` holding y_m(k).
+    """
+
+    kernel: object
+    params: np.ndarray
+    state: np.ndarray
+    sat_call: np.ndarray
+    sat_total: np.ndarray
+    meas_index: int
+
+
 @dataclass(frozen=True, slots=True)
 class PlantRecord:
     """What one :meth:`Plant.run` call recorded.
@@ -192,6 +208,39 @@ class Plant:
     def measure(self) -> np.ndarray:
         """Measured output y_m(k) at the current instant, µm, one value per axis."""
         return self._state[:, self._meas_index].copy()
+
+    # -- for compiled loops that step the kernel in place ------------------------------
+
+    def kernel_arrays(self) -> "KernelArrays":
+        """The kernel and the arrays it steps in place (valid until the next :meth:`reset`).
+
+        For compiled loops (``piezolab.control.compiled``) that call the kernel themselves
+        inside a larger numba loop; they take their noise through :meth:`noise_ahead` and
+        give back what they consumed through :attr:`noise_position`.
+        """
+        return KernelArrays(self._kernel, self._params, self._state, self._sat_call, self._sat_total, self._meas_index)
+
+    def noise_ahead(self, n: int) -> tuple[np.ndarray, int]:
+        """(the noise buffer, the column of the next draw), with at least ``n`` draws from there.
+
+        A refill replaces the buffer (the next draw then sits at a new column): take both
+        again after each call.
+        """
+        if self._noise_pos + n > self._noise.shape[1]:
+            self._ensure_noise(n)
+        return self._noise, self._noise_pos
+
+    @property
+    def noise_position(self) -> int:
+        """The column of the next draw in :meth:`noise_ahead`'s buffer."""
+        return self._noise_pos
+
+    @noise_position.setter
+    def noise_position(self, column: int) -> None:
+        """After a compiled loop has consumed draws in place: the column of the next one."""
+        if not 0 <= column <= self._noise.shape[1]:
+            raise ValueError(f"noise_position: {column} is outside the noise buffer (0…{self._noise.shape[1]})")
+        self._noise_pos = int(column)
 
     def _ensure_noise(self, n: int) -> None:
         """Make at least n unconsumed draws available per axis (fixed-size blocks)."""
