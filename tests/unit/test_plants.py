@@ -454,3 +454,30 @@ def test_safe_state_ramp():
     assert np.array_equal(safe_state_ramp(0.0, 30000.0), [0.0])
     up = safe_state_ramp(0.0, 30000.0, target=1.0)
     assert up[-1] == 1.0 and np.all(np.diff(up) > 0)
+
+
+@pytest.mark.parametrize("name", ["xt-stage", "cc-actuator"])
+def test_a_kernel_stepped_in_place_gives_run_s_record(name):
+    # What a compiled loop does with kernel_arrays / noise_ahead / noise_position, here from
+    # Python: the same samples as plant.run, across a noise refill (8192-draw blocks).
+    from piezolab.plants.base import NOISE_BLOCK
+
+    rng = np.random.default_rng(3)
+    u = rng.uniform(0.0, 60.0, size=(NOISE_BLOCK + 500, len(make_plant(name).axes)))
+    reference = make_plant(name).run(u)
+    plant = make_plant(name)
+    arrays = plant.kernel_arrays()
+    out = np.empty((len(plant.columns), 1))
+    rows = []
+    for k in range(len(u)):
+        noise, position = plant.noise_ahead(1)
+        assert arrays.kernel(u[k : k + 1], arrays.params, arrays.state, noise, position, out, arrays.sat_call,
+                             arrays.sat_total) == -1
+        plant.noise_position = position + 1
+        rows.append(out[:, 0].copy())
+    stepped = np.array(rows).T
+    for i, column in enumerate(plant.columns):
+        assert stepped[i].tobytes() == reference.columns[column].tobytes(), column
+    assert plant.measure().tolist() == [float(arrays.state[j, arrays.meas_index]) for j in range(len(plant.axes))]
+    with pytest.raises(ValueError, match="noise_position"):
+        plant.noise_position = -1
