@@ -111,3 +111,13 @@ def concatenate(frames: list[Frame]) -> dict[str, np.ndarray]:
         expected += frame.n_samples
     names = list(ordered[0].columns)
     return {name: np.concatenate([frame.columns[name] for frame in ordered]) for name in names}
+
+
+def row_prefix(data: bytes, n_columns: int) -> bytes:
+    """The bytes of a one-row frame before its values: its header and column names.
+
+    Every one-row frame of the same layout (header, columns) starts with these bytes and
+    has its ``n_columns`` float64 values after them, 8-aligned: the remote loop reads and
+    writes such frames without JSON (docs/stage-protocol.md §13).
+    """
+    return bytes(data[: len(data) - 8 * n_columns])

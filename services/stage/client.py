@@ -177,7 +177,7 @@ class RemoteLoop:
                                                        consolidation=ALL_REPLIES)
         names = [f"{axis}.command" for axis in self.axes]
         template = frames.encode({name: np.zeros(1) for name in names}, header={"loop": self.token})
-        self._request_prefix = template[: len(template) - 8 * len(names)]
+        self._request_prefix = frames.row_prefix(template, len(names))
         self._request_values = struct.Struct(f"<{len(names)}d")
         self._reply_prefix = b""
         self._reply_length = -1  # no reply layout learnt yet
@@ -271,7 +271,7 @@ class RemoteLoop:
                 self._reply_all_values = struct.Struct(f"<{len(names)}d")
                 self._reply_loop_values = struct.Struct("<" + "".join("d" if name in self.axes else "8x" for name in names))
                 self._reply_length = len(payload)
-                self._reply_prefix = payload[: len(payload) - 8 * len(names)]
+                self._reply_prefix = frames.row_prefix(payload, len(names))
                 self._reply_data_offset = len(self._reply_prefix)
         return measured
 

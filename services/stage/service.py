@@ -67,7 +67,7 @@ class _StepFrames:
         self._loop_columns = [f"{axis}.command" for axis in loop_axes]
         names = [f"{axis}.measured" for axis in stage_axes]
         self.reply_template = frames.encode({name: np.zeros(1) for name in names}, header={"loop": token})
-        self._reply_prefix = self.reply_template[: len(self.reply_template) - 8 * len(names)]
+        self._reply_prefix = frames.row_prefix(self.reply_template, len(names))
         self._request_prefix: bytes | None = None
         self._request_length = 0
         self._request_axes: list[tuple[int, str]] = []
@@ -79,7 +79,7 @@ class _StepFrames:
         if frame.n_samples != 1 or frame.start_index != 0 or set(frame.header) != {"loop"}:
             return
         names = list(frame.columns)
-        self._request_prefix = payload[: len(payload) - 8 * len(names)]
+        self._request_prefix = frames.row_prefix(payload, len(names))
         self._request_length = len(payload)
         self._request_axes = [(i, name.split(".")[0]) for i, name in enumerate(names) if name.endswith(".command")]
         self._request_format = struct.Struct(f"<{len(names)}d")
