@@ -124,10 +124,22 @@ def stop_process(process: subprocess.Popen, timeout_s: float = 10.0) -> None:
 
 
 @contextmanager
+def running(settings: Settings, *services: tuple[str, str], timeout_s: float = 60.0) -> Iterator[list[subprocess.Popen]]:
+    """``piezolab <role>`` processes for the duration of a ``with`` block: ``services`` are
+    (role, ready line) pairs, started in order (each ready before the next starts) and
+    stopped in reverse order, also when a later one fails to start."""
+    started: list[subprocess.Popen] = []
+    try:
+        for role, ready_line in services:
+            started.append(start_service(role, settings, ready_line=ready_line, timeout_s=timeout_s))
+        yield started
+    finally:
+        for process in reversed(started):
+            stop_process(process)
+
+
+@contextmanager
 def stage_process(settings: Settings, timeout_s: float = 60.0) -> Iterator[subprocess.Popen]:
     """A ``piezolab stage`` process for the duration of a ``with`` block."""
-    process = start_service("stage", settings, ready_line=f"stage {settings.stage_id} ready", timeout_s=timeout_s)
-    try:
+    with running(settings, ("stage", f"stage {settings.stage_id} ready"), timeout_s=timeout_s) as (process,):
         yield process
-    finally:
-        stop_process(process)

@@ -5,7 +5,7 @@ import urllib.request
 
 import pytest
 
-from services.launch import free_port, start_service, stop_process
+from services.launch import free_port, running
 from services.settings import Settings
 from rest_client import request
 
@@ -18,18 +18,8 @@ def _call(base, method, path, body=None):
 def api(tmp_path_factory):
     settings = Settings(zenoh_port=free_port(), http_port=free_port(), viser_port=free_port(), data_dir=tmp_path_factory.mktemp("var"),
                         stage_id="xtb")
-    stage = start_service("stage", settings, ready_line="stage xtb ready")
-    try:
-        backend = start_service("backend", settings, ready_line="backend ready")
-    except BaseException:
-        stop_process(stage)
-        raise
-    base = f"http://127.0.0.1:{settings.http_port}"
-    try:
-        yield base
-    finally:
-        stop_process(backend)
-        stop_process(stage)
+    with running(settings, ("stage", "stage xtb ready"), ("backend", "backend ready")):
+        yield f"http://127.0.0.1:{settings.http_port}"
 
 
 def _stages_until_found(base, stage_id, timeout_s=20.0):

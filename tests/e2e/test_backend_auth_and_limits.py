@@ -13,7 +13,7 @@ import uuid
 import pytest
 from rest_client import request
 
-from services.launch import free_port, start_service, stop_process
+from services.launch import free_port, running
 from services.settings import Settings
 
 pytestmark = pytest.mark.service
@@ -26,11 +26,8 @@ UPLOAD_LIMIT = 1000
 def base(tmp_path_factory):
     settings = Settings(data_dir=tmp_path_factory.mktemp("var"), zenoh_port=free_port(), http_port=free_port(),
                         viser_port=free_port(), api_auth="token", api_token=TOKEN, max_upload_bytes=UPLOAD_LIMIT)
-    backend = start_service("backend", settings, ready_line="backend ready")
-    try:
+    with running(settings, ("backend", "backend ready")):
         yield f"http://127.0.0.1:{settings.http_port}"
-    finally:
-        stop_process(backend)
 
 
 def _pid_run():

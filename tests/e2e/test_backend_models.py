@@ -12,7 +12,7 @@ import pytest
 
 from benchmarks.ident import make_records
 from piezolab.identify.procedure import simulate_json
-from services.launch import free_port, start_service, stop_process
+from services.launch import free_port, running
 from services.settings import Settings
 
 pytestmark = pytest.mark.service
@@ -65,17 +65,8 @@ def _error_field(body):
 def api(tmp_path_factory):
     settings = Settings(zenoh_port=free_port(), http_port=free_port(), viser_port=free_port(), data_dir=tmp_path_factory.mktemp("var"),
                         ident_id="identb")
-    ident = start_service("ident", settings, ready_line="ident identb ready")
-    try:
-        backend = start_service("backend", settings, ready_line="backend ready")
-    except BaseException:
-        stop_process(ident)
-        raise
-    try:
+    with running(settings, ("ident", "ident identb ready"), ("backend", "backend ready")):
         yield f"http://127.0.0.1:{settings.http_port}"
-    finally:
-        stop_process(backend)
-        stop_process(ident)
 
 
 @pytest.fixture(scope="module")

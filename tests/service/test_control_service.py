@@ -10,7 +10,7 @@ import pytest
 from services.bus.config import open_session
 from services.bus.rpc import RemoteError
 from services.control.client import ControlClient
-from services.launch import free_port, stage_process, start_service, stop_process
+from services.launch import free_port, running
 from services.settings import Settings
 from services.stage.client import list_stages
 
@@ -19,8 +19,7 @@ from services.stage.client import list_stages
 def stack(tmp_path_factory):
     settings = Settings(zenoh_port=free_port(), data_dir=tmp_path_factory.mktemp("var"), stage_id="ctl1",
                         control_id="ctl")
-    with stage_process(settings):
-        control = start_service("control", settings, ready_line="control ctl ready")
+    with running(settings, ("stage", "stage ctl1 ready"), ("control", "control ctl ready")):
         session = open_session(settings, listen=False)
         client = ControlClient(session, "ctl")
         deadline = time.monotonic() + 20
@@ -35,7 +34,6 @@ def stack(tmp_path_factory):
             time.sleep(0.1)
         yield client, settings
         session.close()
-        stop_process(control)
 
 
 def _request(placement):
@@ -88,9 +86,7 @@ def test_an_imc_built_from_an_identified_model_id(tmp_path):
 
     warnings.simplefilter("ignore")
     settings = Settings(zenoh_port=free_port(), data_dir=tmp_path, stage_id="imc1", ident_id="idn", control_id="ctn")
-    with stage_process(settings):
-        ident_process = start_service("ident", settings, ready_line="ident idn ready")
-        control_process = start_service("control", settings, ready_line="control ctn ready")
+    with running(settings, ("stage", "stage imc1 ready"), ("ident", "ident idn ready"), ("control", "control ctn ready")):
         session = open_session(settings, listen=False)
         try:
             ident, control = IdentClient(session, "idn"), ControlClient(session, "ctn")
@@ -116,5 +112,3 @@ def test_an_imc_built_from_an_identified_model_id(tmp_path):
             assert run["result"]["summary"]["preposition_state"] == "settled"
         finally:
             session.close()
-            stop_process(control_process)
-            stop_process(ident_process)

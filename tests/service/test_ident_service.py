@@ -12,28 +12,27 @@ from piezolab.signals import design
 from services.bus.config import open_session
 from services.bus.rpc import RemoteError
 from services.ident.client import IdentClient
-from services.launch import free_port, start_service, stop_process
+from services.launch import free_port, running
 from services.settings import Settings
 
 
 @pytest.fixture(scope="module")
 def ident(tmp_path_factory):
     settings = Settings(zenoh_port=free_port(), data_dir=tmp_path_factory.mktemp("var"), ident_id="idt")
-    process = start_service("ident", settings, ready_line="ident idt ready")
-    session = open_session(settings, listen=False)
-    client = IdentClient(session, "idt")
-    deadline = time.monotonic() + 20
-    while True:
-        try:
-            client.datasets()
-            break
-        except RemoteError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.1)
-    yield client, settings
-    session.close()
-    stop_process(process)
+    with running(settings, ("ident", "ident idt ready")):
+        session = open_session(settings, listen=False)
+        client = IdentClient(session, "idt")
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                client.datasets()
+                break
+            except RemoteError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+        yield client, settings
+        session.close()
 
 
 def _plant_record(signal):
