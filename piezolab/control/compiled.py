@@ -35,7 +35,14 @@ from piezolab.control.tracking import PrePositioner
 from piezolab.plants import _kernels as plant_kernels
 from piezolab.plants.base import Plant
 
-__all__ = ["CompiledController", "CompiledLoop", "CompiledRemoteClient", "CompiledRow", "CompiledStepper", "compiled_form", "plant_kind", "warm_up"]
+__all__ = ["CLIENT_DONE", "CLIENT_FAULT", "CLIENT_LAYOUT", "STEP_CLAMPED", "STEP_DECLINED", "STEP_OK",
+           "CompiledController", "CompiledLoop", "CompiledRemoteClient", "CompiledRow", "CompiledStepper",
+           "compiled_form", "plant_kind", "warm_up", "warm_up_client"]
+
+# CompiledRow.frame_step's status: applied; applied with a command clamped (count it); declined (take the general path)
+STEP_OK, STEP_CLAMPED, STEP_DECLINED = K.STEP_OK, K.STEP_CLAMPED, K.STEP_DECLINED
+# CompiledRemoteClient.step's status when it sends nothing (otherwise: the rows recorded, >= 1)
+CLIENT_DONE, CLIENT_LAYOUT, CLIENT_FAULT = K.CLIENT_DONE, K.CLIENT_LAYOUT, K.CLIENT_FAULT
 
 _EMPTY_F = np.zeros(0)
 _PRE_STATES = {K.PRE_MOVING: "moving", K.PRE_SETTLED: "settled", K.PRE_TIMEOUT: "timeout"}

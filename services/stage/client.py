@@ -11,8 +11,8 @@ import numpy as np
 import zenoh
 
 from piezolab.control import Controller, controller_from_json
-from piezolab.control import _compiled as K
-from piezolab.control.compiled import CompiledRemoteClient, CompiledStepper, compiled_form, warm_up_client
+from piezolab.control.compiled import (CLIENT_DONE, CLIENT_FAULT, CompiledRemoteClient, CompiledStepper, compiled_form,
+                                       warm_up_client)
 from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
 from services.bus import frames, keys
 from services.bus.rpc import RemoteError, error_from
@@ -376,11 +376,11 @@ def _run_compiled_client(loop: RemoteLoop, forms: list, references: np.ndarray,
         while True:
             rows = step(payload)  # y(k) from the reply's bytes, u(k) into the request's, the row recorded
             if rows <= 0:
-                if rows == K.CLIENT_DONE:
+                if rows == CLIENT_DONE:
                     break
-                if rows == K.CLIENT_FAULT:
+                if rows == CLIENT_FAULT:
                     raise FloatingPointError(runner.fault_message())
-                measured, layout = loop.read_reply(payload)  # K.CLIENT_LAYOUT: the first reply, or another layout
+                measured, layout = loop.read_reply(payload)  # CLIENT_LAYOUT: the first reply, or another layout
                 runner.ys[:] = measured
                 if layout is not None:
                     runner.learn_reply(*layout)

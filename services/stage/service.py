@@ -20,6 +20,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from piezolab.control import CONTROLLER_TYPES, controller_from_json
+from piezolab.control.compiled import STEP_CLAMPED, STEP_OK, CompiledRow
 from piezolab.control.tracking import PrePositioner
 from services.bus import frames, keys, rpc
 from services.bus.rpc import RequestError
@@ -30,8 +31,6 @@ from services.bus.messages import (
     StageEvent, StageInfo, StageStatus,
 )
 from services.stage.driver import StageDriver
-from piezolab.control._compiled import STEP_CLAMPED, STEP_OK
-from piezolab.control.compiled import CompiledRow
 from services.stage.executor import Aborted, Busy, Executor, Faulted, Outcome
 from services.stage.leases import BadLease, Lease, LeaseManager, StageBusy
 

@@ -231,7 +231,7 @@ def test_a_compiled_stepper_gives_the_controllers_commands(model):
 
 def _remote_frames(controller, reference):
     """:func:`_remote` through the stage's hot path: each step frame to ``frame_step``, the general path where it declines."""
-    from piezolab.control._compiled import STEP_CLAMPED, STEP_DECLINED, STEP_OK
+    from piezolab.control.compiled import STEP_CLAMPED, STEP_DECLINED, STEP_OK
     from services.bus import frames
 
     executor = Executor(SimulatedStageDriver("xt-stage", seed=0))
@@ -277,7 +277,7 @@ def test_the_remote_hot_path_is_bit_for_bit_the_general_path():
 
 
 def test_the_remote_hot_path_declines_once_the_loop_is_closed():
-    from piezolab.control._compiled import STEP_DECLINED, STEP_OK
+    from piezolab.control.compiled import STEP_DECLINED, STEP_OK
     from services.bus import frames
 
     executor = Executor(SimulatedStageDriver("xt-stage", seed=0))
