@@ -616,6 +616,7 @@ class Executor:
             loop.fault = fault
             if loop.compiled is not None:
                 loop.recorder.length = loop.compiled.detach()  # no step from now on; the plant has its noise back
+                self._count_clamped(loop)  # a clamp the hot path has not reported yet
                 self.last_applied = loop.compiled.last_applied.copy()  # detached from the kernel's row
             ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
             loop.outcome = Outcome(loop.recorder.length, dict(loop.saturated), fault=fault, aborted=aborted, safe_ramp_samples=ramp)
