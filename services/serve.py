@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 import signal
 import threading
@@ -21,6 +22,11 @@ def serve_until_stopped(settings: Settings, make_service: Callable[[zenoh.Sessio
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # What start-up built (modules, compiled kernels, the service: ~160,000 tracked objects in
+    # a stage) goes to the permanent generation: a full collection then scans only what came
+    # after. Unfrozen, one took ~50 ms in the stage process, the default watchdog of a remote
+    # loop, and a collection holds the GIL: the loop's steps and the watchdog's check wait.
+    gc.freeze()
     print(ready_line, flush=True)
     stop.wait()
     service.close()
