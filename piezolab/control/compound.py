@@ -61,6 +61,7 @@ from scipy.linalg import solve_continuous_are
 from scipy.signal import cont2discrete, place_poles
 
 from piezolab.control.base import register_controller
+from piezolab.control.pid import clamp_with_conditional_integration
 
 __all__ = ["CompoundController", "DahlOperator", "ElementaryOperator", "lqr_matrices"]
 
@@ -329,15 +330,8 @@ class CompoundController:
             phi, u3 = None, 0.0
         u = u1 + u2 + u3
         clamped = u > self.u_max or u < self.u_min
-        if u > self.u_max:
-            u = self.u_max
-            if e < 0:
-                self._integral = integral
-        elif u < self.u_min:
-            u = self.u_min
-            if e > 0:
-                self._integral = integral
-        else:
+        u, integrate = clamp_with_conditional_integration(u, e, self.u_min, self.u_max)
+        if integrate:
             self._integral = integral
         if phi is not None and not clamped:
             pb = self._pb

@@ -20,6 +20,20 @@ from typing import Any
 from piezolab.control.base import register_controller
 
 
+def clamp_with_conditional_integration(u: float, error: float, u_min: float, u_max: float) -> tuple[float, bool]:
+    """u clamped to [u_min, u_max], and whether the integrator takes this step's sum.
+
+    Conditional integration (anti-windup): at a limit the integral only moves back from
+    it (error < 0 at u_max, error > 0 at u_min); inside the range it always moves (a NaN
+    u lands here too: the caller decides). Shared by the PIDs and the compound controller.
+    """
+    if u > u_max:
+        return u_max, error < 0
+    if u < u_min:
+        return u_min, error > 0
+    return u, True
+
+
 def pid_update(state, error: float, offset: float) -> float:
     """One step of the module docstring's law with ``u_0 = offset``, clamped to
     [``state.u_min``, ``state.u_max``] with conditional integration; returns u (a NaN passes).
@@ -31,15 +45,8 @@ def pid_update(state, error: float, offset: float) -> float:
     state._previous_error = error
     integral = state._integral + error
     u = offset + state.kp * error + state.ki * integral + state.kd * derivative
-    if u > state.u_max:
-        u = state.u_max
-        if error < 0:
-            state._integral = integral
-    elif u < state.u_min:
-        u = state.u_min
-        if error > 0:
-            state._integral = integral
-    elif u == u:  # a NaN leaves the integral as it was (the caller faults)
+    u, integrate = clamp_with_conditional_integration(u, error, state.u_min, state.u_max)
+    if integrate and u == u:  # a NaN leaves the integral as it was (the caller faults)
         state._integral = integral
     return u
 
