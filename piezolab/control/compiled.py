@@ -302,10 +302,9 @@ class CompiledRow(_PlantRow):
             _, self.control[K.CTL_NOISE_POS] = plant.noise_ahead(1)
             changed = True
         if changed:
-            self.control[K.CTL_GENERATION] += 1
             self._record = record
             if self.frame_step is not None:
-                self._rebind()
+                self._rebind()  # a new generation: the old binding declines
 
     def apply(self, values: np.ndarray, record: np.ndarray) -> tuple[int, int, float, int]:
         """Apply u(k) of the loop axes (``values``, loop order), recorded in ``record``'s next column.
