@@ -16,6 +16,7 @@ from fastapi import FastAPI
 from backend import __version__
 from backend.auth import install_auth
 from backend.errors import ERROR_RESPONSES, install_error_handlers
+from backend.limits import BodyLimit
 from backend.routes import batches, console, datasets, health, models, runs, signals, stages
 from backend.panels.viser_app import start_panels
 from backend.runs.manager import RunManager
@@ -50,24 +51,30 @@ def create_app(settings: Settings) -> FastAPI:
                   openapi_url="/api/openapi.json", docs_url="/api/docs", redoc_url=None)
     app.state.settings = settings
     app.state.panels_url = None
+    # Middleware added later wraps what was added before: the guard runs first, then the
+    # catch-all for unexpected errors, then the body limits, nearest the routes.
+    app.add_middleware(BodyLimit, settings=settings)
     install_error_handlers(app)
     install_auth(app, settings)
     for module in (health, stages, signals, datasets, models, runs, batches):
         app.include_router(module.router, prefix="/api")
-    _add_run_spec_schemas(app)
     console.mount(app)  # the browser console at / (after the API routes, which it must not shadow)
+    _add_batch_body_schemas(app)
     return app
 
 
-def _add_run_spec_schemas(app: FastAPI) -> None:
-    """OpenAPI: the run specs' models (the runs route parses its body itself, see routes/runs.py)."""
+def _add_batch_body_schemas(app: FastAPI) -> None:
+    """OpenAPI: the batch body's model and its run specs (the batches route parses JSON or TOML itself)."""
     build = app.openapi
 
     def openapi() -> dict:
         if app.openapi_schema is None:
             schema = build()
-            schema.setdefault("components", {}).setdefault("schemas", {}).update(runs.RUN_SPEC_SCHEMAS)
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            for name, definition in batches.BATCH_BODY_COMPONENTS.items():
+                components.setdefault(name, definition)
             app.openapi_schema = schema
         return app.openapi_schema
 
     app.openapi = openapi
+

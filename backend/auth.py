@@ -1,11 +1,13 @@
-"""Bearer-token auth for mutating requests when the backend listens beyond loopback; CORS.
+"""The API token, and installing the request guard and CORS.
 
-On 127.0.0.1 (the embedded default) only this machine can reach the API and no token is
-asked. Bound to any other address, every POST, PUT, PATCH and DELETE needs
-``Authorization: Bearer <token>``: the ``api_token`` setting, or one generated on first
-start into ``<data_dir>/api-token`` (mode 0600) and printed once. Reads stay open, so a
-dashboard on the lab network can watch without the token. ``api_auth = "token"`` asks for
-the token on loopback too (a backend behind a local reverse proxy).
+The token is the ``api_token`` setting, or one generated on first start into
+``<data_dir>/api-token`` (mode 0600) and shown once. On 127.0.0.1 (the embedded default)
+a mutating request needs the token, the console's own origin, or no Origin at all (a
+script, not a browser; backend/security.py).
+Bound to any other address, every POST, PUT, PATCH and DELETE needs
+``Authorization: Bearer <token>``. Reads stay open, so a dashboard on the lab network can
+watch without the token. ``api_auth = "token"`` asks for the token on loopback too (a
+backend behind a local reverse proxy).
 """
 
 from __future__ import annotations
@@ -13,15 +15,15 @@ from __future__ import annotations
 import ipaddress
 import os
 import secrets
+import sys
 from pathlib import Path
 
-from fastapi import FastAPI, Request
+from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse
 
+from backend.security import RequestGuard, allowed_hosts
 from services.settings import Settings
 
-MUTATING = {"POST", "PUT", "PATCH", "DELETE"}
 TOKEN_FILE = "api-token"
 
 
@@ -49,31 +51,24 @@ def api_token(settings: Settings) -> tuple[str, bool]:
     return token, True
 
 
-def install_auth(app: FastAPI, settings: Settings) -> str | None:
-    """Add the token check (beyond loopback) and CORS for the console's own origin; returns the token or None."""
-    own_origins = [f"http://{host}:{settings.http_port}" for host in {settings.bind, "127.0.0.1", "localhost"}]
+def install_auth(app: FastAPI, settings: Settings) -> str:
+    """Add the request guard (Host, Origin, content type, bearer token: backend/security.py) and CORS
+    for the console's own origin; returns the token.
+
+    The token always exists (a script on loopback may present it); it is required beyond
+    loopback or with ``api_auth = "token"``. A freshly generated one is shown once, on the
+    terminal (stderr), never through logging.
+    """
+    own_origins = [f"http://{host}:{settings.http_port}" for host in allowed_hosts(settings) if ":" not in host]
     app.add_middleware(CORSMiddleware, allow_origins=own_origins, allow_methods=["*"],
                        allow_headers=["Authorization", "Content-Type"])
-    if settings.api_auth == "auto" and is_loopback(settings.bind):
-        return None
     token, generated = api_token(settings)
     if generated:
-        print(f"backend: generated API token (kept in {Path(settings.data_dir) / TOKEN_FILE}): {token}", flush=True)
-    expected = f"Bearer {token}"
-
-    @app.middleware("http")
-    async def require_token(request: Request, call_next):
-        if request.method in MUTATING and request.url.path.startswith("/api/"):
-            given = request.headers.get("authorization", "")
-            if not secrets.compare_digest(given.encode(), expected.encode()):
-                message = ("missing Authorization: Bearer <token>" if not given
-                           else "the bearer token is not this backend's")
-                return JSONResponse({"error": {"code": "unauthorized", "message": message,
-                                               "fields": [{"field": "Authorization", "message": message,
-                                                           "limit": None}]}},
-                                    status_code=401, headers={"WWW-Authenticate": "Bearer"})
-        return await call_next(request)
-
+        print(f"backend: generated API token (kept in {Path(settings.data_dir) / TOKEN_FILE}): {token}",
+              file=sys.stderr, flush=True)
+    # Added last, so it runs first: a refused request reaches neither CORS nor a route.
+    app.add_middleware(RequestGuard, hosts=allowed_hosts(settings), token=token,
+                       token_required=auth_required(settings))
     return token
 
 

@@ -8,6 +8,8 @@
 
 from __future__ import annotations
 
+import logging
+import secrets
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -21,10 +23,12 @@ from services.bus.rpc import RemoteError
 
 # Fields of a signal request that are not parameters: their paths stay as they are.
 _REQUEST_FIELDS = {"type", "fs", "stage", "axis", "max_points"}
-_STATUS_CODES = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 409: "busy", 422: "validation_error"}
+_STATUS_CODES = {400: "validation_error", 404: "not_found", 405: "method_not_allowed", 409: "busy",
+                 422: "validation_error"}
 # Error replies of a service on the bus (services/bus/rpc.py) -> (HTTP status, API code).
 REMOTE_STATUSES = {"invalid": (422, "validation_error"), "not_found": (404, "not_found"), "busy": (409, "busy")}
 _NO_ANSWER = "no service answered"
+log = logging.getLogger(__name__)
 
 
 class FieldErrorBody(BaseModel):
@@ -66,7 +70,12 @@ class Busy(ApiError):
 
 
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    401: {"model": ErrorBody, "description": "A bearer token is needed (or the one given is not this backend's)"},
+    403: {"model": ErrorBody, "description": "A mutating request from an origin that is not the console's"},
     404: {"model": ErrorBody, "description": "Not found"},
+    413: {"model": ErrorBody, "description": "The body is larger than the endpoint takes"},
+    415: {"model": ErrorBody, "description": "The body's content type is not one the endpoint takes"},
+    421: {"model": ErrorBody, "description": "The Host header names no host this backend serves"},
     422: {"model": ErrorBody, "description": "Invalid request (fields name the paths)"},
 }
 
@@ -99,11 +108,20 @@ def signal_error(error: SignalValidationError) -> ApiError:
     return ApiError(422, "validation_error", message, fields)
 
 
+# The tags of the run specs' discriminated union: pydantic puts the chosen one in an error's
+# location ("body", "tracking", "axes", …); the body has no such level, so the path drops it.
+_UNION_TAGS = {"identification", "tracking"}
+
+
 def _location(loc: tuple[Any, ...]) -> str:
     # ("body", "params", "m_A") -> "params.m_A"; ("query", "max_points") -> "max_points"
     parts = [str(part) for part in loc]
     if parts and parts[0] in ("body", "query", "path", "header", "cookie"):
         parts = parts[1:]
+    if parts and parts[0] in _UNION_TAGS:
+        parts = parts[1:]
+    if len(parts) > 2 and parts[0] == "runs" and parts[1].isdigit() and parts[2] in _UNION_TAGS:
+        del parts[2]
     return ".".join(parts) or "body"
 
 
@@ -121,11 +139,70 @@ async def _signal_validation(_: Request, error: SignalValidationError) -> JSONRe
     return await _api_error(_, signal_error(error))
 
 
-async def _http_error(_: Request, error: StarletteHTTPException) -> JSONResponse:
-    return _response(error.status_code, _STATUS_CODES.get(error.status_code, "http_error"), str(error.detail))
+async def _http_error(request: Request, error: StarletteHTTPException) -> JSONResponse:
+    # 400 is what FastAPI raises for a body it cannot decode at all: an invalid request, 422
+    # like every other (the body names no field, so the field is "body").
+    status = 422 if error.status_code == 400 else error.status_code
+    fields = [FieldErrorBody(field="body", message=str(error.detail))] if status == 422 else []
+    response = _response(status, _STATUS_CODES.get(status, "http_error"), str(error.detail), fields)
+    response.headers.update(error.headers or {})
+    if status == 405:
+        response.headers["Allow"] = ", ".join(allowed_methods(request))
+    return response
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """Every method the path answers (RFC 9110's ``Allow``): the union over all routes matching it.
+
+    Starlette's own 405 names the methods of the first route whose path matched, which is
+    one of several when GET and POST of a path are different routes.
+    """
+    methods: set[str] = set()
+    for route in request.app.router.routes:
+        path_regex, route_methods = getattr(route, "path_regex", None), getattr(route, "methods", None)
+        if path_regex is not None and route_methods and path_regex.match(request.url.path):
+            methods |= set(route_methods)
+    return sorted(methods)
+
+
+class UnexpectedErrors:
+    """ASGI middleware: any exception a route lets escape becomes the one error body (500).
+
+    The traceback goes to the backend's log under a request id that the reply names (and
+    sends as ``X-Request-Id``), so a user's report can be matched to it; the reply is a
+    complete JSON response, so the connection stays usable for the client's next request.
+    """
+
+    def __init__(self, app) -> None:
+        self.app = app
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def tracked_send(message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracked_send)
+        except Exception:
+            request_id = secrets.token_hex(8)
+            log.exception("request %s %s %s failed", request_id, scope.get("method"), scope.get("path"))
+            if started:  # too late for an error body: let the server cut the response
+                raise
+            response = _response(500, "internal_error", f"the backend failed on this request (request id "
+                                 f"{request_id}; its log has the details)")
+            response.headers["X-Request-Id"] = request_id
+            await response(scope, receive, send)
 
 
 def install_error_handlers(app: FastAPI) -> None:
+    app.add_middleware(UnexpectedErrors)
     app.add_exception_handler(ApiError, _api_error)
     app.add_exception_handler(RequestValidationError, _request_validation)
     app.add_exception_handler(SignalValidationError, _signal_validation)

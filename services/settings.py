@@ -50,9 +50,14 @@ class Settings(BaseSettings):
                                   "backend listens beyond loopback (generated into <data_dir>/api-token if unset).")
     api_auth: Literal["auto", "token"] = Field("auto", description="auto: a bearer token beyond loopback only; "
                                                "token: on loopback too (e.g. behind a local reverse proxy).")
+    allowed_hosts: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="Host names the backend answers to besides loopback and its bind address (comma-separated), "
+                    "e.g. the lab machine's name when it binds 0.0.0.0; any other Host header is refused "
+                    "(DNS rebinding, backend/security.py).")
     max_upload_bytes: int = Field(64 << 20, gt=0, le=512 << 20, description="Largest dataset file accepted, bytes.")
 
-    @field_validator("zenoh_connect", "extra_stages", mode="before")
+    @field_validator("zenoh_connect", "extra_stages", "allowed_hosts", mode="before")
     @classmethod
     def _split_endpoints(cls, value: object) -> object:
         # Environment variables carry lists as "a,b"; pydantic-settings would want JSON.

@@ -25,8 +25,10 @@ import viser
 
 from backend.auth import auth_required
 from backend.errors import ApiError
+from backend.panels.launch_guard import connection_headers, launch_refusal
 from backend.panels.run_specs import LaunchRefused, describe_launch, launch_spec, newest_sandwich_model
 from backend.panels.schema_form import ControlSpec, control_specs, params_from_values
+from backend.security import allowed_hosts
 from piezolab.plants.base import INPUT_RANGE, OUTPUT_RANGE
 from piezolab.signals import DEFAULT_FS, DesignedSignal, SignalValidationError, design, signal_schemas
 from services.settings import Settings
@@ -76,6 +78,7 @@ class SignalDesignPanel:
 
     def __init__(self, server: viser.ViserServer, settings: Settings, runs: RunSubmitter) -> None:
         self._gui = server.gui
+        self._server = server
         self._settings = settings
         self._runs = runs
         self._schemas = signal_schemas()
@@ -102,7 +105,7 @@ class SignalDesignPanel:
             self.launch_button = gui.add_button(LAUNCH_LABEL, color="green", order=8)
             self.launch_status = gui.add_markdown("", order=9)
         self.type_dropdown.on_update(lambda _: self.select_type(self.type_dropdown.value))
-        self.launch_button.on_click(lambda _: self.launch())
+        self.launch_button.on_click(lambda event: self.launch(client_id=event.client_id))
         self.add_stages(run.get("stage") for run in runs.list())
         self.select_type(FIRST_TYPE)
 
@@ -187,13 +190,22 @@ class SignalDesignPanel:
         if event.get("type") == "state":
             self.add_stages([event["run"].get("stage")])
 
-    def launch(self) -> dict | None:
-        """Queue a run with the designed signal; show its id, or why it was refused."""
+    def launch(self, client_id: int | None = None) -> dict | None:
+        """Queue a run with the designed signal; show its id, or why it was refused.
+
+        ``client_id``: the viser client whose click this is; its connection must come from a
+        page of this stack (launch_guard.py). None: called in-process, not from a page.
+        """
         with self._lock:  # what is designed now; the submission itself runs without the lock
             signal, stage = self._signal, self.stage_dropdown.value
         if not self.launch_allowed:
             self.launch_status.content = f"Nothing launched: {LAUNCH_OFF_BEYOND_LOOPBACK}"
             return None
+        if client_id is not None:
+            refusal = launch_refusal(connection_headers(self._server, client_id), allowed_hosts(self._settings))
+            if refusal is not None:
+                self.launch_status.content = f"Nothing launched: {refusal}"
+                return None
         if signal is None:
             self.launch_status.content = "Nothing launched: the signal is invalid (see above)."
             return None

@@ -8,9 +8,10 @@ from typing import Any
 
 import anyio
 from fastapi import APIRouter, Request, Response
+from pydantic import TypeAdapter
 
 from backend.deps import RunsDep
-from backend.errors import ApiError, NotFound
+from backend.errors import ApiError, ErrorBody, NotFound
 from backend.runs.manager import public_run
 from backend.runs.schemas import TERMINAL_STATUSES, BatchAccepted, BatchCreate, BatchesPublic, BatchPublic
 
@@ -42,10 +43,21 @@ def batch_public(runs, batch: dict[str, Any]) -> BatchPublic:
                        created=batch["created"], runs=members)
 
 
+# The body's schema, from the model the manager validates it with (TOML is the same document).
+# Its definitions (the run specs) go into the OpenAPI components: see ``openapi_components``.
+_BATCH_SCHEMA = TypeAdapter(BatchCreate).json_schema(ref_template="#/components/schemas/{model}")
+BATCH_BODY_COMPONENTS: dict[str, Any] = {"BatchCreate": {k: v for k, v in _BATCH_SCHEMA.items() if k != "$defs"},
+                                         **_BATCH_SCHEMA.get("$defs", {})}
+_BATCH_REF = {"$ref": "#/components/schemas/BatchCreate"}
+
+
 @router.post("", response_model=BatchAccepted, status_code=201,
+             responses={413: {"model": ErrorBody, "description": "The body is larger than a batch spec may be"}},
              openapi_extra={"requestBody": {"content": {
-                 "application/json": {"schema": BatchCreate.model_json_schema()},
-                 "application/toml": {"schema": {"type": "string"}}}, "required": True}})
+                 "application/json": {"schema": _BATCH_REF},
+                 "application/toml": {"schema": {"type": "string", "description": "The same document as TOML "
+                                                 "(experiments/*.toml)", "contentMediaType": "application/toml"}}},
+                 "required": True}})
 async def create_batch(request: Request, response: Response, runs: RunsDep) -> dict[str, Any]:
     """Check every run, then queue them in order (runs on one stage run in the batch's order)."""
     body = await _body(request)

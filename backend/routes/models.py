@@ -16,10 +16,10 @@ from fastapi import APIRouter, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.deps import SessionDep, SettingsDep
-from backend.errors import ApiError, FieldErrorBody, NotFound
+from backend.errors import ApiError, ErrorBody, FieldErrorBody, NotFound
 from backend.routes.datasets import ident_call
 from piezolab.identify.procedure import simulate_json
-from services.ident.messages import DatasetRefs, IdRef, JobRequest, Method
+from services.ident.messages import DatasetId, DatasetRefs, IdRef, JobRequest, Method
 from services.job_service import JobRef
 
 router = APIRouter(prefix="/models", tags=["models"])
@@ -36,7 +36,7 @@ class ModelCreate(BaseModel):
 
     method: Method
     datasets: DatasetRefs
-    validation: str | None = Field(None, description="Dataset scored after the fit (free-run simulation).")
+    validation: DatasetId | None = Field(None, description="Dataset scored after the fit (free-run simulation).")
     options: dict[str, Any] = Field(default_factory=dict,
                                     description="Estimator settings; the sandwich's family: auto, nn, gpi or bw.")
     name: str = Field("", max_length=200)
@@ -62,10 +62,16 @@ class ModelsPublic(BaseModel):
     count: int
 
 
-class SimulateRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+# A free-run simulation answers as many samples as it is given: bounded, so one request
+# cannot make the backend hold gigabytes (6.7 s of samples at 30 kHz).
+MAX_SIMULATE_SAMPLES = 200_000
 
-    u: list[float] = Field(description="Input samples (V), at the model's sample rate.")
+
+class SimulateRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    u: list[float] = Field(min_length=1, max_length=MAX_SIMULATE_SAMPLES,
+                           description="Input samples (V), at the model's sample rate; finite.")
 
 
 class SimulatePublic(BaseModel):
@@ -167,7 +173,8 @@ def read_model(model_id: str, request: Request, session: SessionDep, settings: S
     return model_public(session, settings, request.app.state.store, model_id, with_model=True)
 
 
-@router.post("/{model_id}/simulate", response_model=SimulatePublic)
+@router.post("/{model_id}/simulate", response_model=SimulatePublic,
+             responses={409: {"model": ErrorBody, "description": "The model is not ready yet"}})
 def simulate_model(model_id: str, body: SimulateRequest, request: Request, session: SessionDep,
                    settings: SettingsDep) -> SimulatePublic:
     """Free-run simulation of a ready model: ``y`` has one sample per sample of ``u``."""

@@ -8,13 +8,12 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-import anyio
-from fastapi import APIRouter, Query, Request, Response, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Body, Query, Response, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse
-from pydantic import BaseModel, TypeAdapter
+from pydantic import BaseModel
 
 from backend.deps import RunsDep, SettingsDep
-from backend.errors import ApiError, NotFound
+from backend.errors import ErrorBody, NotFound
 from backend.runs.events import _finite_list
 from backend.runs.schemas import TERMINAL_STATUSES, RunAccepted, RunCreate, RunKind, RunPublic, RunsPublic, RunStatus
 from services.logs.read import read_run, recover
@@ -22,17 +21,6 @@ from services.logs.read import read_run, recover
 router = APIRouter(tags=["runs"])
 
 MAX_DATA_POINTS = 20_000
-MAX_SPEC_BYTES = 1 << 20
-
-
-async def json_body(request: Request) -> Any:
-    raw = await request.body()
-    if len(raw) > MAX_SPEC_BYTES:
-        raise ApiError(413, "too_large", f"body: {len(raw)} bytes; a run spec is at most {MAX_SPEC_BYTES} bytes")
-    try:
-        return json.loads(raw)
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ApiError(422, "validation_error", f"body: not JSON ({error})") from None
 
 
 class RunData(BaseModel):
@@ -44,22 +32,17 @@ class RunData(BaseModel):
     complete: bool
 
 
-# The run specs' schemas, for OpenAPI's components (app.py adds them: no route model names them).
-RUN_SPEC_SCHEMAS = TypeAdapter(RunCreate).json_schema(ref_template="#/components/schemas/{model}")["$defs"]
-
-
 @router.post("/runs", response_model=RunAccepted, status_code=201,
-             responses={409: {"description": "The stage is busy and the spec asked not to queue"}},
-             openapi_extra={"requestBody": {"required": True, "content": {"application/json": {"schema": {
-                 "oneOf": [{"$ref": "#/components/schemas/IdentificationRunCreate"},
-                           {"$ref": "#/components/schemas/TrackingRunCreate"}],
-                 "discriminator": {"propertyName": "kind"}}}}}})
-async def create_run(request: Request, response: Response, runs: RunsDep) -> RunAccepted:
-    """Queue a run on its stage (FIFO behind the stage's other runs); 422 names the field at fault."""
-    # One parser for the REST route, batches and the viser panels: the manager's, from the raw
-    # JSON, so field paths read like the body (axes.x.reference.params.A).
-    spec = await json_body(request)
-    run = await anyio.to_thread.run_sync(runs.submit, spec)  # it queries the bus: off the event loop
+             responses={409: {"model": ErrorBody, "description": "The stage is busy and the spec asked not to queue"}})
+def create_run(spec: Annotated[RunCreate, Body()], response: Response, runs: RunsDep) -> RunAccepted:
+    """Queue a run on its stage (FIFO behind the stage's other runs); 422 names the field at fault.
+
+    Everything is checked before the run is queued: the spec's shape here, then the manager's
+    checks against the stage (its axes, ranges, capabilities and controllers) and the models.
+    """
+    # The manager checks from JSON (the batches and the viser panels hand it JSON too). A sync
+    # route: FastAPI runs it in a worker thread, since the checks query the bus.
+    run = runs.submit(spec.model_dump(mode="json", exclude_unset=True))
     response.headers["Location"] = f"/api/runs/{run['id']}"
     return RunAccepted(id=run["id"], status=run["status"])
 

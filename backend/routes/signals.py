@@ -40,7 +40,8 @@ class PreviewPublic(BaseModel):
     unit: str
     fs: float
     n_samples: int
-    value_range: tuple[float, float]
+    value_range: list[float] = Field(min_length=2, max_length=2, description="[low, high] the signal was checked "
+                                     "against (V for commands, µm for references).")
     decimation: int = Field(description="Every decimation-th sample is returned.")
     samples: list[float]
     min: float
@@ -93,6 +94,6 @@ def preview_signal(request: PreviewRequest, session: SessionDep, settings: Setti
     step = max(1, math.ceil(len(samples) / request.max_points))
     return PreviewPublic(
         type=signal.type, quantity=signal.quantity, unit=signal.unit, fs=signal.fs, n_samples=len(samples),
-        value_range=value_range, decimation=step, samples=np.asarray(samples[::step]).tolist(),
+        value_range=list(value_range), decimation=step, samples=np.asarray(samples[::step]).tolist(),
         min=float(samples.min()), max=float(samples.max()), warnings=list(signal.warnings),
     )

@@ -23,6 +23,7 @@ from pydantic import TypeAdapter, ValidationError
 from backend.errors import ApiError, Busy, FieldErrorBody, NotFound, remote_error
 from backend.runs import identification, tracking
 from backend.runs.activity import RunAborted, RunActivity
+from backend.runs.controller_check import check_controllers
 from backend.runs.events import EventHub
 from backend.runs.plan import identification_records, invalid, tracking_references
 from backend.runs.schemas import (TERMINAL_STATUSES, BatchCreate, IdentificationRunCreate, RunCreate, RunPublic,
@@ -82,7 +83,8 @@ class RunManager:
         except ValidationError as error:
             raise validation_error(error) from None
         refs: set[str] = set()
-        for i, spec in enumerate(batch.runs):
+        specs = body["runs"]  # as given (validated above): the manager checks and stores JSON
+        for i, spec in enumerate(specs):
             try:
                 parsed = self.check(spec, check_models=True, batch_refs=refs)
             except ApiError as error:
@@ -96,7 +98,7 @@ class RunManager:
                 refs.add(parsed.ref)
         batch_id = "batch-" + secrets.token_hex(6)
         self.store.add_batch(batch_id, batch.name, batch.description)
-        runs = [self.submit(spec, batch=batch_id, check_models=False) for spec in batch.runs]
+        runs = [self.submit(spec, batch=batch_id, check_models=False) for spec in specs]
         return {"id": batch_id, "name": batch.name, "runs": [{"id": r["id"], "status": r["status"], "ref": r["ref"]}
                                                             for r in runs]}
 
@@ -179,34 +181,45 @@ class RunManager:
                 raise invalid("stage", f"no stage {parsed.stage!r} answered on the bus") from None
             raise remote_error(error) from None
         if isinstance(parsed, IdentificationRunCreate):
+            if "playback" not in info.capabilities:
+                raise invalid("stage", f"stage {parsed.stage!r} cannot play waveforms (its capabilities: "
+                              f"{info.capabilities})")
             identification_records(parsed, info, self.settings.max_samples)
         else:
-            tracking_references(parsed, info, self.settings.max_samples)
-            if check_models:
-                self._check_models(parsed, batch_refs)
+            references = tracking_references(parsed, info, self.settings.max_samples)
+            check_controllers(parsed, info, references, self._model_lookup(batch_refs, check_models))
         return parsed
 
-    def _check_models(self, spec: TrackingRunCreate, batch_refs: set[str] | None) -> None:
+    def _model_lookup(self, batch_refs: set[str] | None, check_models: bool):
+        """model id -> its JSON when ready (None while it is not, or unchecked); 422 for one that is not usable."""
         ident = None
-        for axis, key in ((axis, key) for axis in spec.axes for key in tracking.MODEL_KEYS):
-            model = spec.axes[axis].controller.get(key)
-            field = f"axes.{axis}.controller.{key}"
-            if not isinstance(model, str):
-                continue
+
+        def model_json(model: str, field: str) -> dict[str, Any] | None:
+            nonlocal ident
+            if not check_models:
+                return None
             if model.startswith(tracking.RUN_REF):
                 ref = model[len(tracking.RUN_REF):].split("/")[0]
                 if batch_refs is None or ref not in batch_refs:
                     raise invalid(field, f"{model!r}: run references work inside a batch, to an earlier run's ref")
-                continue
+                return None
             ident = ident or IdentClient(self.session, self.settings.ident_id, timeout_s=5.0)
             try:
                 status = ident.status(model)
             except RemoteError as error:
-                if error.code == "not_found" and error.field:
+                if error.code in ("not_found", "invalid") and error.field:
                     raise invalid(field, f"no model {model!r}") from None
                 raise remote_error(error) from None
             if status["status"] in ("failed", "cancelled"):
                 raise invalid(field, f"model {model!r} is {status['status']}; it has no model to control with")
+            if status["status"] != "succeeded":
+                return None
+            try:
+                return ident.model_of(model)["model"]
+            except RemoteError as error:
+                raise remote_error(error) from None
+
+        return model_json
 
     # -- running ------------------------------------------------------------------------------
     def _enqueue(self, stage: str, run_id: str) -> None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from services.bus.messages import Message
 from services.control.messages import AxisTracking, Placement
@@ -21,7 +21,10 @@ METHODS: tuple[str, ...] = ("sandwich", "hammerstein", "pi", "arx")
 
 
 class Strict(Message):
-    """A run spec's part: unknown fields are errors (a typo must not be dropped silently)."""
+    """A run spec's part: unknown fields are errors (a typo must not be dropped silently), and so
+    are NaN and infinities (JSON parsers accept them; no run means them)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class SignalSpec(Strict):
@@ -45,7 +48,8 @@ class AxisIdentification(Strict):
 
 
 class RunCommon(Strict):
-    stage: str = Field(min_length=1, max_length=64)
+    stage: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$",
+                       description="The stage's id (one Zenoh key chunk: letters, digits, _ and -).")
     name: str = Field("", max_length=200)
     ref: str | None = Field(None, max_length=64, pattern=r"^[A-Za-z0-9_-]+$",
                             description="In a batch: the name later runs' 'run:<ref>/<axis>/<method>' models use.")
@@ -106,7 +110,7 @@ class RunsPublic(BaseModel):
 class BatchCreate(Strict):
     name: str = Field(min_length=1, max_length=200)
     description: str = Field("", max_length=4000)
-    runs: list[dict[str, Any]] = Field(min_length=1, max_length=500)
+    runs: list[RunCreate] = Field(min_length=1, max_length=500, description="Queued in this order.")
 
 
 class BatchRunRef(BaseModel):

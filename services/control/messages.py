@@ -10,7 +10,8 @@ Placement = Literal["colocated", "remote"]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # NaN and infinities are refused like unknown fields: JSON parsers accept them, no run means them.
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class ReferenceSpec(Strict):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -14,18 +14,23 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+# A dataset id as the store makes them (letters, digits and -): checked where a request names one,
+# so a bad id is a 422 naming its field rather than a lookup that cannot succeed.
+DatasetId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9-]+$")]
+
+
 class DatasetRefs(Strict):
-    degenerate: str | None = Field(None, description="Step-1 record (degenerated excitation); sandwich only.")
-    sweep: str = Field(description="Full-range record (swept sine): step 2 of the sandwich, the whole fit of the others.")
-    heldout: str | None = Field(None, description="Record for choosing the hysteresis family (not the validation record).")
-    extra: list[str] = Field(default_factory=list, max_length=16,
+    degenerate: DatasetId | None = Field(None, description="Step-1 record (degenerated excitation); sandwich only.")
+    sweep: DatasetId = Field(description="Full-range record (swept sine): step 2 of the sandwich, the whole fit of the others.")
+    heldout: DatasetId | None = Field(None, description="Record for choosing the hysteresis family (not the validation record).")
+    extra: list[DatasetId] = Field(default_factory=list, max_length=16,
                              description="Further identification records for step 2 (e.g. the sweep with pulses).")
 
 
 class JobRequest(Strict):
     method: Method
     datasets: DatasetRefs
-    validation: str | None = Field(None, description="Dataset scored after the fit (free-run simulation).")
+    validation: DatasetId | None = Field(None, description="Dataset scored after the fit (free-run simulation).")
     options: dict[str, Any] = Field(default_factory=dict, description="Estimator settings, e.g. {'family': 'auto'}.")
     name: str = ""
 

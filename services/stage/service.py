@@ -440,6 +440,9 @@ class StageService:
             except (frames.FrameError, KeyError, AttributeError, IndexError, TypeError) as error:
                 raise RequestError("invalid", f"payload: a one-row frame with header 'loop' and the loop's command columns is required ({error})",
                                    field="payload") from None
+            if frame.n_samples != 1:  # one step is one sample: a second row would be dropped unplayed
+                raise RequestError("invalid", f"payload: a step frame has exactly one row; this one has {frame.n_samples}",
+                                   field="payload", limit=1)
             if layout is not None and layout.token == token:
                 layout.learn(payload, frame)
                 if layout.hot_prefix is not None and self._frame_row is None:

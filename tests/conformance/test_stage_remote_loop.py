@@ -168,6 +168,10 @@ def test_wrong_loop_tokens_and_bad_requests(stage):
         error = stage.expect_error(keys.STAGE_LOOP_STEP, _step_payload(stage, opened.loop, {axes[0]: 1.0} if len(axes) > 1 else {}),
                                    "invalid")
         assert error.field == "payload", error
+        # One step is one sample (§13): a frame with two rows is refused, not played in part.
+        two_rows = stage.frame({f"{axis}.command": [_mid(stage, axis, 0.2)] * 2 for axis in axes}, {"loop": opened.loop})
+        error = stage.expect_error(keys.STAGE_LOOP_STEP, two_rows, "invalid")
+        assert error.field == "payload", error
         error = stage.expect_error(keys.STAGE_LOOP_CLOSE, json.dumps({"loop": "not-the-loop"}), "not_found")
         assert error.field == "loop", error
         # The stage stays in use by the open loop: a wrong close freed nothing.
