@@ -17,6 +17,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from piezolab.signals import SignalValidationError
 from services.bus.rpc import RemoteError
@@ -151,18 +152,21 @@ async def _http_error(request: Request, error: StarletteHTTPException) -> JSONRe
     return response
 
 
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
+
+
 def allowed_methods(request: Request) -> list[str]:
-    """Every method the path answers (RFC 9110's ``Allow``): the union over all routes matching it.
+    """Every method the path answers (RFC 9110's ``Allow``): each method the app's routes fully match.
 
     Starlette's own 405 names the methods of the first route whose path matched, which is
     one of several when GET and POST of a path are different routes.
     """
-    methods: set[str] = set()
-    for route in request.app.router.routes:
-        path_regex, route_methods = getattr(route, "path_regex", None), getattr(route, "methods", None)
-        if path_regex is not None and route_methods and path_regex.match(request.url.path):
-            methods |= set(route_methods)
-    return sorted(methods)
+    allowed = []
+    for method in _METHODS:
+        scope = {**request.scope, "method": method}
+        if any(route.matches(scope)[0] == Match.FULL for route in request.app.router.routes):
+            allowed.append(method)
+    return allowed
 
 
 class UnexpectedErrors:

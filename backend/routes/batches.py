@@ -13,6 +13,7 @@ from pydantic import TypeAdapter
 from backend.deps import RunsDep
 from backend.errors import ApiError, ErrorBody, NotFound
 from backend.runs.manager import public_run
+from backend.runs.plan import invalid
 from backend.runs.schemas import TERMINAL_STATUSES, BatchAccepted, BatchCreate, BatchesPublic, BatchPublic
 
 router = APIRouter(prefix="/batches", tags=["batches"])
@@ -29,9 +30,9 @@ async def _body(request: Request) -> dict[str, Any]:
             return tomllib.loads(raw.decode())
         return json.loads(raw)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
-        raise ApiError(422, "validation_error", f"body: not a TOML document: {error}") from None
+        raise invalid("body", f"not a TOML document: {error}") from None
     except json.JSONDecodeError as error:
-        raise ApiError(422, "validation_error", f"body: not JSON ({error}); send TOML as application/toml") from None
+        raise invalid("body", f"not JSON ({error}); send TOML as application/toml") from None
 
 
 def batch_public(runs, batch: dict[str, Any]) -> BatchPublic:

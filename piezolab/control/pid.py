@@ -88,4 +88,9 @@ class PID:
         unknown = set(fields) - {"kp", "ki", "kd", "bias", "u_min", "u_max"}
         if unknown:
             raise ValueError(f"pid: unknown fields {sorted(unknown)}")
-        return cls(**{key: float(value) for key, value in fields.items()})
+        numbers = {}
+        for key, value in fields.items():
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"pid.{key}: must be a number, got {value!r}")
+            numbers[key] = float(value)
+        return cls(**numbers)
