@@ -55,6 +55,12 @@ class Settings(BaseSettings):
         description="Host names the backend answers to besides loopback and its bind address (comma-separated), "
                     "e.g. the lab machine's name when it binds 0.0.0.0; any other Host header is refused "
                     "(DNS rebinding, backend/security.py).")
+    bus_auth: Literal["usrpwd", "off"] = Field(
+        "usrpwd", description="usrpwd: only sessions with the stack's bus credentials join its Zenoh bus "
+                              "(services/bus/auth.py); off: anyone who reaches the port does.")
+    bus_secret: str | None = Field(None, min_length=16, pattern=r"^[A-Za-z0-9_.~-]+$",
+                                   description="The bus password (the same on every host of a stack); generated "
+                                               "into <data_dir>/bus-secret if unset.")
     max_upload_bytes: int = Field(64 << 20, gt=0, le=512 << 20, description="Largest dataset file accepted, bytes.")
 
     @field_validator("zenoh_connect", "extra_stages", "allowed_hosts", mode="before")

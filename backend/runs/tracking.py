@@ -29,6 +29,7 @@ from services.stage.client import StageClient
 RUN_REF = "run:"
 MODEL_KEYS = ("model", "tuning_model")  # controller fields that name a model (ff_pid tunes on a second one)  # "run:<ref>/<axis>/<method>": a model produced by an earlier run of the same batch
 FINAL_FRAME_WAIT_S = 5.0
+RELAY_MAX_FRAMES = 64  # recorded chunks waiting for the log: 64 x 3000 samples x 5 columns ~ 8 MB
 SIMULATED_REMOTE_WATCHDOG_MS = 2000.0
 
 
@@ -78,11 +79,14 @@ def stored_model_ids(activity: RunActivity, spec: dict[str, Any]) -> dict[str, A
 class _Relay:
     """Frames of the control service's jobs, kept in order until this run's job id is known."""
 
-    def __init__(self, activity: RunActivity, key: str) -> None:
+    def __init__(self, activity: RunActivity, key: str, max_frames: int = RELAY_MAX_FRAMES) -> None:
         self.activity = activity
         self.job: str | None = None
         self.final = threading.Event()
-        self._frames: queue.Queue = queue.Queue()
+        # Bounded: a stage can record faster than the log is written (a co-located run sends
+        # its chunks as fast as it simulates), and an unbounded queue held whole runs in memory.
+        self._frames: queue.Queue = queue.Queue(maxsize=max_frames)
+        self.overflowed = False
         self._subscriber = activity.session.declare_subscriber(key, self._on_sample)
         self._worker = threading.Thread(target=self._write, name=f"relay-{activity.run_id}", daemon=True)
         self.error: Exception | None = None
@@ -93,7 +97,15 @@ class _Relay:
 
     def _on_sample(self, sample) -> None:
         # Zenoh's callback thread: decode and hand over; the log is written on our own thread.
-        self._frames.put(frames.decode(sample.payload.to_bytes()))
+        # Once the queue is full, every later frame is dropped (not just some): the log stays
+        # a contiguous prefix of the record, and _complete_log fills in the rest from the
+        # control service's stored record when the job has ended. Live watchers miss those samples.
+        if self.overflowed:
+            return
+        try:
+            self._frames.put_nowait(frames.decode(sample.payload.to_bytes()))
+        except queue.Full:
+            self.overflowed = True
 
     def _write(self) -> None:
         while True:
@@ -112,7 +124,7 @@ class _Relay:
 
     def close(self) -> None:
         self._subscriber.undeclare()
-        self._frames.put(None)
+        self._frames.put(None)  # blocks until the writer has room: it is draining, the subscriber is gone
         if self._worker.is_alive():
             self._worker.join(timeout=30)
 
@@ -135,7 +147,7 @@ def execute(activity: RunActivity) -> dict[str, Any]:
         relay.start(job)
         activity.on_abort(lambda: (control.cancel(job), stage.abort()))
         status = _wait(activity, control, job)
-        relay.final.wait(FINAL_FRAME_WAIT_S)
+        relay.final.wait(0.0 if relay.overflowed else FINAL_FRAME_WAIT_S)  # an overflowed relay drops the final frame
     finally:
         relay.close()
     if activity.abort_requested.is_set():

@@ -11,7 +11,8 @@ Several hosts: ``zenoh_mode = "client"`` with ``zenoh_connect = ["tcp/<router>:7
 and a router (``zenoh_mode = "router"``, or ``zenohd``). TLS and access control are
 Zenoh config keys (``transport/link/tls/...``, ``access_control``): put them in a JSON5
 file named by ``zenoh_config``; the keys this module sets (mode, endpoints, scouting)
-are applied over that file.
+are applied over that file. So are the bus credentials (``bus_auth``, services/bus/auth.py):
+by default only sessions that present the stack's user and password join.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import json
 
 import zenoh
 
+from services.bus.auth import bus_credentials
 from services.settings import Settings
 
 
@@ -54,6 +56,12 @@ def zenoh_config(settings: Settings, *, listen: bool | None = None) -> zenoh.Con
     _insert(config, "connect/timeout_ms", 0)
     _insert(config, "scouting/multicast/enabled", False)
     _insert(config, "scouting/gossip/enabled", mode != "client")
+    if settings.bus_auth == "usrpwd":
+        # Every session presents the stack's credentials and checks its peers' against the
+        # same dictionary: a session without them cannot open a transport to any of ours.
+        user, password, dictionary = bus_credentials(settings)
+        _insert(config, "transport/auth/usrpwd", {"user": user, "password": password,
+                                                   "dictionary_file": str(dictionary)})
     return config
 
 

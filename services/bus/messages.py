@@ -69,6 +69,8 @@ class StageStatus(Message):
 class AcquireRequest(Message):
     owner: str = Field(min_length=1, max_length=200)
     ttl_s: float = Field(30.0, gt=0, le=3600, description="Lease lifetime; every operation under the lease renews it.")
+    lease: str | None = Field(None, max_length=200, description="The current lease's token: renews that lease. "
+                              "Without it a held stage is busy, whoever asks (the token, not the owner, is the capability).")
 
 
 class LeaseReply(Message):

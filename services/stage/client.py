@@ -43,6 +43,18 @@ class Recording:
     summary: LoopSummary
 
 
+def _session_of(reply: zenoh.Reply) -> Any:
+    """The Zenoh id of the session that sent ``reply`` (its queryables differ per topic; the session does not)."""
+    replier = reply.replier_id
+    return None if replier is None else replier.zid
+
+
+def second_replier(key: str, first: Any, other: Any) -> ErrorReply:
+    """The error of a query answered by a replier other than the stage's (loud: never use its answer)."""
+    return ErrorReply(code="internal", message=f"{key}: answered by two repliers ({first} and {other}); another "
+                      "session declares a queryable on this stage's key, so the answer cannot be trusted")
+
+
 def list_stages(session: zenoh.Session, timeout_s: float = 2.0) -> list[str]:
     """Ids of the stages whose liveliness token is on the bus."""
     replies = session.liveliness().get(keys.all_stages(keys.STAGE_ALIVE), timeout=timeout_s)
@@ -56,15 +68,24 @@ class StageClient:
         self.session = session
         self.stage_id = keys.check_id(stage_id)
         self.timeout_s = timeout_s
+        self.last_replier: Any = None  # the Zenoh id of the session that answered the last query
 
     def _key(self, topic: str) -> str:
         return keys.stage(self.stage_id, topic)
 
     def _replies(self, topic: str, payload: bytes, encoding: zenoh.Encoding, timeout_s: float) -> Iterator[zenoh.Sample]:
+        """The replies of one query, all from one replier: a second one answering on the stage's key
+        (a stray or hostile queryable) fails the operation rather than mixing its answers in."""
         got_any = False
+        self.last_replier = None
         for reply in self.session.get(self._key(topic), payload=payload, encoding=encoding, timeout=timeout_s,
                                       consolidation=ALL_REPLIES):
             got_any = True
+            replier = _session_of(reply)
+            if self.last_replier is None:
+                self.last_replier = replier
+            elif replier != self.last_replier:
+                raise StageError(second_replier(self._key(topic), self.last_replier, replier))
             if reply.ok is None:
                 raise StageError(error_from(reply.err.payload.to_bytes()))
             yield reply.ok
@@ -73,8 +94,12 @@ class StageClient:
 
     def _json(self, topic: str, request: Any = None, model: type | None = None) -> Any:
         payload = request.model_dump_json(exclude_none=True).encode() if request is not None else b"{}"
-        sample = next(iter(self._replies(topic, payload, JSON, self.timeout_s)))
-        data = sample.payload.to_bytes()
+        # Every reply is read (not just the first), so that a second replier is noticed.
+        samples = list(self._replies(topic, payload, JSON, self.timeout_s))
+        if len(samples) != 1:
+            raise StageError(ErrorReply(code="internal", message=f"{topic}: {len(samples)} replies to one request; "
+                                        "a stage answers once"))
+        data = samples[0].payload.to_bytes()
         return model.model_validate_json(data) if model else json.loads(data)
 
     # -- simple queries -------------------------------------------------------------
@@ -84,8 +109,9 @@ class StageClient:
     def status(self) -> StageStatus:
         return self._json(keys.STAGE_STATUS, None, StageStatus)
 
-    def acquire(self, owner: str, ttl_s: float = 30.0) -> LeaseReply:
-        return self._json(keys.STAGE_ACQUIRE, AcquireRequest(owner=owner, ttl_s=ttl_s), LeaseReply)
+    def acquire(self, owner: str, ttl_s: float = 30.0, lease: str | None = None) -> LeaseReply:
+        """A lease of the stage (``lease``: renew the one held, by its token)."""
+        return self._json(keys.STAGE_ACQUIRE, AcquireRequest(owner=owner, ttl_s=ttl_s, lease=lease), LeaseReply)
 
     def release(self, lease: str) -> None:
         self._json(keys.STAGE_RELEASE, ReleaseRequest(lease=lease))
@@ -170,6 +196,7 @@ class RemoteLoop:
 
     def __init__(self, client: StageClient, opened: LoopOpenReply) -> None:
         self.client = client
+        self.replier = client.last_replier  # the stage session that opened the loop: only its step replies count
         self.token = opened.loop
         self.axes = opened.axes
         self.measured = opened.measured
@@ -231,6 +258,8 @@ class RemoteLoop:
             reply = pending.recv()
         except zenoh.ZError:  # the query ended without a reply (it timed out)
             raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage")) from None
+        if _session_of(reply) != self.replier:
+            raise StageError(second_replier(self.client._key(keys.STAGE_LOOP_STEP), self.replier, _session_of(reply)))
         sample = reply.ok
         if sample is None:
             raise StageError(error_from(reply.err.payload.to_bytes()))
@@ -370,7 +399,7 @@ def _run_compiled_client(loop: RemoteLoop, forms: list, references: np.ndarray,
     runner = CompiledRemoteClient(forms, references, loop.measured_values, loop.request_prefix, preposition=prepositioner)
     book.record = runner.record
     get, request = loop.querier.get, runner.request
-    step = runner.step
+    step, replier = runner.step, loop.replier
     payload = b""  # y(0) came with the loop's opening: runner.ys holds it
     try:
         while True:
@@ -395,6 +424,8 @@ def _run_compiled_client(loop: RemoteLoop, forms: list, references: np.ndarray,
                 reply = get(payload=request, encoding=BINARY).recv()
             except zenoh.ZError:  # the query ended without a reply (it timed out)
                 raise StageError(ErrorReply(code="not_found", message="loop/step: no reply from the stage")) from None
+            if _session_of(reply) != replier:
+                raise StageError(second_replier(loop.client._key(keys.STAGE_LOOP_STEP), replier, _session_of(reply)))
             sample = reply.ok
             if sample is None:
                 raise StageError(error_from(reply.err.payload.to_bytes()))

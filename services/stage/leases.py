@@ -21,6 +21,11 @@ class StageBusy(RuntimeError):
         self.owner = owner
 
 
+def new_token() -> str:
+    """A lease token: 128 random bits, never derived from anything a status shows."""
+    return secrets.token_hex(16)
+
+
 class BadLease(RuntimeError):
     """A lease token that is unknown or expired."""
 
@@ -53,18 +58,29 @@ class LeaseManager:
             lease = self._current()
             return lease.owner if lease else None
 
-    def acquire(self, owner: str, ttl_s: float) -> Lease:
+    def acquire(self, owner: str, ttl_s: float, token: str | None = None) -> Lease:
+        """A new lease of a free stage; or, given the current lease's ``token``, that lease renewed.
+
+        The token is the capability: knowing the holder's ``owner`` (which ``status`` shows
+        everyone) is not enough to take a held stage over.
+        """
         with self._lock:
             lease = self._current()
-            if lease is not None and lease.owner != owner:
-                raise StageBusy(lease.owner, lease.remaining(self._clock()))
-            self._lease = Lease(secrets.token_hex(8), owner, ttl_s, self._clock() + ttl_s)
+            now = self._clock()
+            if lease is not None:
+                if token is None or not secrets.compare_digest(token, lease.token):
+                    raise StageBusy(lease.owner, lease.remaining(now))
+                lease.owner, lease.ttl_s, lease.expires_at = owner, ttl_s, now + ttl_s
+                return lease
+            if token is not None:
+                raise BadLease("lease: unknown or expired lease; acquire without one")
+            self._lease = Lease(new_token(), owner, ttl_s, now + ttl_s)
             return self._lease
 
     def release(self, token: str) -> None:
         with self._lock:
             lease = self._current()
-            if lease is None or lease.token != token:
+            if lease is None or not secrets.compare_digest(token, lease.token):
                 raise BadLease("lease: unknown or expired lease")
             self._lease = None
 
@@ -76,9 +92,9 @@ class LeaseManager:
             if token is None:
                 if lease is not None:
                     raise StageBusy(lease.owner, lease.remaining(now))
-                self._lease = Lease(secrets.token_hex(8), f"implicit:{operation}", 3600.0, now + 3600.0)
+                self._lease = Lease(new_token(), f"implicit:{operation}", 3600.0, now + 3600.0)
                 return self._lease
-            if lease is None or lease.token != token:
+            if lease is None or not secrets.compare_digest(token, lease.token):
                 raise BadLease("lease: unknown or expired lease; acquire the stage again")
             lease.expires_at = now + lease.ttl_s
             return lease

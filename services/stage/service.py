@@ -309,9 +309,11 @@ class StageService:
     def _on_acquire(self, query: zenoh.Query) -> None:
         request = self._json_request(query, AcquireRequest)
         try:
-            lease = self.leases.acquire(request.owner, request.ttl_s)
+            lease = self.leases.acquire(request.owner, request.ttl_s, request.lease)
         except StageBusy as error:
             raise RequestError("busy", str(error)) from None
+        except BadLease as error:
+            raise RequestError("lease", str(error), field="lease") from None
         self._reply_json(query, keys.STAGE_ACQUIRE, LeaseReply(lease=lease.token, owner=lease.owner, expires_in_s=lease.ttl_s))
 
     def _on_release(self, query: zenoh.Query) -> None:

@@ -317,7 +317,7 @@ def _wait_for_stage(session: zenoh.Session, stage_id: str, where: str) -> None:
 
 
 @pytest.fixture(scope="session")
-def stage(pytestconfig: pytest.Config) -> Iterator[StageUnderTest]:
+def stage(pytestconfig: pytest.Config, tmp_path_factory: pytest.TempPathFactory) -> Iterator[StageUnderTest]:
     stage_id = pytestconfig.getoption("--stage")
     if stage_id is not None:
         settings = _stage_settings(pytestconfig)
@@ -332,7 +332,7 @@ def stage(pytestconfig: pytest.Config) -> Iterator[StageUnderTest]:
     settings = _stage_settings(
         pytestconfig, zenoh_port=free_port(), zenoh_mode="peer", zenoh_connect=[], zenoh_config=None,
         bind="127.0.0.1", stage_id=LAUNCHED_STAGE_ID, plant="xt-stage", seed=0, watchdog_ms=50.0,
-        max_samples=LAUNCHED_MAX_SAMPLES,
+        max_samples=LAUNCHED_MAX_SAMPLES, data_dir=tmp_path_factory.mktemp("stage-var"),  # its bus secret
     )
     with stage_process(settings):
         session = open_session(settings, listen=False)

@@ -61,6 +61,25 @@ def test_a_lease_holder_has_the_stage_to_itself_until_it_releases(stage):
         stage.query_json(keys.STAGE_RELEASE, {"lease": other.lease})
 
 
+def test_the_token_not_the_owner_is_the_capability(stage):
+    # status shows everyone the holder's owner string: it must not be a way to take the stage over.
+    lease = _acquire(stage, A)
+    try:
+        assert stage.status().owner == A
+        error = stage.expect_error(keys.STAGE_ACQUIRE, json.dumps({"owner": A}), "busy")
+        assert A in error.message, error
+        stage.expect_error(keys.STAGE_ACQUIRE, json.dumps({"owner": A, "lease": "0" * 32}), "busy")  # a guess is no token
+        # The holder renews with its token and keeps it; the stage is still its own.
+        renewed = LeaseReply.model_validate(stage.query_json(keys.STAGE_ACQUIRE, {"owner": A, "lease": lease.lease}))
+        assert renewed.lease == lease.lease and renewed.owner == A
+        result = stage.stream(keys.STAGE_PLAYBACK, _playback(stage, lease=lease.lease))
+        assert result.summary.n_samples == 10
+        assert lease.lease not in json.dumps(stage.query_json(keys.STAGE_STATUS, {}))
+    finally:
+        stage.query_json(keys.STAGE_RELEASE, {"lease": lease.lease})
+    assert stage.status().owner is None
+
+
 def test_an_operation_without_a_lease_holds_the_stage_only_while_it_runs(stage):
     result = stage.stream(keys.STAGE_PLAYBACK, _playback(stage))
     assert result.summary.n_samples == 10

@@ -1,0 +1,136 @@
+"""Only the stack's own sessions join its bus, and a second replier on a stage key is caught.
+
+A real stage process on a free loopback port with the default ``bus_auth = "usrpwd"``.
+The attacks of the issue, each refused: a session without the credentials (or with a
+wrong password) sees no stage, cannot query or command it, and a queryable it declares on
+the stage's key never answers the stack's clients. An insider with the credentials that
+declares a second queryable on the stage's key makes the stack's client fail loudly
+instead of using its replies.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+import zenoh
+
+from services.bus import keys
+from services.bus.auth import SECRET_FILE, bus_credentials
+from services.bus.config import open_session
+from services.launch import free_port, stage_process
+from services.settings import Settings
+from services.stage.client import StageClient, StageError, list_stages
+
+pytestmark = pytest.mark.service
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    settings = Settings(data_dir=tmp_path_factory.mktemp("var"), zenoh_port=free_port(), extra_stages=[])
+    with stage_process(settings):
+        session = open_session(settings, listen=False)
+        try:
+            deadline = time.monotonic() + 30
+            while settings.stage_id not in list_stages(session, timeout_s=1.0):
+                assert time.monotonic() < deadline, "the stage did not come up"
+            yield settings, session
+        finally:
+            session.close()
+
+
+def _outsider(settings, **changes):
+    """A session of someone who reaches the port but is not the stack: no credentials, or wrong ones."""
+    return open_session(settings.model_copy(update=changes), listen=False)
+
+
+def test_the_secret_is_private_and_shared_by_the_stack(stack, tmp_path):
+    settings, session = stack
+    path = settings.data_dir / SECRET_FILE
+    assert path.stat().st_mode & 0o777 == 0o600
+    user, password, dictionary = bus_credentials(settings)
+    assert dictionary == path and path.read_text() == f"{user}:{password}\n" and len(password) >= 32
+    assert StageClient(session, settings.stage_id, timeout_s=5).info().id == settings.stage_id
+
+
+@pytest.mark.parametrize("outsider", ["no credentials", "wrong password"])
+def test_a_session_without_the_credentials_can_neither_see_nor_command_the_stage(stack, tmp_path, outsider):
+    settings, session = stack
+    changes = {"bus_auth": "off"} if outsider == "no credentials" else {
+        "bus_secret": "not-the-stack-s-password-0123456789", "data_dir": tmp_path}
+    rogue = _outsider(settings, **changes)
+    try:
+        time.sleep(1.0)  # time to try and join
+        assert list_stages(rogue, timeout_s=1.0) == []
+        client = StageClient(rogue, settings.stage_id, timeout_s=2.0)
+        with pytest.raises(StageError) as unanswered:
+            client.status()
+        assert unanswered.value.reply.code == "not_found"
+        with pytest.raises(StageError):
+            client.abort()
+        with pytest.raises(StageError):
+            client.acquire("rogue")
+        # Its fake status queryable never answers the stack's own clients.
+        fake = rogue.declare_queryable(keys.stage(settings.stage_id, keys.STAGE_STATUS),
+                                       lambda query: query.reply(query.key_expr, json.dumps({"state": "fault"})))
+        try:
+            time.sleep(0.5)
+            for _ in range(5):
+                assert StageClient(session, settings.stage_id, timeout_s=5).status().state != "fault"
+        finally:
+            fake.undeclare()
+    finally:
+        rogue.close()
+    assert StageClient(session, settings.stage_id, timeout_s=5).status().owner is None
+
+
+def test_a_second_replier_on_the_stage_key_fails_the_operation_loudly(stack):
+    settings, session = stack
+    insider = open_session(settings, listen=False)  # has the credentials: auth alone cannot stop it
+    try:
+        fake = insider.declare_queryable(
+            keys.stage(settings.stage_id, keys.STAGE_STATUS),
+            lambda query: query.reply(query.key_expr, json.dumps({"id": settings.stage_id, "state": "fault",
+                                                                  "saturation_counts": {}, "last_applied": {}})))
+        try:
+            time.sleep(0.5)
+            with pytest.raises(StageError) as refused:
+                StageClient(session, settings.stage_id, timeout_s=5).status()
+            assert "two repliers" in refused.value.reply.message or "replies to one request" in refused.value.reply.message
+        finally:
+            fake.undeclare()
+        time.sleep(0.5)
+        assert StageClient(session, settings.stage_id, timeout_s=5).status().state == "idle"
+    finally:
+        insider.close()
+
+
+def test_a_second_replier_on_loop_steps_ends_the_remote_loop(stack):
+    settings, session = stack
+    client = StageClient(session, settings.stage_id, timeout_s=5)
+    loop = client.open_loop(["x"], watchdog_ms=10_000)
+    insider = open_session(settings, listen=False)
+    try:
+        low, high = client.info().axes[0].input_range
+        loop.step({"x": (low + high) / 2})
+        fake = insider.declare_queryable(keys.stage(settings.stage_id, keys.STAGE_LOOP_STEP),
+                                         lambda query: query.reply(query.key_expr, b"fake"))
+        try:
+            time.sleep(0.5)
+            with pytest.raises(StageError) as refused:
+                for _ in range(2000):  # until the fake answers first (it does, within a few steps)
+                    loop.step({"x": (low + high) / 2})
+            assert "two repliers" in refused.value.reply.message
+        finally:
+            fake.undeclare()
+    finally:
+        insider.close()
+        client.abort()
+        try:
+            loop.close()
+        except StageError:
+            pass
+        deadline = time.monotonic() + 10
+        while client.status().owner is not None and time.monotonic() < deadline:
+            time.sleep(0.1)
