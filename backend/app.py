@@ -17,6 +17,7 @@ from backend import __version__
 from backend.auth import install_auth
 from backend.errors import ERROR_RESPONSES, install_error_handlers
 from backend.limits import BodyLimit
+from backend.memory import trim_after_runs
 from backend.routes import batches, console, datasets, health, models, runs, signals, stages
 from backend.panels.viser_app import start_panels
 from backend.runs.manager import RunManager
@@ -35,6 +36,7 @@ def create_app(settings: Settings) -> FastAPI:
         app.state.session = open_session(settings)
         app.state.store = RunStore(Path(settings.data_dir) / STORE_FILE)
         app.state.runs = RunManager(app.state.session, settings, app.state.store)
+        app.state.runs.subscribe(trim_after_runs)  # a run's record leaves the arenas when it ends
         panels = start_panels(settings, app.state.runs)
         panels.signal_panel.add_stages(extra.stage_id for extra in settings.extra_stage_settings())
         app.state.panels_url = panels.url

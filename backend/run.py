@@ -5,6 +5,7 @@ from __future__ import annotations
 import uvicorn
 
 from backend.app import create_app
+from backend.memory import limit_malloc_arenas
 from services.settings import Settings
 
 
@@ -23,6 +24,7 @@ class _Server(uvicorn.Server):
 
 
 def serve_backend(settings: Settings) -> int:
+    limit_malloc_arenas()  # before uvicorn and Zenoh start their threads (backend/memory.py)
     # A bounded graceful stop: requests still open after it are cut, so SIGTERM always ends the process.
     config = uvicorn.Config(create_app(settings), host=settings.bind, port=settings.http_port,
                             log_level="info", lifespan="on", timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)

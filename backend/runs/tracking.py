@@ -15,6 +15,7 @@ import time
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from backend.runs.activity import RunAborted, RunActivity
 from backend.runs.plan import invalid, tracking_references
@@ -87,7 +88,11 @@ class _Relay:
         # its chunks as fast as it simulates), and an unbounded queue held whole runs in memory.
         self._frames: queue.Queue = queue.Queue(maxsize=max_frames)
         self.overflowed = False
-        self._subscriber = activity.session.declare_subscriber(key, self._on_sample)
+        # Called on Zenoh's own thread (indirect=False): zenoh-python's default hands a Python
+        # callback its samples through an unbounded channel, which held a whole fast run's
+        # frames when this relay could not keep up. _on_sample only decodes and queues (or drops).
+        self._subscriber = activity.session.declare_subscriber(
+            key, zenoh.handlers.Callback(self._on_sample, indirect=False))
         self._worker = threading.Thread(target=self._write, name=f"relay-{activity.run_id}", daemon=True)
         self.error: Exception | None = None
 
