@@ -19,12 +19,11 @@ from backend.deps import SessionDep, SettingsDep
 from backend.errors import ApiError, ErrorBody, FieldErrorBody, NotFound
 from backend.routes.datasets import ident_call
 from piezolab.identify.procedure import simulate_json
-from services.ident.messages import DatasetId, DatasetRefs, IdRef, JobRequest, Method
+from services.ident.messages import FAMILIES, DatasetId, DatasetRefs, IdRef, JobRequest, Method
 from services.job_service import JobRef
 
 router = APIRouter(prefix="/models", tags=["models"])
 
-FAMILIES = ("auto", "nn", "gpi", "bw")
 ModelStatus = Literal["queued", "running", "ready", "failed"]
 _STATUS = {"queued": "queued", "running": "running", "succeeded": "ready", "failed": "failed", "cancelled": "failed"}
 

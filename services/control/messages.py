@@ -34,7 +34,7 @@ class AxisTracking(Strict):
 
 
 class TrackingRequest(Strict):
-    stage: str
+    stage: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$", description="A stage id (one key chunk).")
     placement: Placement = "colocated"
     axes: dict[str, AxisTracking] = Field(min_length=1)
     ident: str | None = Field(None, description="Identification service the model ids refer to "

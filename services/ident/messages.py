@@ -11,7 +11,8 @@ Method = Literal["sandwich", "hammerstein", "pi", "arx", "second_order"]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # NaN and infinities are refused like unknown fields: JSON parsers accept them, no job means them.
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 # A dataset id as the store makes them (letters, digits and -): checked where a request names one,
@@ -27,12 +28,23 @@ class DatasetRefs(Strict):
                              description="Further identification records for step 2 (e.g. the sweep with pulses).")
 
 
+FAMILIES = ("auto", "nn", "gpi", "bw")  # the sandwich's hysteresis families (piezolab.identify)
+
+
 class JobRequest(Strict):
     method: Method
     datasets: DatasetRefs
     validation: DatasetId | None = Field(None, description="Dataset scored after the fit (free-run simulation).")
     options: dict[str, Any] = Field(default_factory=dict, description="Estimator settings, e.g. {'family': 'auto'}.")
     name: str = ""
+
+    @model_validator(mode="after")
+    def _family_is_known(self) -> "JobRequest":
+        # Checked here, not only by the backend: a job may come straight from the bus.
+        family = self.options.get("family")
+        if family is not None and family not in FAMILIES:
+            raise ValueError(f"options.family: unknown family {family!r}; known: {', '.join(FAMILIES)}")
+        return self
 
     @model_validator(mode="after")
     def _sandwich_needs_both_records(self) -> "JobRequest":
