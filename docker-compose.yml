@@ -4,6 +4,9 @@
 # against the code (every command a real `piezolab` subcommand, every variable a setting).
 # Services connect to the router in client mode; to put a stage on another host, run its
 # container there with PIEZOLAB_ZENOH_CONNECT pointing at the router's host.
+# The bus admits only sessions with the stack's credentials (services/bus/auth.py): every
+# service mounts the data volume, whose bus-secret the first to start generates; on another
+# host, copy that file into its data dir (or set PIEZOLAB_BUS_SECRET on every host).
 x-piezolab: &piezolab
   build: .
   image: piezolab:latest
@@ -13,7 +16,9 @@ services:
   router:
     <<: *piezolab
     command: ["piezolab", "router"]
+    volumes: ["piezolab-data:/data"]
     environment:
+      PIEZOLAB_DATA_DIR: "/data"
       PIEZOLAB_BIND: "0.0.0.0"
       PIEZOLAB_ZENOH_PORT: "7447"
     ports:
@@ -23,7 +28,9 @@ services:
     <<: *piezolab
     command: ["piezolab", "stage"]
     depends_on: [router]
+    volumes: ["piezolab-data:/data"]
     environment:
+      PIEZOLAB_DATA_DIR: "/data"
       PIEZOLAB_ZENOH_MODE: "client"
       PIEZOLAB_ZENOH_CONNECT: "tcp/router:7447"
       PIEZOLAB_STAGE_ID: "xt1"
@@ -35,7 +42,9 @@ services:
     <<: *piezolab
     command: ["piezolab", "stage"]
     depends_on: [router]
+    volumes: ["piezolab-data:/data"]
     environment:
+      PIEZOLAB_DATA_DIR: "/data"
       PIEZOLAB_ZENOH_MODE: "client"
       PIEZOLAB_ZENOH_CONNECT: "tcp/router:7447"
       PIEZOLAB_STAGE_ID: "cc1"

@@ -22,13 +22,14 @@ def _wait_for_stage(session, stage_id, timeout_s=20.0, also=()):
     raise AssertionError(f"stage {stage_id} never appeared on the bus")
 
 
-def test_stage_and_client_in_client_mode_through_a_router():
+def test_stage_and_client_in_client_mode_through_a_router(tmp_path):
     port = free_port()
-    router_settings = Settings(zenoh_mode="router", zenoh_port=port)
+    # One data dir: the router, the stage and the client share its bus secret (services/bus/auth.py).
+    router_settings = Settings(zenoh_mode="router", zenoh_port=port, data_dir=tmp_path)
     router = open_session(router_settings)  # a zenoh session opened in router mode
     try:
         client_settings = Settings(zenoh_mode="client", zenoh_connect=[f"tcp/127.0.0.1:{port}"], stage_id="routed",
-                                   zenoh_port=free_port())
+                                   zenoh_port=free_port(), data_dir=tmp_path)
         with stage_process(client_settings):
             session = open_session(client_settings)
             try:

@@ -13,8 +13,8 @@ from services.stage.client import StageClient, list_stages, run_remote_loop
 
 
 @pytest.fixture(scope="module")
-def stage():
-    settings = Settings(zenoh_port=free_port(), stage_id="trk")
+def stage(tmp_path_factory):
+    settings = Settings(zenoh_port=free_port(), stage_id="trk", data_dir=tmp_path_factory.mktemp("var"))  # its bus secret
     with stage_process(settings):
         session = open_session(settings, listen=False)
         deadline = time.monotonic() + 20
