@@ -115,8 +115,8 @@ def _requests(base, i):
     yield _send(base, "POST", "/api/runs", j(_tracking(600, stage=f"../s{i}")))
     yield _send(base, "POST", "/api/runs", j(_tracking(600)).replace(b'"kp": 0.39', b'"kp": NaN'))
     yield _send(base, "POST", "/api/runs", b"\xff\xfe{" + bytes([i % 256]))
-    if i % 10 == 0:  # the heavy ones: a long reference designed and checked (then busy), a long preview
-        yield _send(base, "POST", "/api/runs", j(_tracking(9_000_000, queue=False, name=f"x{i}")))
+    if i % 10 == 0:  # the heavy ones: a long reference designed, then its controller refused; a long preview
+        yield _send(base, "POST", "/api/runs", j(_tracking(9_000_000, {"type": "pid", "kp": 0.3, "gain": 1})))
         yield _send(base, "POST", "/api/signals/preview", j({"type": "swept_sine", "params": {"n_samples": 2_000_000 + i}}))
     yield _send(base, "POST", "/api/batches", j({"name": f"b{i}", "runs": [_tracking(600), {"kind": "x"}]}))
     yield _send(base, "POST", "/api/signals/preview", j({"type": "degenerated", "max_points": 200_000}))
