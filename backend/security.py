@@ -14,7 +14,9 @@ requests alike, before any route):
   on every cross-origin POST and WebSocket, so a foreign origin is refused (403). Without
   a token, a request with no ``Origin`` at all comes from no browser (a script, the CLI,
   a batch); it is accepted on loopback with ``api_auth = "auto"`` (such a process could
-  read ``<data_dir>/api-token`` anyway) and needs the token everywhere else. WebSockets
+  read ``<data_dir>/api-token`` anyway). Where the token is required (beyond loopback,
+  or ``api_auth = "token"``) only the token counts: off loopback any client can write any
+  ``Origin``. WebSockets
   are reads: they need an own (or no) ``Origin``, and the token where reads need one
   (never, today).
 - **Content type**: a mutating request with a body must say ``application/json`` (the
@@ -100,8 +102,8 @@ class RequestGuard:
     """The ASGI middleware of the module docstring.
 
     ``token``: the bearer token this backend accepts (None: none exists, so only the
-    Origin rule applies). ``token_required``: requests that are not from the console's
-    origin need the token (the backend listens beyond loopback, or ``api_auth = "token"``).
+    Origin rule applies). ``token_required``: every mutating request needs the token,
+    whatever its origin (the backend listens beyond loopback, or ``api_auth = "token"``).
     """
 
     def __init__(self, app: Callable, *, hosts: Iterable[str], token: str | None, token_required: bool) -> None:
@@ -155,7 +157,9 @@ class RequestGuard:
                 "www-authenticate": "Bearer"}
         if origin is not None and not own:
             return 403, "forbidden", "Origin", f"Origin {origin!r} is not this backend's console; send the bearer token", {}
-        if self.token_required and not own:
+        if self.token_required:
+            # Beyond loopback anyone on the network can write any Origin (it protects from
+            # browsers only): there the token is the one proof, the console's origin too.
             return 401, "unauthorized", "Authorization", "missing Authorization: Bearer <token>", {
                 "www-authenticate": "Bearer"}
         return None

@@ -46,6 +46,14 @@ def test_mutating_requests_need_the_token(base):
     assert status == 422 and body["error"]["fields"][0]["field"] == "stage"
 
 
+def test_where_the_token_is_required_an_origin_is_no_substitute(base):
+    # A non-browser client can write the console's Origin: with the token required it proves nothing.
+    status, body, _ = request(base, "POST", "/api/runs", _pid_run(), headers={"Origin": base})
+    assert status == 401 and body["error"]["fields"][0]["field"] == "Authorization", body
+    status, body, _ = request(base, "POST", "/api/runs", _pid_run(), headers={"Origin": "http://evil.example"})
+    assert status == 403 and body["error"]["fields"][0]["field"] == "Origin", body
+
+
 def test_reads_stay_open_and_health_says_auth_is_on(base):
     status, health, _ = request(base, "GET", "/api/health")
     assert status == 200 and health["auth"] is True
