@@ -67,7 +67,7 @@ MAX_SIMULATE_SAMPLES = 200_000
 
 
 class SimulateRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid")  # NaN and infinities: the route names the first such sample
 
     u: list[float] = Field(min_length=1, max_length=MAX_SIMULATE_SAMPLES,
                            description="Input samples (V), at the model's sample rate; finite.")

@@ -154,4 +154,5 @@ def test_bodies_over_the_limit_are_413_before_they_are_parsed(base):
                            json.dumps({"u": [1.0] * 200_001}).encode())
     _refused(status, body, "u")
     status, body, _ = _raw(base, "POST", "/api/models/job-000000000000/simulate", b'{"u": [1.0, NaN]}')
-    _refused(status, body, "u.1")
+    _refused(status, body, "u")
+    assert "sample 1" in body["error"]["message"], body
