@@ -1,9 +1,13 @@
-"""Reference plants of PLANT.md, selectable by name.
+"""Simulated plants selectable by name: the reference plants of PLANT.md and the zoo.
 
     plant = make_plant("xt-stage", seed=0)          # or "cc-actuator"
     y = plant.measure()                              # y_m(k), µm per axis
     record = plant.run(u)                            # u: (n, n_axes) V
     record.columns["x.measured"], record.saturated
+
+The zoo (:mod:`piezolab.plants.zoo`: two-axis piezo stages of other forms,
+:func:`zoo_members`; :mod:`piezolab.plants.cc_zoo`: LuGre actuators, :func:`cc_zoo_members`)
+is selectable the same way; every member's class has ``describe()``.
 
 Add new plants beside these (a module and an entry in :data:`PLANTS`); never change the
 reference ones silently.
@@ -17,9 +21,11 @@ import numpy as np
 
 from .base import Plant, PlantRecord, adc, adc_code, clamp_input, dac_code, quantise_dac, safe_state_ramp
 from .cc_actuator import CCActuator
+from .cc_zoo import CC_ZOO_PLANTS, cc_zoo_members
 from .xt_stage import XTStage, rate_independent_bouc_wen
+from .zoo import ZOO_PLANTS, ZooPlant, noise_floor_um, zoo_members
 
-PLANTS: dict[str, type[Plant]] = {XTStage.name: XTStage, CCActuator.name: CCActuator}
+PLANTS: dict[str, type[Plant]] = {XTStage.name: XTStage, CCActuator.name: CCActuator, **ZOO_PLANTS, **CC_ZOO_PLANTS}
 
 
 def make_plant(name: str, seed: int = 0, **options) -> Plant:
@@ -64,14 +70,18 @@ __all__ = [
     "Plant",
     "PlantRecord",
     "XTStage",
+    "ZooPlant",
     "adc",
     "adc_code",
     "benchmark_waveform",
+    "cc_zoo_members",
     "clamp_input",
     "dac_code",
     "make_plant",
+    "noise_floor_um",
     "plant_throughput",
     "quantise_dac",
     "rate_independent_bouc_wen",
     "safe_state_ramp",
+    "zoo_members",
 ]
