@@ -29,8 +29,8 @@ gives the same output whether a path is sampled once or twice as densely:
 - ``H_RELAY``: Preisach, s = w0 v + Σ μ_i γ_i with relays γ_i ∈ {0, 1} that switch on at
   v ≥ α_i and off at v ≤ β_i (β_i < α_i), μ_i a density sampled on a grid.
 - ``H_SMOOTH_HYSTERON``: Krasnosel'skii–Pokrovskii-type smooth hysterons
-  k_i ← max(k_i, tanh((v − α_i)/w)) on ascent, min(k_i, tanh((v − β_i)/w)) on descent;
-  s = w0 v + Σ μ_i (k_i − k_i,rest).
+  k_i ← max(k_i, R((v − α_i)/w)) on ascent, min(k_i, R((v − β_i)/w)) on descent, R a C¹
+  ridge from −1 to 1 over ±w; s = w0 v + Σ μ_i (k_i − k_i,rest).
 - ``H_DUHEM``: Duhem / Coleman–Hodgdon, ds/dt = α_± |v̇| (f(v) − s) + v̇ g(v) with a
   cubic anhysteretic curve f, linear g and rates α₊ (ascent), α₋ (descent). Along a
   monotone segment this is a linear ODE in v with polynomial forcing, solved in closed
@@ -85,8 +85,9 @@ P_GAIN, P_OFFSET, P_NOISE = 47, 48, 49  # sensor gain, offset (µm), noise σ (�
 P_ADC_LOW, P_ADC_LSB = 50, 51  # ADC range start (µm) and LSB (µm)
 P_FS = 52
 P_OP = 64  # operator arrays: r⁺ / α at P_OP, r⁻ / β at P_OP + MAX, weight at P_OP + 2 MAX,
-#            rest value (smooth hysterons) at P_OP + 3 MAX
-N_PARAMS = P_OP + 4 * MAX_HYSTERONS
+#            rest value (smooth hysterons) or relay order by β (Preisach) at P_OP + 3 MAX,
+#            β sorted (Preisach) at P_OP + 4 MAX
+N_PARAMS = P_OP + 5 * MAX_HYSTERONS
 
 # ---- state columns (per axis, values at the current instant k) ----
 S_MEAS, S_V, S_H, S_Q, S_Y, S_TRUE, S_CREEP = 0, 1, 2, 3, 4, 5, 6
@@ -220,6 +221,16 @@ def _duhem_segment(s, v0, v1, p):
     return p1 + (s - p0) * math.exp(alpha * dv)
 
 
+@njit(cache=True, inline="always")
+def _ridge(x):
+    """The smooth hysterons' ridge: −1, x(3 − x²)/2 on −1…1 (C¹, increasing), +1."""
+    if x <= -1.0:
+        return -1.0
+    if x >= 1.0:
+        return 1.0
+    return 0.5 * x * (3.0 - x * x)
+
+
 @njit(cache=True)
 def hysteresis_step(p, st, v0, v1):
     """Move the hysteresis memory in ``st`` along v0 → v1; returns h(v1) (before creep)."""
@@ -242,26 +253,50 @@ def hysteresis_step(p, st, v0, v1):
             st[S_OP + i] = z
             s += p[P_OP + 2 * m + i] * z
     elif kind == H_RELAY:
-        for i in range(n):
-            if v1 >= p[P_OP + i]:
-                st[S_OP + i] = 1.0
-            elif v1 <= p[P_OP + m + i]:
-                st[S_OP + i] = 0.0
-            s += p[P_OP + 2 * m + i] * st[S_OP + i]
+        # Relays sorted by α (β alongside), their order by β at P_OP + 3 MAX and the sorted
+        # β at P_OP + 4 MAX. After every step all relays with α ≤ v are on and all with
+        # β ≥ v off, so a step switches on exactly those with α in (v0, v1] (ascent) or
+        # off those with β in [v1, v0) (descent): the same states as testing every relay
+        # at v1. μ are multiples of 2⁻⁴⁰, so the running sum is exact in any order.
+        total = st[S_SCALAR]
+        if v1 > v0:
+            alphas = p[P_OP : P_OP + n]
+            start = np.searchsorted(alphas, v0, side="right")
+            stop = np.searchsorted(alphas, v1, side="right")
+            for i in range(start, stop):
+                if st[S_OP + i] == 0.0:
+                    st[S_OP + i] = 1.0
+                    total += p[P_OP + 2 * m + i]
+        elif v1 < v0:
+            betas = p[P_OP + 4 * m : P_OP + 4 * m + n]
+            start = np.searchsorted(betas, v1, side="left")
+            stop = np.searchsorted(betas, v0, side="left")
+            for r in range(start, stop):
+                i = int(p[P_OP + 3 * m + r])
+                if st[S_OP + i] == 1.0:
+                    st[S_OP + i] = 0.0
+                    total -= p[P_OP + 2 * m + i]
+        st[S_SCALAR] = total
+        s += total
     elif kind == H_SMOOTH_HYSTERON:
+        # k ← max(k, R((v − α)/w)) on ascent, min(k, R((v − β)/w)) on descent; a
+        # saturated hysteron (k = ±1) cannot move further that way and is skipped
         width = p[P_WIDTH]
+        total = 0.0
         for i in range(n):
             k = st[S_OP + i]
-            if v1 > v0:
-                ridge = math.tanh((v1 - p[P_OP + i]) / width)
+            if v1 > v0 and k < 1.0:
+                ridge = _ridge((v1 - p[P_OP + i]) / width)
                 if ridge > k:
                     k = ridge
-            elif v1 < v0:
-                ridge = math.tanh((v1 - p[P_OP + m + i]) / width)
+                    st[S_OP + i] = k
+            elif v1 < v0 and k > -1.0:
+                ridge = _ridge((v1 - p[P_OP + m + i]) / width)
                 if ridge < k:
                     k = ridge
-            st[S_OP + i] = k
-            s += p[P_OP + 2 * m + i] * (k - p[P_OP + 3 * m + i])
+                    st[S_OP + i] = k
+            total += p[P_OP + 2 * m + i] * (k - p[P_OP + 3 * m + i])
+        s += total
     elif kind == H_DUHEM:
         st[S_SCALAR] = _duhem_segment(st[S_SCALAR], v0, v1, p)
         s += st[S_SCALAR]

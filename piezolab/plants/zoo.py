@@ -68,6 +68,8 @@ def _hysteresis_columns(row: np.ndarray, axis: ZooAxis) -> None:
     row[Z.P_OP + m : Z.P_OP + m + n] = h.second
     row[Z.P_OP + 2 * m : Z.P_OP + 2 * m + n] = h.weight
     row[Z.P_OP + 3 * m : Z.P_OP + 3 * m + n] = h.rest
+    if h.kind == Z.H_RELAY:
+        row[Z.P_OP + 4 * m : Z.P_OP + 4 * m + n] = np.sort(h.second)
 
 
 def _scale_output(row: np.ndarray, axis: ZooAxis) -> None:

@@ -68,6 +68,7 @@ class Hysteresis:
     second: np.ndarray = field(default_factory=lambda: np.zeros(0))  # r⁻ or β per operator
     weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
     rest: np.ndarray = field(default_factory=lambda: np.zeros(0))  # smooth hysterons' rest value
+    #   or, for relays, their order by β (as floats)
     poly_shape: tuple[float, float, float] = (1.0, 0.0, 0.0)  # c1, c2, c3 of P(x), P(1) = 1
 
 
@@ -135,6 +136,11 @@ def _grid(rng: np.random.Generator, levels: int, top: float, linear_range: tuple
     return alpha, beta, _weights(density, (1.0 - linear) * 10.0 / swing), linear
 
 
+def _smooth_ridge(x: float) -> float:
+    """The smooth hysterons' C¹ ridge (as in the kernel): −1, x(3 − x²)/2 on −1…1, +1."""
+    return float(np.clip(0.5 * x * (3.0 - x * x), -1.0, 1.0)) if -1.0 < x < 1.0 else float(np.sign(x))
+
+
 def _hysteresis(spec: MemberSpec, rng: np.random.Generator) -> Hysteresis:
     family, n = spec.family, spec.n_operators
     if family in ("pi-sym", "pi-asym", "rate-pi"):
@@ -149,12 +155,17 @@ def _hysteresis(spec: MemberSpec, rng: np.random.Generator) -> Hysteresis:
         return Hysteresis(kind, linear, scalars, up, down, weight, np.zeros(n), _monotone_poly(rng, spec.output_poly))
     if family == "preisach":
         alpha, beta, weight, linear = _grid(rng, n, 10.5, (0.4, 0.6), swing=1.0)
-        return Hysteresis(Z.H_RELAY, linear, {}, alpha, beta, weight, np.zeros(len(alpha)),
+        # the kernel wants the relays sorted by α, their order by β, and μ on a 2⁻⁴⁰ grid
+        by_alpha = np.lexsort((beta, alpha))
+        alpha, beta = alpha[by_alpha], beta[by_alpha]
+        weight = np.round(weight[by_alpha] * 2.0**40) / 2.0**40
+        by_beta = np.argsort(beta, kind="stable").astype(np.float64)
+        return Hysteresis(Z.H_RELAY, linear, {}, alpha, beta, weight, by_beta,
                           _monotone_poly(rng, spec.output_poly))
     if family == "kp":
         alpha, beta, weight, linear = _grid(rng, n, 10.0, (0.3, 0.5), swing=2.0)
-        width = rng.uniform(0.3, 0.7)
-        rest = np.tanh(-beta / width)  # as if descended to v = 0
+        width = rng.uniform(0.5, 1.2)  # the ridge rises over v ± width
+        rest = np.array([_smooth_ridge(-b / width) for b in beta])  # as if descended to v = 0
         return Hysteresis(Z.H_SMOOTH_HYSTERON, linear, {Z.P_WIDTH: width}, alpha, beta, weight, rest,
                           _monotone_poly(rng, spec.output_poly))
     if family in ("duhem", "coleman-hodgdon"):
@@ -246,7 +257,7 @@ _FAMILY_TEXT = {
     "pi-asym": "asymmetric PI ({n} plays, unequal thresholds{poly})",
     "rate-pi": "rate-dependent PI ({n} plays, thresholds growing with |v̇|{poly})",
     "preisach": "Preisach ({relays} relays on a {n}-level grid, Gaussian density{poly})",
-    "kp": "smooth-hysteron KP ({relays} tanh hysterons on a {n}-level grid{poly})",
+    "kp": "smooth-hysteron KP ({relays} C¹-ridge hysterons on a {n}-level grid{poly})",
     "duhem": "asymmetric Duhem (α₊ ≠ α₋, cubic anhysteretic f{poly})",
     "coleman-hodgdon": "Coleman–Hodgdon (linear f, constant g{poly})",
     "bw-sym": "Bouc–Wen (symmetric{poly})",

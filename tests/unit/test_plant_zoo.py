@@ -307,3 +307,19 @@ def test_simulated_stage_driver_runs_a_zoo_member():
     plant = make_plant("zoo-everything")
     assert driver.info.sensor_range == plant.sensor_range and driver.info.output_range == plant.output_range
     assert "x.sensor_true" in driver.apply(np.full((10, 2), 5.0))
+
+
+def test_preisach_relays_match_testing_every_relay():
+    """The kernel's sorted-threshold update equals the plain rule (on at v ≥ α, off at v ≤ β) relay by relay."""
+    member = build_member("zoo-preisach")
+    for j, axis in enumerate(member.axes):
+        h = axis.hysteresis
+        p = member.params[j]
+        v = _reversing_path(10 + j)
+        state = np.zeros(len(h.first))
+        expected = []
+        for value in v:
+            state = np.where(value >= h.first, 1.0, np.where(value <= h.second, 0.0, state))
+            s = h.linear * value + float(np.sum(h.weight * state))
+            expected.append(s * (p[Z.P_POLY1] + s * (p[Z.P_POLY2] + s * p[Z.P_POLY3])))
+        assert np.max(np.abs(Z.hysteresis_path(v, p) - np.array(expected))) < 1e-9
