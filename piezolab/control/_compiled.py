@@ -32,8 +32,8 @@ and ``ST`` = [I, e_prev, u_ff, s2, s1].
 :mod:`piezolab.control._stepping` on views of P and S.
 
 Cache caveat: numba's on-disk cache notices edits to this file only. The kernels called
-here from :mod:`piezolab.control._stepping`, :mod:`piezolab.plants._kernels` and
-:mod:`piezolab.models.hysteresis_models` are compiled into these; after editing one of
+here from :mod:`piezolab.control._stepping`, :mod:`piezolab.plants._kernels`,
+:mod:`piezolab.plants._zoo_kernels` and :mod:`piezolab.models.hysteresis_models` are compiled into these; after editing one of
 those, touch this file (the bit-for-bit tests fail on a stale kernel).
 """
 
@@ -47,13 +47,14 @@ from numba import njit
 from piezolab.control._stepping import (_bouc_wen_forward_step, _bouc_wen_inverse_step, _gpi_forward_step,
                                         _gpi_inverse_step, _lti_step, _nn_step)
 from piezolab.plants._kernels import cc_run, xt_run
+from piezolab.plants._zoo_kernels import zoo_run
 
 # controller kinds
 PID, IMC, FF_PID = 1, 2, 3
 # hysteresis block kinds
 BW_FORWARD, BW_INVERSE, GPI_FORWARD, GPI_INVERSE, NN = 1, 2, 3, 4, 5
-# plant kernels
-XT_PLANT, CC_PLANT = 0, 1
+# plant kernels: xt-stage, cc-actuator (and the cc zoo), the plant zoo
+XT_PLANT, CC_PLANT, ZOO_PLANT = 0, 1, 2
 
 # float slots of one controller
 (F_B, F_A, F_Z,
@@ -447,6 +448,8 @@ def _apply_and_record(plant_kind, params, state, noise, pos, sat_call, sat_total
         u1[0, j] = clamped
     if plant_kind == XT_PLANT:
         xt_run(u1, params, state, noise, pos, out1, sat_call, sat_total)
+    elif plant_kind == ZOO_PLANT:
+        zoo_run(u1, params, state, noise, pos, out1, sat_call, sat_total)
     else:
         cc_run(u1, params, state, noise, pos, out1, sat_call, sat_total)
     for j in range(na):

@@ -33,6 +33,7 @@ from piezolab.control.imc import IMCController, InverseChain
 from piezolab.control.pid import PID
 from piezolab.control.tracking import PrePositioner
 from piezolab.plants import _kernels as plant_kernels
+from piezolab.plants import _zoo_kernels as zoo_kernels
 from piezolab.plants.base import Plant
 
 __all__ = ["CLIENT_DONE", "CLIENT_FAULT", "CLIENT_LAYOUT", "STEP_CLAMPED", "STEP_DECLINED", "STEP_OK",
@@ -173,10 +174,14 @@ def _flat(arrays: list[np.ndarray], dtype) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plant_kind(plant) -> int | None:
-    """Which plant kernel the compiled loop calls for ``plant`` (None: not a reference plant)."""
+    """Which plant kernel the compiled loop calls for ``plant`` (None: a kernel it does not know).
+
+    The reference plants' kernels, and the plant zoo's one (the cc zoo runs on ``cc_run``).
+    """
     if not isinstance(plant, Plant):
         return None
-    return {plant_kernels.xt_run: K.XT_PLANT, plant_kernels.cc_run: K.CC_PLANT}.get(plant.kernel_arrays().kernel)
+    return {plant_kernels.xt_run: K.XT_PLANT, plant_kernels.cc_run: K.CC_PLANT,
+            zoo_kernels.zoo_run: K.ZOO_PLANT}.get(plant.kernel_arrays().kernel)
 
 
 class _PlantRow:

@@ -93,6 +93,8 @@ class CCZooActuator(Plant):
             raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
         self.substeps = int(substeps)
         p = CC_ZOO_SETS[self.name]
+        # rated stroke: 90 % of the quasi-static T·10 V/k (friction holds a little back)
+        self.output_range = (0.0, float(math.floor(0.9 * 10 * p.static_gain_um_per_v)))
         params = np.zeros((1, K.CC_N_PARAMS))
         params[0, [K.CC_M, K.CC_C, K.CC_K, K.CC_T]] = p.m, p.c, p.k, p.T
         params[0, [K.CC_SIGMA0, K.CC_SIGMA1, K.CC_SIGMA2]] = p.sigma0, p.sigma1, p.sigma2

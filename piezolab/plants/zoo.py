@@ -171,7 +171,8 @@ def build_member(name: str) -> ZooMember:
     out_low = max(a.offset_um + m for a, m in zip(axes, margin))
     out_high = min(float(r) - m for r, m in zip(reach, margin))
     output_range = (math.ceil(out_low * 10) / 10, math.floor(out_high * 10) / 10)
-    return ZooMember(spec, axes, params, (low, high), output_range, describe_member(spec, list(axes)))
+    description = f"{describe_member(spec, list(axes))} · sensor {low:g}…{high:g} µm"
+    return ZooMember(spec, axes, params, (low, high), output_range, description)
 
 
 class ZooPlant(Plant):

@@ -323,3 +323,42 @@ def test_preisach_relays_match_testing_every_relay():
             s = h.linear * value + float(np.sum(h.weight * state))
             expected.append(s * (p[Z.P_POLY1] + s * (p[Z.P_POLY2] + s * p[Z.P_POLY3])))
         assert np.max(np.abs(Z.hysteresis_path(v, p) - np.array(expected))) < 1e-9
+
+
+# --------------------------------------------------------------------------- closed loops
+
+
+def _executor_run(name, compiled, reference):
+    from piezolab.control import PID
+    from piezolab.control.tracking import PrePositioner
+    from services.stage.driver import SimulatedStageDriver
+    from services.stage.executor import Executor
+
+    chunks = []
+    executor = Executor(SimulatedStageDriver(name, seed=0), compiled_loops=compiled)
+    outcome = executor.run_colocated({"x": PID(kp=0.02, ki=0.003), "y": PID(kp=0.01, ki=0.002)}, reference, reset=True,
+                                     preposition=PrePositioner([reference[0, 0] - 2, reference[0, 1] - 2], band_um=0.05,
+                                                              max_samples=6000),
+                                     on_chunk=lambda columns, start: chunks.append(columns))
+    columns = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
+    return executor, outcome, columns
+
+
+@pytest.mark.parametrize("name", ["zoo-everything", "zoo-preisach"])
+def test_a_closed_loop_runs_compiled_and_stepped_alike(name):
+    """The executor's compiled co-located loop steps the zoo kernel too, bit for bit the Python loop; PI tracks."""
+    from piezolab.control.compiled import plant_kind
+
+    assert plant_kind(make_plant(name)) is not None
+    low, high = make_plant(name).output_range
+    t = np.arange(6000) / FS
+    r = low + (high - low) * (0.5 - 0.3 * np.cos(2 * np.pi * 5 * t))
+    reference = np.column_stack([r, r[::-1]])
+    (ex_a, out_a, cols_a), (ex_b, out_b, cols_b) = (_executor_run(name, c, reference) for c in (True, False))
+    assert out_a == out_b and out_a.preposition_state == "settled"
+    assert list(cols_a) == list(cols_b)
+    for column in cols_a:
+        assert cols_a[column].tobytes() == cols_b[column].tobytes(), column
+    assert ex_a.driver.measure().tobytes() == ex_b.driver.measure().tobytes()
+    tracked = cols_a["x.measured"][-3000:] - cols_a["x.reference"][-3000:]
+    assert np.max(np.abs(tracked)) < 0.1 * (high - low)

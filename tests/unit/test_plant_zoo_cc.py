@@ -76,3 +76,11 @@ def test_noise_floor_reads_the_position():
     floor = noise_floor_um(record, "x")
     assert floor == np.max(np.abs(record.columns["x.measured"] - record.columns["x.position"]))
     assert 0.004 < floor < 0.011
+
+
+def test_rated_stroke_is_reached():
+    for name in MEMBERS:
+        plant = make_plant(name)
+        low, high = plant.output_range
+        x = plant.run(np.full((9000, 1), 10.0)).columns["x.position"]
+        assert low == 0.0 and 0.8 * x[-1] < high < x[-1]
