@@ -13,10 +13,10 @@ module turns a recipe into a :class:`~piezolab.plants.base.Plant`:
 
 - each axis's hysteresis output is scaled so that its quasi-static response at 10 V
   (creep settled) is the axis's stroke;
-- the sensor range is chosen from a noise-free probe run (slow 0→10→0 V triangle, long
-  0↔10 V steps, 0↔10 V pulses of 1–40 samples): it starts at 0 (or below the lowest
-  reading, if ringing undershoots) and ends ≥ 5 % of the span above the highest reading,
-  rounded up to 5 µm; the ADC is 16 bit over that range;
+- the sensor range is chosen from a noise-free probe run (:func:`range_probe`: slow
+  triangle, long 0↔10 V steps, 0↔10 V pulses of 1–6 samples, two decaying chirps): it
+  starts at 0 (or below the lowest reading, if ringing undershoots) and ends ≥ 5 % of the
+  span above the highest reading, rounded up to 5 µm; the ADC is 16 bit over that range;
 - the rated stroke (``output_range``, where references must stay) is what every axis
   reaches quasi-statically, 5 % of the stroke in from each end.
 
@@ -112,8 +112,21 @@ def _params_row(axis: ZooAxis) -> np.ndarray:
     return row
 
 
+def _down_chirp(amplitude: float, f0: float, alpha: float, beta: float, offset: float, n: int, fs: float) -> np.ndarray:
+    """A e^(−αk) [sin φ(k) + 1] + offset with f(k) = f0 e^(−βk), φ(k) = 2π/fs Σ_{j<k} f(j)."""
+    k = np.arange(n)
+    phase = 2 * np.pi / fs * np.concatenate([[0.0], np.cumsum(f0 * np.exp(-beta * k[:-1]))])
+    return amplitude * np.exp(-alpha * k) * (np.sin(phase) + 1.0) + offset
+
+
 def range_probe(fs: float = FS) -> np.ndarray:
-    """The commands (V, one column) the sensor range is chosen on (see the module docstring)."""
+    """The commands (V, one column) the sensor range is chosen on (see the module docstring).
+
+    A slow 0→10→0 V triangle, 0↔10 V steps held 3 s / 0.5 s, 0→10→0 V and 10→0→10 V
+    pulses of 1–6 samples, and two decaying down-chirps of the identification records'
+    kind (3 V from 800 Hz, 2.5 V from 300 Hz, starting from rest), which pass the
+    resonances below 1 kHz.
+    """
     n_ramp = int(0.2 * fs)
     up = np.linspace(0.0, 10.0, n_ramp)
     parts = [up, up[::-1], np.full(int(3.0 * fs), 10.0), np.zeros(int(0.5 * fs))]
@@ -123,6 +136,8 @@ def range_probe(fs: float = FS) -> np.ndarray:
     for width in range(1, 7):
         parts += [np.zeros(width), np.full(int(0.01 * fs), 10.0)]
     parts += [np.zeros(int(0.2 * fs))]
+    parts += [_down_chirp(3.0, 800.0, 0.0003, 0.0006, 1.1, 4000, fs), np.zeros(int(0.1 * fs))]
+    parts += [_down_chirp(2.5, 300.0, 0.0006, 0.0003, 1.1, 5000, fs), np.zeros(int(0.1 * fs))]
     return np.concatenate(parts)
 
 

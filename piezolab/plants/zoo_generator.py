@@ -244,7 +244,7 @@ ZOO_SPECS: tuple[MemberSpec, ...] = (
     MemberSpec("zoo-resonant", 110, "bw-sym", driver_order=2, delay=3,
                flexure_hz=4500.0, flexure_zeta=0.025, offset_um=(4.0, 8.0), stroke_um=(25.0, 40.0)),
     MemberSpec("zoo-offset", 111, "kp", n_operators=8, output_poly=2, driver_order=3, delay=2,
-               flexure_hz=600.0, flexure_zeta=0.1, offset_um=(15.0, 19.5), stroke_um=(30.0, 50.0)),
+               flexure_hz=600.0, flexure_zeta=0.3, offset_um=(15.0, 19.5), stroke_um=(30.0, 50.0)),
     MemberSpec("zoo-driver3", 112, "pi-sym", n_operators=6, output_poly=2, driver_order=3, delay=3,
                flexure_hz=1200.0, flexure_zeta=0.25, offset_um=(2.0, 6.0), stroke_um=(50.0, 80.0)),
     MemberSpec("zoo-everything", 113, "duhem", output_poly=1, driver_order=2, delay=1,

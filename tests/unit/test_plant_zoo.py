@@ -87,7 +87,7 @@ PINNED = {
     "zoo-rate": (32.06536360695892, 2879.0455335179095, 1.2136348008599347, 0.004853007762074146, (0.0, 55.0)),
     "zoo-creep": (31.409611531065952, 2337.7566834814706, 3.2908908278111886, 0.003380793110831604, (0.0, 40.0)),
     "zoo-resonant": (28.971406847185676, 4384.291904925991, 5.782716599274787, 0.0011432168705223474, (-35.0, 85.0)),
-    "zoo-offset": (36.10848600698388, 653.7960158911393, 16.789851157405238, 0.004216874663133379, (-15.0, 85.0)),
+    "zoo-offset": (36.10848600698388, 653.7960158911393, 16.789851157405238, 0.004216874663133379, (0.0, 75.0)),
     "zoo-driver3": (53.33118189033784, 1205.8086769593888, 5.932182337910497, 0.0046702907748266435, (-20.0, 100.0)),
     "zoo-everything": (39.17472583615618, 2024.3761337247965, 13.289191993195141, 0.00449576173087852, (-50.0, 125.0)),
 }
@@ -173,19 +173,20 @@ def _probe_columns(name):
 
 @pytest.mark.parametrize("name", MEMBERS)
 def test_stroke_inside_the_sensor_range(name):
-    """Triangle 0→10→0 V, long 0↔10 V steps, pulses of 1–6 samples (the validation's are 3): all inside."""
+    """Triangle 0→10→0 V, long 0↔10 V steps, pulses of 1–6 samples (the validation's are 3), chirps: all inside."""
     member, columns = _probe_columns(name)
     low, high = member.sensor_range
     true = columns["sensor_true"]
     margin = 6 * max(a.noise_um for a in member.axes)
     assert true.min() > low + margin and true.max() < high - margin
-    # and the measured record on the validation signal never touches an ADC end
-    plant = make_plant(name)
-    v = design("xt_validation", {}, FS).samples
-    record = plant.run(np.column_stack([v, v[::-1]]))
-    for axis in plant.axes:
-        measured = record.columns[f"{axis}.measured"]
-        assert measured.min() > low and measured.max() < high
+    # and the measured records of the paper's validation signal and sweep never touch an ADC end
+    for signal in ("xt_validation", "swept_sine"):
+        plant = make_plant(name)
+        v = design(signal, {}, FS).samples
+        record = plant.run(np.column_stack([v, v[::-1]]))
+        for axis in plant.axes:
+            measured = record.columns[f"{axis}.measured"]
+            assert measured.min() > low and measured.max() < high
     # quasi-static major loop on the triangle's rising half: rises, reaches the stroke
     n = int(0.2 * FS)
     for j, axis in enumerate(member.axes):
