@@ -18,8 +18,9 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from piezolab.identify.registry import DEFAULT_METHODS  # the one list of methods
+
 KINDS = ("identification", "tracking")
-DEFAULT_METHODS = ("sandwich", "hammerstein", "pi", "arx")
 MODEL_REFERENCE = re.compile(r"^run:(?P<ref>[A-Za-z0-9_-]+)/(?P<axis>[A-Za-z0-9_]+)/(?P<method>[A-Za-z0-9_]+)$")
 
 

@@ -19,12 +19,13 @@ from backend.deps import SessionDep, SettingsDep
 from backend.errors import ApiError, FieldErrorBody, NotFound
 from backend.routes.datasets import ident_call
 from piezolab.identify.procedure import simulate_json
+from piezolab.identify.registry import FAMILY_CHOICES
 from services.ident.messages import DatasetRefs, IdRef, JobRequest, Method
 from services.job_service import JobRef
 
 router = APIRouter(prefix="/models", tags=["models"])
 
-FAMILIES = ("auto", "nn", "gpi", "bw")
+FAMILIES = FAMILY_CHOICES  # piezolab.identify.registry
 ModelStatus = Literal["queued", "running", "ready", "failed"]
 _STATUS = {"queued": "queued", "running": "running", "succeeded": "ready", "failed": "failed", "cancelled": "failed"}
 

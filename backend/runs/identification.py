@@ -15,6 +15,7 @@ from typing import Any
 from backend.runs.activity import RunAborted, RunActivity
 from backend.runs.plan import identification_records
 from backend.runs.schemas import IdentificationRunCreate
+from piezolab.identify.registry import METHODS
 from piezolab.identify.procedure import simulate_json
 from services.ident.client import IdentClient
 from services.ident.messages import DatasetRefs, JobRequest
@@ -92,7 +93,7 @@ def _identify(activity: RunActivity, spec: IdentificationRunCreate, ident: Ident
                                                       heldout=refs["heldout"], extra=extra),
                                  # options are the sandwich procedure's (the family, …), which the Hammerstein
                                  # model shares (L1 held at 1); the PI and ARX baselines keep their defaults
-                                 options=spec.options if method in ("sandwich", "hammerstein") else {},
+                                 options=spec.options if METHODS[method]["options"] else {},
                                  name=f"{spec.name or activity.run_id} {axis} {method}")
             job = ident.submit(request)
             jobs[(axis, method)] = job["job"]

@@ -10,6 +10,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, Field
 
+from piezolab.identify.registry import DEFAULT_METHODS
 from services.bus.messages import Message
 from services.control.messages import AxisTracking, Placement
 from services.ident.messages import Method
@@ -17,7 +18,7 @@ from services.ident.messages import Method
 RunKind = Literal["identification", "tracking"]
 RunStatus = Literal["queued", "running", "succeeded", "failed", "aborted", "interrupted"]
 TERMINAL_STATUSES = ("succeeded", "failed", "aborted", "interrupted")
-METHODS: tuple[str, ...] = ("sandwich", "hammerstein", "pi", "arx")
+METHODS: tuple[str, ...] = DEFAULT_METHODS  # piezolab.identify.registry
 
 
 class Strict(Message):

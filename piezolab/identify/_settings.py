@@ -14,6 +14,13 @@ from numbers import Integral, Real
 import numpy as np
 
 
+class NotFittedError(ValueError, AttributeError):
+    """An estimator used before ``fit`` (like scikit-learn's: a ValueError and an AttributeError).
+
+    The one such error of every identification estimator (step 1, the hysteresis families,
+    the baselines, the second-order actuator)."""
+
+
 class SettingsError(ValueError):
     """A setting outside its limit; ``field`` names it, ``limit`` states the bound."""
 

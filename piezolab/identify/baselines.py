@@ -22,6 +22,7 @@ import numpy as np
 from scipy.optimize import nnls
 
 from piezolab.hysteresis import play
+from piezolab.identify._settings import NotFittedError
 from piezolab.models.arx import ARXModel
 from piezolab.models.pi import PIModel
 
@@ -30,8 +31,6 @@ __all__ = ["ARXEstimator", "NotFittedError", "PIEstimator", "rls"]
 INF = math.inf
 
 
-class NotFittedError(ValueError, AttributeError):
-    """The estimator is used before ``fit`` (like scikit-learn's, a ValueError and AttributeError)."""
 
 
 def rls(phi: np.ndarray, y: np.ndarray, *, p0: float = 1e6, forgetting: float = 1.0) -> np.ndarray:
@@ -230,17 +229,23 @@ class ARXEstimator(_Estimator):
         "na": ("int", 0, 100),
         "nb": ("int", 1, 100),
         "nk": ("int", 0, 100),
+        "sensor_offset": ("options", (True, False)),
     }
 
-    def __init__(self, *, na: int = 4, nb: int = 4, nk: int = 1) -> None:
+    def __init__(self, *, na: int = 4, nb: int = 4, nk: int = 1, sensor_offset: bool = True) -> None:
         self.na = na
         self.nb = nb
         self.nk = nk
+        self.sensor_offset = sensor_offset
 
     def fit(self, u, y) -> "ARXEstimator":
         self._validate_params()
         u, y = self._check_data(u, y, min_samples=2 * (self.na + self.nb + 1))
         n = u.shape[0]
+        # The sensor's reading at rest (sample 0 of a record from rest precedes any effect of u):
+        # taken off first and put back as the model's output offset, so the free run starts there.
+        rest = float(y[0]) if self.sensor_offset else 0.0
+        y = y - rest
 
         def lagged(s: np.ndarray, lag: int) -> np.ndarray:
             return np.concatenate([np.zeros(min(lag, n)), s[: n - lag]]) if lag else s
@@ -253,6 +258,7 @@ class ARXEstimator(_Estimator):
         self.b_ = np.concatenate([np.zeros(self.nk), theta[self.na : self.na + self.nb]])
         self.offset_ = float(theta[-1])
         self.model_ = ARXModel(
-            tuple(map(float, self.b_)), tuple(map(float, self.a_)), self.offset_, self._fitted_on(n)
+            tuple(map(float, self.b_)), tuple(map(float, self.a_)), self.offset_, self._fitted_on(n), rest
         )
+        self.output_offset_ = rest
         return self

@@ -168,7 +168,7 @@ class SecondOrderActuator:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "k_over_T_"):
-            from piezolab.identify.baselines import NotFittedError
+            from piezolab.identify._settings import NotFittedError
 
             raise NotFittedError("This SecondOrderActuator is not fitted yet: call fit(u, y, fs) first")
 

@@ -31,7 +31,7 @@ from scipy.optimize import least_squares, nnls
 from scipy.signal import lfilter
 
 from piezolab.hysteresis import play
-from piezolab.identify._settings import Limit, SettingsError, validate_settings
+from piezolab.identify._settings import Limit, NotFittedError, SettingsError, validate_settings
 from piezolab.models.hysteresis_models import (
     BoucWenHysteresis,
     ExpandedInputNNHysteresis,
@@ -87,8 +87,6 @@ def _single_blas(method):
     return wrapper
 
 
-class NotFittedError(ValueError, AttributeError):
-    """The estimator is used before ``fit``."""
 
 
 Records = list[tuple[np.ndarray, np.ndarray]]
@@ -568,9 +566,14 @@ class BoucWenFit(_Estimator):
         for alpha, beta, gamma in starts[: self.n_starts]:
             p0 = [alpha, beta / span, gamma / span]
             if not self.normalise:
-                p0 = [slope / (1.0 - alpha) * 0.9, *p0]
+                # d from the record's mean slope; a reconstruction that falls against ŵ1 (slope ≤ 0,
+                # seen on play-type stages) would start d outside its bound d ≥ 0: start it at the
+                # magnitude of the slope instead (at least a small positive scale).
+                p0 = [max(abs(slope), 1e-3) / (1.0 - alpha) * 0.9, *p0]
             lower = [-10.0, -np.inf, -np.inf] if self.normalise else [0.0, -10.0, -np.inf, -np.inf]
             upper = [0.99, np.inf, np.inf] if self.normalise else [np.inf, 0.99, np.inf, np.inf]
+            p0 = np.clip(p0, np.nextafter(np.asarray(lower, float), np.inf),
+                         np.nextafter(np.asarray(upper, float), -np.inf))
             sol = least_squares(residual, p0, bounds=(lower, upper), method="trf", x_scale="jac",
                                 max_nfev=self.max_nfev)
             nfev += sol.nfev

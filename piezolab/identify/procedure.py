@@ -53,18 +53,19 @@ def _fit_pi(degenerate, sweep, heldout, extra, options, progress):
     return _estimator(PIEstimator, options).fit(*_concatenated([sweep, *extra])).model_, {}
 
 
-def _fit_sandwich_like(degenerate, sweep, heldout, extra, options, progress, *, fixed_l1=None):
+def _fit_sandwich_like(degenerate, sweep, heldout, extra, options, progress, *, fixed_l1=None,
+                       method: str = "sandwich"):
     from piezolab.identify.step2 import fit_sandwich
 
     options = dict(options)
     family = options.pop("family", "auto")
-    known = {"family_settings", "select_by", "refine_epochs", "inverse"}
+    known = {"family_settings", "select_by", "refine_epochs", "inverse", "structure", "fit_offset"}
     unknown = sorted(set(options) - known)
     if unknown:
         raise ValueError(f"options: unknown option {unknown[0]!r}; known: family, {', '.join(sorted(known))}")
     if degenerate is None:
         raise ValueError("datasets.degenerate: the sandwich procedure needs the degenerated (step-1) record")
-    progress(0.1, "step 1 (RGIA), step 2 per family, joint refinement")
+    progress(0.1, "structure from the data, step 1 (RGIA), step 2 per family, joint refinement")
     fit = fit_sandwich(degenerate.u, degenerate.y, sweep.u, sweep.y,
                        heldout=(heldout.u, heldout.y) if heldout is not None else None,
                        extra=[(d.u, d.y) for d in extra], family=family, fixed_l1=fixed_l1, **options)
@@ -72,10 +73,12 @@ def _fit_sandwich_like(degenerate, sweep, heldout, extra, options, progress, *, 
                        "identification_rms_um": r.identification_rms, "start": r.start,
                        "fit_seconds": r.seconds.get("total", 0.0) + r.seconds.get("inverse", 0.0)}
                 for name, r in fit.families.items()}
+    selection = fit.selection()
     report = {"family": fit.family, "families": families, "heldout": fit.heldout, "select_by": fit.select_by,
-              "timings": fit.timings}
+              "timings": fit.timings, "structure": selection["structure"], "structures": selection["structures"],
+              "failed": selection["failed"], "offset_um": selection["offset_um"]}
     # Provenance in the model itself: what it was fitted on and with which settings.
-    provenance = {"method": "hammerstein" if fixed_l1 is not None else "sandwich", "family": fit.family,
+    provenance = {"method": method, "family": fit.family, "selection": selection,
                   "options": {"family": family, **options},
                   "records": [{"name": d.name, "samples": d.n_samples, "fs": d.fs}
                               for d in (degenerate, sweep, *extra)],
@@ -92,7 +95,22 @@ def _fit_hammerstein(degenerate, sweep, heldout, extra, options, progress):
     """XT 5.1's Hammerstein model: the sandwich procedure with L1 held at 1."""
     from piezolab.models.lti import LTIModel
 
-    return _fit_sandwich_like(degenerate, sweep, heldout, extra, options, progress, fixed_l1=LTIModel((1.0,)))
+    return _fit_sandwich_like(degenerate, sweep, heldout, extra, options, progress, fixed_l1=LTIModel((1.0,)),
+                              method="hammerstein")
+
+
+def _fit_hammerstein_delay(degenerate, sweep, heldout, extra, options, progress):
+    """A static-gain Hammerstein model whose L1 is the identified delay, z^-(d−1) (d: the record's
+    total delay, :func:`~piezolab.identify.structure.estimate_delay`): the paper's Hammerstein
+    model (L1 = 1) puts every sample of delay into L2, which then has to describe a delay
+    ahead of the hysteresis with dynamics behind it."""
+    from piezolab.identify.structure import estimate_delay
+    from piezolab.models.lti import LTIModel
+
+    records = [(d.u, d.y) for d in (degenerate, sweep, *extra) if d is not None]
+    delay = estimate_delay(records)
+    return _fit_sandwich_like(degenerate, sweep, heldout, extra, options, progress,
+                              fixed_l1=LTIModel((0.0,) * (delay - 1) + (1.0,)), method="hammerstein_delay")
 
 
 def _fit_second_order(degenerate, sweep, heldout, extra, options, progress):
@@ -119,7 +137,8 @@ def _fit_second_order(degenerate, sweep, heldout, extra, options, progress):
     return estimator.model(fitted_on=provenance), report
 
 
-METHODS: dict[str, Callable] = {"sandwich": _fit_sandwich, "hammerstein": _fit_hammerstein, "pi": _fit_pi,
+METHODS: dict[str, Callable] = {"sandwich": _fit_sandwich, "hammerstein": _fit_hammerstein,
+                                "hammerstein_delay": _fit_hammerstein_delay, "pi": _fit_pi,
                                 "arx": _fit_arx, "second_order": _fit_second_order}
 
 
@@ -131,6 +150,9 @@ def identify(method: str, *, sweep: Dataset, degenerate: Dataset | None = None, 
     ``extra``: further identification records every method is fitted on as well (the
     project's pulse sweep, for one). ``heldout`` chooses the sandwich's hysteresis family.
     """
+    from piezolab.identify.registry import METHOD_NAMES
+
+    assert set(METHOD_NAMES) == set(METHODS), "piezolab.identify.registry and procedure.METHODS disagree"
     if method not in METHODS:
         raise ValueError(f"method: unknown identification method {method!r}; known: {sorted(METHODS)}")
     extra = list(extra)

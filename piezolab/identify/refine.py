@@ -84,8 +84,10 @@ def sandwich_rms(model: SandwichModel, records: Sequence[tuple[np.ndarray, np.nd
 class _Layout:
     """θ ↔ (L̂1, Ĥ, L̂2)."""
 
-    def __init__(self, model: SandwichModel, hold_l1_gain: bool) -> None:
+    def __init__(self, model: SandwichModel, hold_l1_gain: bool, fit_offset: bool = True,
+                 hold_l1: bool = False) -> None:
         self.model = model
+        self.fit_offset = fit_offset
         b1, a1 = np.asarray(model.l1.b), np.asarray(model.l1.a)
         b2, a2 = np.asarray(model.l2.b), np.asarray(model.l2.a)
         self.b1, self.b2 = b1, b2
@@ -94,29 +96,38 @@ class _Layout:
         self.b2_idx = np.arange(_first_nonzero(b2) + 1, len(b2))
         self.n_a1, self.n_a2 = len(a1) - 1, len(a2) - 1
         h0 = model.h._refine_vector()
-        parts = [a1[1:], b1[self.b1_idx], h0, a2[1:], b2[self.b2_idx]]
+        if hold_l1:  # L̂1 fixed (a family whose output does not move with L̂1 smoothly)
+            self.b1_idx = np.arange(0)
+            self.n_a1 = 0
+        offset = [float(model.offset)] if fit_offset else []
+        parts = [a1[1:1 + self.n_a1], b1[self.b1_idx], h0, a2[1:], b2[self.b2_idx], offset]
+        self.a1_fixed = a1
         self.sizes = [len(p) for p in parts]
         self.theta0 = np.concatenate(parts)
         lo, hi = model.h._refine_bounds()
         n1 = self.sizes[0] + self.sizes[1]
         n2 = self.sizes[3] + self.sizes[4]
-        self.lower = np.r_[np.full(n1, -np.inf), lo, np.full(n2, -np.inf)]
-        self.upper = np.r_[np.full(n1, np.inf), hi, np.full(n2, np.inf)]
+        self.lower = np.r_[np.full(n1, -np.inf), lo, np.full(n2 + len(offset), -np.inf)]
+        self.upper = np.r_[np.full(n1, np.inf), hi, np.full(n2 + len(offset), np.inf)]
         self.l1_cols = np.arange(n1)
         self.h_cols = np.arange(n1, n1 + len(h0))
-        self.l2_cols = np.arange(n1 + len(h0), len(self.theta0))
+        self.l2_cols = np.arange(n1 + len(h0), n1 + len(h0) + n2)
+        self.offset_col = n1 + len(h0) + n2 if fit_offset else None
 
     def unpack(self, theta):
         theta = np.asarray(theta)
         edges = np.cumsum([0, *self.sizes])
-        a1, b1v, hv, a2, b2v = (theta[edges[i]: edges[i + 1]] for i in range(5))
+        a1, b1v, hv, a2, b2v, c = (theta[edges[i]: edges[i + 1]] for i in range(6))
+        if self.n_a1 == 0 and len(self.a1_fixed) > 1:
+            a1 = np.asarray(self.a1_fixed[1:], dtype=np.float64)
         b1 = self.b1.astype(np.float64).copy()
         b1[self.b1_idx] = b1v
         b2 = self.b2.astype(np.float64).copy()
         b2[self.b2_idx] = b2v
         l1 = LTIModel(tuple(map(float, b1)), (1.0, *map(float, a1)))
         l2 = LTIModel(tuple(map(float, b2)), (1.0, *map(float, a2)))
-        return l1, self.model.h._with_refine_vector(hv), l2
+        offset = float(c[0]) if len(c) else float(self.model.offset)
+        return l1, self.model.h._with_refine_vector(hv), l2, offset
 
 
 def _stable(a) -> bool:
@@ -126,12 +137,15 @@ def _stable(a) -> bool:
 @_single_blas
 def refine_sandwich(model: SandwichModel, records: Sequence[tuple[np.ndarray, np.ndarray]], *,
                     max_epochs: int = 50, tol: float = 1e-4, patience: int = 3,
-                    hold_l1_gain: bool | None = None, solver: str = "lm") -> SandwichModel:
+                    hold_l1_gain: bool | None = None, solver: str = "lm", fit_offset: bool = True,
+                    hold_l1: bool = False) -> SandwichModel:
     """Refine (L̂1, Ĥ, L̂2) jointly on the free-run error of ``records`` = [(u, y), …].
 
     Each record starts at rest; u is the applied command (V), y the measured output (µm).
     ``hold_l1_gain`` (default: only when Ĥ cannot rescale its input) holds L̂1's leading
-    numerator coefficient instead of Ĥ's slope. Returns the refined model; its
+    numerator coefficient instead of Ĥ's slope. ``fit_offset``: the sensor offset c is a
+    parameter too (∂ŷ/∂c = 1), started at the model's. ``hold_l1``: L̂1 is not refined
+    (for a family whose output is piecewise constant in L̂1's coefficients). Returns the refined model; its
     ``fitted_on`` records the RMS error before and after, the evaluations and the time.
     """
     if solver not in ("lm", "least_squares"):
@@ -143,7 +157,7 @@ def refine_sandwich(model: SandwichModel, records: Sequence[tuple[np.ndarray, np
     if hold_l1_gain is None:
         hold_l1_gain = not hasattr(model.h, "rescaled_input")
     model = normalise_sandwich(model)
-    layout = _Layout(model, hold_l1_gain)
+    layout = _Layout(model, hold_l1_gain, fit_offset, hold_l1)
     y_all = np.concatenate([y for _, y in records])
     cache: dict[bytes, tuple] = {}
 
@@ -151,16 +165,16 @@ def refine_sandwich(model: SandwichModel, records: Sequence[tuple[np.ndarray, np
         key = np.asarray(theta).tobytes()
         if key in cache:
             return cache[key]
-        l1, h, l2 = layout.unpack(theta)
+        l1, h, l2, offset = layout.unpack(theta)
         if not (_stable(l1.a) and _stable(l2.a) and getattr(h, "stable", True)):
-            out = (None, l1, h, l2)
+            out = (None, l1, h, l2, offset)
         else:
             sims = []
             for u, _ in records:
                 w1 = l1.simulate(u)
                 w2 = h.simulate(w1)
-                sims.append((w1, w2, l2.simulate(w2)))
-            out = (sims, l1, h, l2)
+                sims.append((w1, w2, l2.simulate(w2) + offset))
+            out = (sims, l1, h, l2, offset)
         cache.clear()
         cache[key] = out
         return out
@@ -173,7 +187,7 @@ def refine_sandwich(model: SandwichModel, records: Sequence[tuple[np.ndarray, np
         return np.where(np.isfinite(r), np.clip(r, -_BIG, _BIG), _BIG)
 
     def jac(theta):
-        sims, l1, h, l2 = simulate(theta)
+        sims, l1, h, l2, offset = simulate(theta)
         jac = np.zeros((len(y_all), len(theta)))
         if sims is None:
             return jac
@@ -183,6 +197,9 @@ def refine_sandwich(model: SandwichModel, records: Sequence[tuple[np.ndarray, np
             n = len(u)
             block = jac[rows: rows + n]
             # L̂2: y = B2/A2 w2 → ∂y/∂b2j = (z^-j/A2) w2, ∂y/∂a2i = −(z^-i/A2) y
+            if layout.offset_col is not None:
+                block[:, layout.offset_col] = 1.0
+            y = y - offset  # L̂2's own output
             cols = [-lag(y, i) for i in range(1, layout.n_a2 + 1)] + [lag(w2, j) for j in layout.b2_idx]
             if cols:
                 block[:, layout.l2_cols] = lfilter([1.0], a2, np.column_stack(cols), axis=0)
@@ -228,7 +245,7 @@ def refine_sandwich(model: SandwichModel, records: Sequence[tuple[np.ndarray, np
         mse1 = float(np.mean(fun(theta) ** 2))
         if mse1 > mse0:
             theta, mse1 = theta0, mse0
-    l1, h, l2 = layout.unpack(theta)
+    l1, h, l2, offset = layout.unpack(theta)
     rms_before, rms_after = float(np.sqrt(mse0)), float(np.sqrt(mse1))
     info = {
         "refined": True, "n_records": len(records), "n_samples": int(len(y_all)), "rms_before": rms_before,
@@ -236,4 +253,5 @@ def refine_sandwich(model: SandwichModel, records: Sequence[tuple[np.ndarray, np
         "hold_l1_gain": bool(hold_l1_gain), "seconds": time.perf_counter() - start_time,
         "start": (model.fitted_on or {}).get("start"),
     }
-    return SandwichModel(l1, h, l2, model.h_inverse, info)
+    info["offset_fitted"] = bool(fit_offset)
+    return SandwichModel(l1, h, l2, model.h_inverse, info, offset)

@@ -53,16 +53,16 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.signal import lfilter
 
-from piezolab.identify.hysteresis_fit import (BoucWenFit, ExpandedInputNN, GeneralizedPI, _single_blas,
-                                              fit_inverse)
+from piezolab.identify.hysteresis_fit import _single_blas, fit_inverse
+from piezolab.identify.registry import FAMILIES  # the one list of families
 from piezolab.identify.refine import refine_sandwich, sandwich_rms
+from piezolab.identify.structure import PARSIMONY, LinearStructure
 from piezolab.models.lti import LTIModel
 from piezolab.models.sandwich import SandwichModel
 
 __all__ = ["FAMILIES", "REFINE_EPOCHS", "FamilyResult", "SandwichFit", "fit_sandwich", "identification_signals",
            "inverse_noise_gain", "reconstruct", "reconstruct_w1", "reconstruct_w2", "sandwich_rms"]
 
-FAMILIES = {"nn": ExpandedInputNN, "gpi": GeneralizedPI, "bw": BoucWenFit}
 _PARAMETRIC = ("bw", "gpi")  # cheap enough for several linear starts
 REFINE_EPOCHS = {"bw": 150, "gpi": 30, "nn": 20}  # LM epochs; the network overfits with more (refine.py)
 
@@ -174,16 +174,45 @@ class SandwichFit:
     model: SandwichModel  # the chosen family's refined model
     family: str
     families: dict[str, FamilyResult]
-    l1_step1: LTIModel
-    l2_step1: LTIModel
+    l1_step1: LTIModel | None
+    l2_step1: LTIModel | None
     heldout: str  # "record" or "sweep tail"
     select_by: str
     timings: dict[str, float] = field(default_factory=dict)
+    structure: LinearStructure | None = None
+    structures: list[dict[str, Any]] = field(default_factory=list)  # every candidate with its held-out error
+    failed: dict[str, str] = field(default_factory=dict)  # family → why it was dropped
+    offset_start: float = 0.0
 
     def summary(self) -> dict[str, Any]:
         return {name: {"heldout_max": r.heldout_max, "heldout_rms": r.heldout_rms,
                        "identification_rms": r.identification_rms, "start": r.start, "seconds": r.seconds}
                 for name, r in self.families.items()}
+
+    def selection(self) -> dict[str, Any]:
+        """What was chosen and from what: written into the model's provenance (JSON-safe:
+        a non-finite error is written as None)."""
+        return _json_safe({
+            "family": self.family, "select_by": self.select_by, "heldout": self.heldout,
+            "structure": self.structure.to_json() if self.structure else None,
+            "structure_label": self.structure.label() if self.structure else None,
+            "structures": self.structures,
+            "families": {name: {"heldout_max_err_um": r.heldout_max, "heldout_rms_err_um": r.heldout_rms,
+                                "identification_rms_um": r.identification_rms, "start": r.start}
+                         for name, r in self.families.items()},
+            "failed": dict(self.failed),
+            "offset_um": float(self.model.offset), "offset_start_um": float(self.offset_start),
+        })
+
+
+def _json_safe(value):
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 def _stabilised(model: LTIModel, radius: float = 0.98) -> LTIModel:
@@ -200,28 +229,17 @@ def _stabilised(model: LTIModel, radius: float = 0.98) -> LTIModel:
     return LTIModel(model.b, tuple(map(float, np.real(np.poly(poles)))))
 
 
-def _neutral(model: LTIModel, gain: float | None) -> LTIModel:
-    """Same orders and delay, poles at 0.5 and 0 (…), one numerator term: the key term, set to
-    give DC gain ``gain`` (L1) or to 1 (L2, ``gain=None``)."""
-    a = np.real(np.poly([0.5] + [0.0] * (len(model.a) - 2))) if len(model.a) > 1 else np.ones(1)
-    b = np.zeros(len(model.b))
-    key = int(np.flatnonzero(np.asarray(model.b))[0])
-    if gain is None:
-        b[key] = 1.0
-    else:
-        b[key] = (gain if np.isfinite(gain) and gain > 0 else 1.0) * np.sum(a)
-    return LTIModel(tuple(map(float, b)), tuple(map(float, a)))
-
-
-def _step1_models(step1, u, y) -> tuple[LTIModel, LTIModel]:
+def _step1_models(step1, u, y, structure: LinearStructure | None) -> tuple[LTIModel, LTIModel]:
     if step1 is None:
         import warnings
 
         from piezolab.identify.step1 import DegenerateSandwichRGIA
 
+        orders = {} if structure is None else {"n1a": structure.n1a, "n1b": structure.n1b, "q1": structure.q1,
+                                               "n2a": structure.n2a, "n2b": structure.n2b, "q2": structure.q2}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            step1 = DegenerateSandwichRGIA().fit(u, y)
+            step1 = DegenerateSandwichRGIA(**orders).fit(u, y)
     if hasattr(step1, "l1_"):
         return step1.l1_, step1.l2_
     l1, l2 = step1
@@ -235,11 +253,31 @@ def _errors(model: SandwichModel, u, y, tail_from: int = 0) -> tuple[float, floa
     return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e * e)))
 
 
-def _step2(name: str, settings: dict, l1: LTIModel, l2: LTIModel, records) -> tuple[Any, SandwichModel]:
-    pairs = [reconstruct(l1, l2, u, y) for u, y in records]
+def _step2(name: str, settings: dict, l1: LTIModel, l2: LTIModel, records, offset: float = 0.0
+           ) -> tuple[Any, SandwichModel]:
+    """Step 2 of one family on (ŵ1, ŵ2) reconstructed with (L̂1, L̂2), the offset taken off y first."""
+    pairs = [reconstruct(l1, l2, u, np.asarray(y) - offset) for u, y in records]
     est = FAMILIES[name](**({"inverse": False} if name == "nn" else {}), **settings)
     est.fit([p[0] for p in pairs], [p[1] for p in pairs])
-    return est, SandwichModel(l1, est.model_, l2)
+    return est, SandwichModel(l1, est.model_, l2, offset=offset)
+
+
+def _static_slope(records, offset: float) -> float:
+    u = np.concatenate([np.asarray(u, dtype=np.float64) for u, _ in records])
+    y = np.concatenate([np.asarray(y, dtype=np.float64) for _, y in records]) - offset
+    slope = float(u @ y) / max(float(u @ u), 1e-300)
+    return slope if np.isfinite(slope) and slope > 0 else 1.0
+
+
+def _failure(error: Exception) -> str:
+    return f"{type(error).__name__}: {error}"
+
+
+# The families every candidate structure is scored with (the lower held-out error counts): the
+# cheap parametric ones, with fewer epochs than their final refinement.
+STRUCTURE_FAMILIES = ("gpi", "bw")
+STRUCTURE_EPOCHS = {"gpi": 10, "bw": 25}
+MAX_STRUCTURES = 10  # candidates the greedy search may score (its time is most of the procedure's)
 
 
 @_single_blas
@@ -247,31 +285,47 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
                  extra: Sequence[tuple] = (), family: str = "auto", step1=None,
                  family_settings: dict[str, dict] | None = None, select_by: str = "max",
                  refine_epochs: dict[str, int] | None = None, inverse: str = "selected",
-                 fixed_l1: LTIModel | None = None) -> SandwichFit:
-    """Identify the sandwich: step 1 → step 2 per family → refinement → choice → Ĥ⁻¹.
+                 fixed_l1: LTIModel | None = None, structure: LinearStructure | dict | str = "auto",
+                 fit_offset: bool = True) -> SandwichFit:
+    """Identify the sandwich: structure → step 1 → step 2 per family → refinement → choice → Ĥ⁻¹.
 
     ``u_*`` are applied commands (V), ``y_*`` measured outputs (µm), each record from rest.
+    ``structure``: "auto" chooses the delay and the orders of L̂1, L̂2 from the data
+    (:mod:`piezolab.identify.structure`: every candidate of the grid refined with the
+    generalised PI family and scored on the held-out record); or a
+    :class:`~piezolab.identify.structure.LinearStructure` (or its dict) to impose one.
     ``step1``: a fitted step-1 estimator (``l1_``, ``l2_``), a pair (L̂1, L̂2), or None to
-    run :class:`~piezolab.identify.step1.DegenerateSandwichRGIA` on the degenerated record.
-    ``family``: "auto" (all three, the lowest held-out error wins, ``select_by`` "max"
-    or "rms") or one of "nn", "gpi", "bw". ``family_settings`` maps a family to its
-    estimator's settings; ``refine_epochs`` overrides :data:`REFINE_EPOCHS` per family.
+    run :class:`~piezolab.identify.step1.DegenerateSandwichRGIA` on the degenerated record
+    at the chosen orders (one of the refinement's linear starts).
+    ``family``: "auto" (every family of :data:`FAMILIES`, the lowest held-out error wins,
+    ``select_by`` "max" or "rms") or one of them. A family that fails is dropped, with its
+    reason in ``failed``; the fit fails only when all do. ``family_settings`` maps a family
+    to its estimator's settings; ``refine_epochs`` overrides :data:`REFINE_EPOCHS`.
     ``inverse``: Ĥ⁻¹ for "all" families, the "selected" one or "none".
     ``fixed_l1``: hold L̂1 at this model through step 2 and the refinement (its gain too,
     so Ĥ's slope is free): ``LTIModel((1.0,))`` gives the Hammerstein model of XT 5.1.
+    ``fit_offset``: estimate the sensor offset c (ŷ = L̂2 Ĥ L̂1 u + c) from the records.
     """
+    from piezolab.identify.structure import (LinearStructure, estimate_delay, grown, neutral_parts,
+                                             rest_offset, smallest_structure)
+
     if family != "auto" and family not in FAMILIES:
         raise ValueError(f"family: must be 'auto' or one of {sorted(FAMILIES)}, got {family!r}")
     if select_by not in ("max", "rms"):
         raise ValueError(f"select_by: must be 'max' or 'rms', got {select_by!r}")
     if inverse not in ("all", "selected", "none"):
         raise ValueError(f"inverse: must be 'all', 'selected' or 'none', got {inverse!r}")
+    if isinstance(structure, dict):
+        try:
+            structure = LinearStructure(**structure)
+        except TypeError as error:
+            raise ValueError(f"structure: {error}") from None
+    if not (structure == "auto" or isinstance(structure, LinearStructure)):
+        raise ValueError(f"structure: must be 'auto' or a LinearStructure, got {structure!r}")
     settings = family_settings or {}
     epochs = {**REFINE_EPOCHS, **(refine_epochs or {})}
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
-    l1_s1, l2_s1 = _step1_models(step1, u_degenerate, y_degenerate)
-    timings["step1"] = time.perf_counter() - t0
 
     u_sweep, y_sweep = np.asarray(u_sweep, dtype=np.float64), np.asarray(y_sweep, dtype=np.float64)
     if heldout is None:
@@ -283,31 +337,125 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
         held = (np.asarray(heldout[0], dtype=np.float64), np.asarray(heldout[1], dtype=np.float64), 0)
         sweep_fit = (u_sweep, y_sweep)
         held_name = "record"
-    records = [(np.asarray(u_degenerate, dtype=np.float64), np.asarray(y_degenerate, dtype=np.float64)),
-               sweep_fit, *[(np.asarray(u, dtype=np.float64), np.asarray(y, dtype=np.float64)) for u, y in extra]]
+    degenerate = None
+    if u_degenerate is not None:
+        degenerate = (np.asarray(u_degenerate, dtype=np.float64), np.asarray(y_degenerate, dtype=np.float64))
+    records = [*([degenerate] if degenerate is not None else []), sweep_fit,
+               *[(np.asarray(u, dtype=np.float64), np.asarray(y, dtype=np.float64)) for u, y in extra]]
+    offset = rest_offset([*records, held[:2]]) if fit_offset else 0.0
+    slope = _static_slope(records, offset)
 
-    starts = {"step1": (_stabilised(l1_s1), _stabilised(l2_s1)),
-              "neutral": (_neutral(l1_s1, l1_s1.dc_gain), _neutral(l2_s1, None))}
+    def refined(name: str, start: str, l1: LTIModel, l2: LTIModel, max_epochs: int):
+        t = time.perf_counter()
+        est, two_step = _step2(name, settings.get(name, {}), l1, l2, records, offset)
+        t_step2 = time.perf_counter() - t
+        model = refine_sandwich(two_step.with_parts(fitted_on={"start": start}), records, max_epochs=max_epochs,
+                                hold_l1_gain=True if fixed_l1 is not None else None, fit_offset=fit_offset,
+                                hold_l1=fixed_l1 is not None)
+        return (float(model.fitted_on["rms_after"]), est, two_step, model,
+                {"step2": t_step2, "refine": time.perf_counter() - t - t_step2})
+
+    # -- the linear structure, chosen on the held-out record
+    structures: list[dict[str, Any]] = []
+    by_structure: dict[LinearStructure, dict[str, tuple]] = {}
+    if structure == "auto":
+        delay = estimate_delay(records)
+        scored: dict[LinearStructure, float] = {}
+
+        def score(candidate: LinearStructure) -> float:
+            if candidate in scored:
+                return scored[candidate]
+            l1, l2 = neutral_parts(candidate)
+            l1 = fixed_l1 if fixed_l1 is not None else LTIModel(
+                tuple(v * slope / max(l2.dc_gain, 1e-12) / max(l1.dc_gain, 1e-12) for v in l1.b), l1.a)
+            entry = {"structure": candidate.to_json(), "label": candidate.label(), "families": {}}
+            fits: dict[str, tuple] = {}
+            for name in STRUCTURE_FAMILIES:
+                try:
+                    result = refined(name, "neutral", l1, l2, STRUCTURE_EPOCHS[name])
+                    hmax, hrms = _errors(result[3], held[0], held[1], held[2])
+                except Exception as error:  # noqa: BLE001 - a family that cannot fit this candidate is noted
+                    entry["families"][name] = {"failed": _failure(error)}
+                    continue
+                fits[name] = result
+                entry["families"][name] = {"heldout_max_err_um": hmax, "heldout_rms_err_um": hrms,
+                                           "identification_rms_um": result[0]}
+            rms = [f["heldout_rms_err_um"] for f in entry["families"].values() if "heldout_rms_err_um" in f]
+            scored[candidate] = min(rms) if rms else float("inf")
+            entry["heldout_rms_err_um"] = scored[candidate]
+            structures.append(entry)
+            by_structure[candidate] = fits
+            return scored[candidate]
+
+        # Greedy search from the smallest physical structure: the best neighbour (one more pole in
+        # L̂1 or L̂2, a sample more or less of delay) while it lowers the held-out RMS error by more
+        # than PARSIMONY, and at most MAX_STRUCTURES candidates scored.
+        current = smallest_structure(delay, fixed_l1=fixed_l1 is not None,
+                                     l1_delay=fixed_l1.delay if fixed_l1 is not None else 0)
+        best = score(current)
+        while True:
+            options = []
+            for candidate in grown(current, fixed_l1=fixed_l1 is not None):
+                if candidate in scored or len(scored) < MAX_STRUCTURES:  # at most MAX_STRUCTURES scored
+                    options.append((score(candidate), candidate))
+            if not options:
+                break
+            value, candidate = min(options, key=lambda o: o[0])
+            if not value < (1.0 - PARSIMONY) * best:
+                break
+            current, best = candidate, value
+        if not np.isfinite(best):
+            raise ValueError("structure: no candidate linear structure could be fitted: " + "; ".join(
+                f"{e['label']}: {e['families']}" for e in structures))
+        structure = current
+        for entry in structures:
+            entry["chosen"] = entry["structure"] == structure.to_json()
+        timings["structure"] = time.perf_counter() - t0
+
+    # -- starts of the refinement at that structure
+    l1_s1 = l2_s1 = None
+    starts: dict[str, tuple[LTIModel, LTIModel]] = {}
+    if fixed_l1 is None and (step1 is not None or degenerate is not None):
+        t = time.perf_counter()
+        try:
+            l1_s1, l2_s1 = _step1_models(step1, *(degenerate or (None, None)), structure)
+            starts["step1"] = (_stabilised(l1_s1), _stabilised(l2_s1))
+        except Exception as error:  # noqa: BLE001 - step 1 is a start among others
+            timings["step1_failed"] = _failure(error)  # type: ignore[assignment]
+        timings["step1"] = time.perf_counter() - t
+    l1_n, l2_n = neutral_parts(structure)
+    l1_n = fixed_l1 if fixed_l1 is not None else LTIModel(
+        tuple(v * slope / max(l2_n.dc_gain, 1e-12) / max(l1_n.dc_gain, 1e-12) for v in l1_n.b), l1_n.a)
+    starts["neutral"] = (l1_n, l2_n)
+    tried: dict[str, dict[str, tuple]] = {}
+    for name, result in by_structure.get(structure, {}).items():
+        # the selection's own fits from the neutral start (fewer epochs: refined on from there)
+        starts[f"structure ({name})"] = (result[3].l1, result[3].l2)
     if fixed_l1 is not None:
         starts = {name: (fixed_l1, l2) for name, (_, l2) in starts.items()}
+
     names = list(FAMILIES) if family == "auto" else [family]
-    results: dict[str, FamilyResult] = {}
-    tried: dict[str, dict[str, tuple]] = {}
+    failed: dict[str, str] = {}
+    t_families = time.perf_counter()
 
     def run(name: str, start: str, l1: LTIModel, l2: LTIModel):
-        t = time.perf_counter()
-        est, two_step = _step2(name, settings.get(name, {}), l1, l2, records)
-        t_step2 = time.perf_counter() - t
-        refined = refine_sandwich(two_step.with_parts(fitted_on={"start": start}), records,
-                                  max_epochs=epochs[name], hold_l1_gain=True if fixed_l1 is not None else None)
-        t_refine = time.perf_counter() - t - t_step2
-        rms = float(refined.fitted_on["rms_after"])
-        tried.setdefault(name, {})[start] = (rms, est, two_step, refined, {"step2": t_step2, "refine": t_refine})
+        if start in tried.get(name, {}):
+            return
+        try:
+            tried.setdefault(name, {})[start] = refined(name, start, l1, l2, epochs[name])
+        except Exception as error:  # noqa: BLE001 - one start failing must not sink the family
+            failed[f"{name}@{start}"] = _failure(error)
+            if not tried[name]:
+                del tried[name]
 
     for name in (n for n in names if n in _PARAMETRIC):
         for start, (l1, l2) in starts.items():
+            if start.startswith("structure (") and start != f"structure ({name})":
+                continue  # another family's linear parts: the network's business, not this family's
+            if start == "neutral" and f"structure ({name})" in starts:
+                continue  # the selection refined this family from the neutral start already: go on from there
             run(name, start, l1, l2)
-    pinned, label = starts["step1"], "step1"
+    pinned, label = starts.get("structure", starts.get("step1", starts["neutral"])), "structure"
     if tried:  # the best refined linear parts: the network's start
         rms, best_name, best_start = min((v[0], n, s) for n, d in tried.items() for s, v in d.items())
         best_model = tried[best_name][best_start][3]
@@ -315,17 +463,28 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     for name in (n for n in names if n not in _PARAMETRIC):
         run(name, label, *pinned)
 
+    results: dict[str, FamilyResult] = {}
     for name in names:
-        rms, est, two_step, refined, secs = min(tried[name].values(), key=lambda v: v[0])
-        start = next(s for s, v in tried[name].items() if v[3] is refined)
-        hmax, hrms = _errors(refined, held[0], held[1], held[2])
+        if name not in tried:
+            failed.setdefault(name, "; ".join(v for k, v in failed.items() if k.startswith(f"{name}@")) or "no start")
+            continue
+        rms, est, two_step, refined_model, secs = min(tried[name].values(), key=lambda v: v[0])
+        start = next(s for s, v in tried[name].items() if v[3] is refined_model)
+        hmax, hrms = _errors(refined_model, held[0], held[1], held[2])
+        if not np.isfinite(hmax):
+            failed[name] = "its free run on the held-out record is not finite"
+            continue
         secs = dict(secs)
         secs["total"] = sum(v[4]["step2"] + v[4]["refine"] for v in tried[name].values())
-        results[name] = FamilyResult(name, refined, two_step, est, hmax, hrms, rms, start, secs,
+        results[name] = FamilyResult(name, refined_model, two_step, est, hmax, hrms, rms, start, secs,
                                      {s: v[0] for s, v in tried[name].items()})
+    failed = {k: v for k, v in failed.items() if "@" not in k or k.split("@")[0] not in results}
+    if not results:
+        raise ValueError("family: every hysteresis family failed: "
+                         + "; ".join(f"{k}: {v}" for k, v in failed.items()))
     key = (lambda r: (r.heldout_max, r.heldout_rms)) if select_by == "max" else (lambda r: (r.heldout_rms, r.heldout_max))
     chosen = min(results.values(), key=key).family
-    timings["step2_refine"] = time.perf_counter() - t0 - timings["step1"]
+    timings["step2_refine"] = time.perf_counter() - t_families
 
     for name, r in results.items():
         if inverse == "all" or (inverse == "selected" and name == chosen):
@@ -337,5 +496,5 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             r.seconds["inverse"] = time.perf_counter() - t
     timings["inverse"] = sum(r.seconds.get("inverse", 0.0) for r in results.values())
     timings["total"] = time.perf_counter() - t0
-    return SandwichFit(results[chosen].model, chosen, results, l1_s1, l2_s1, held_name, select_by, timings)
-
+    return SandwichFit(results[chosen].model, chosen, results, l1_s1, l2_s1, held_name, select_by, timings,
+                       structure, structures, failed, offset)

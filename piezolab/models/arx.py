@@ -7,7 +7,9 @@
 ``b`` holds the full numerator with the delay n_k as leading zeros and ``a = [1, a_1, …]``
 (the :class:`~piezolab.models.lti.LTIModel` convention). Free run means the model's own
 past outputs are fed back (never the measured ones), from rest: u, y = 0 before sample 0.
-By linearity that is ``B/A·u + c/A·1``, computed with two ``lfilter`` calls.
+By linearity that is ``B/A·u + c/A·1``, computed with two ``lfilter`` calls; plus
+``output_offset``, the sensor's reading at rest (a constant on the output, not inside the
+recursion, so it holds from sample 0).
 """
 
 from __future__ import annotations
@@ -28,14 +30,16 @@ class ARXModel:
     a: tuple[float, ...] = (1.0,)
     offset: float = 0.0
     fitted_on: dict[str, Any] | None = field(default=None, compare=False)
+    output_offset: float = 0.0  # µm, the sensor's reading at rest, added to the free run
 
     def __post_init__(self) -> None:
         if not self.a or self.a[0] != 1.0:
             raise ValueError(f"a: the first denominator coefficient must be 1, got {self.a[:1]}")
         if not self.b:
             raise ValueError("b: at least one numerator coefficient is required")
-        if not (all(np.isfinite(self.b)) and all(np.isfinite(self.a)) and np.isfinite(self.offset)):
-            raise ValueError("b, a, offset: coefficients must be finite")
+        if not (all(np.isfinite(self.b)) and all(np.isfinite(self.a)) and np.isfinite(self.offset)
+                and np.isfinite(self.output_offset)):
+            raise ValueError("b, a, offset, output_offset: coefficients must be finite")
 
     @property
     def dc_gain(self) -> float:
@@ -46,12 +50,16 @@ class ARXModel:
         """Free-run output for the command path ``u`` from rest."""
         u = np.asarray(u, dtype=np.float64)
         a = np.asarray(self.a)
-        return lfilter(np.asarray(self.b), a, u) + lfilter([self.offset], a, np.ones_like(u))
+        return (lfilter(np.asarray(self.b), a, u) + lfilter([self.offset], a, np.ones_like(u))
+                + self.output_offset)
 
     def to_json(self) -> dict[str, Any]:
         params = {"b": list(map(float, self.b)), "a": list(map(float, self.a)), "offset": float(self.offset)}
+        if self.output_offset:
+            params["output_offset"] = float(self.output_offset)
         return envelope("arx", params, self.fitted_on)
 
     @classmethod
     def _from_params(cls, params: dict[str, Any], fitted_on: dict[str, Any] | None) -> "ARXModel":
-        return cls(tuple(params["b"]), tuple(params["a"]), float(params["offset"]), fitted_on)
+        return cls(tuple(params["b"]), tuple(params["a"]), float(params["offset"]), fitted_on,
+                   float(params.get("output_offset", 0.0)))

@@ -2,7 +2,8 @@
 
 .. math:: \\hat y = \\hat L_2\\bigl(\\hat H[\\hat L_1(u)]\\bigr)
 
-simulated in free run from rest. Normalisation (XT §3.3 key terms): L̂2's first nonzero
+simulated in free run from rest, plus a constant sensor offset c (what the sensor reads
+at rest: a real stage's rarely reads 0). Normalisation (XT §3.3 key terms): L̂2's first nonzero
 numerator coefficient b21 is 1 and, for the families that can express it exactly,
 Ĥ's initial branch has slope 1 at the origin; so ŵ1 = L̂1(u) and ŵ2 = Ĥ[ŵ1] are the
 plant's w1, w2 up to the gains those two conventions fix.
@@ -31,11 +32,14 @@ class SandwichModel:
     l2: LTIModel
     h_inverse: Any | None = None
     fitted_on: dict[str, Any] | None = field(default=None, compare=False)
+    offset: float = 0.0  # µm, the sensor's reading at rest: ŷ = L̂2(Ĥ[L̂1(u)]) + c
 
     def __post_init__(self) -> None:
         for name in ("l1", "l2"):
             if not isinstance(getattr(self, name), LTIModel):
                 raise TypeError(f"SandwichModel.{name}: an LTIModel is required, got {type(getattr(self, name)).__name__}")
+        if not np.isfinite(self.offset):
+            raise ValueError(f"SandwichModel.offset: must be finite, got {self.offset!r}")
         if not isinstance(self.h, Model):
             raise TypeError(f"SandwichModel.h: a model with simulate/to_json is required, got {type(self.h).__name__}")
 
@@ -45,11 +49,11 @@ class SandwichModel:
         return w1, self.h.simulate(w1)
 
     def simulate(self, u) -> np.ndarray:
-        return self.l2.simulate(self.intermediate(u)[1])
+        return self.l2.simulate(self.intermediate(u)[1]) + self.offset
 
     def with_parts(self, **parts) -> "SandwichModel":
         values = {"l1": self.l1, "h": self.h, "l2": self.l2, "h_inverse": self.h_inverse,
-                  "fitted_on": self.fitted_on}
+                  "fitted_on": self.fitted_on, "offset": self.offset}
         values.update(parts)
         return SandwichModel(**values)
 
@@ -57,10 +61,13 @@ class SandwichModel:
         params = {"l1": self.l1.to_json(), "h": self.h.to_json(), "l2": self.l2.to_json()}
         if self.h_inverse is not None:
             params["h_inverse"] = self.h_inverse.to_json()
+        if self.offset:
+            params["offset"] = float(self.offset)
         return envelope("sandwich", params, self.fitted_on)
 
     @classmethod
     def _from_params(cls, params: dict[str, Any], fitted_on: dict[str, Any] | None) -> "SandwichModel":
         inverse = params.get("h_inverse")
         return cls(model_from_json(params["l1"]), model_from_json(params["h"]), model_from_json(params["l2"]),
-                   None if inverse is None else model_from_json(inverse), fitted_on)
+                   None if inverse is None else model_from_json(inverse), fitted_on,
+                   float(params.get("offset", 0.0)))

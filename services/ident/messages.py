@@ -6,8 +6,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from piezolab.identify.registry import METHOD_NAMES
+
 # second_order: CC eq. 3's continuous linear part (m/T, c/T, k/T), the compound controller's model.
-Method = Literal["sandwich", "hammerstein", "pi", "arx", "second_order"]
+Method = Literal[METHOD_NAMES]  # piezolab.identify.registry: the one list
 
 
 class Strict(BaseModel):

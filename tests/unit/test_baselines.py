@@ -180,10 +180,22 @@ def test_arx_recovers_an_exact_arx_system():
     rng = np.random.default_rng(1)
     u = rng.uniform(0, 10, 2000)
     truth = ARXModel(b=(0.0, 0.5, -0.2), a=(1.0, -1.2, 0.5), offset=0.3)
-    model = ARXEstimator(na=2, nb=2, nk=1).fit(u, truth.simulate(u)).model_
+    model = ARXEstimator(na=2, nb=2, nk=1, sensor_offset=False).fit(u, truth.simulate(u)).model_
     np.testing.assert_allclose(model.a, truth.a, atol=1e-10)
     np.testing.assert_allclose(model.b, truth.b, atol=1e-10)
     assert model.offset == pytest.approx(truth.offset, abs=1e-9)
+
+
+def test_arx_recovers_a_sensor_offset():
+    """A sensor that reads 5 µm at rest: the free run starts there, not at 0 (a constant on the output)."""
+    rng = np.random.default_rng(2)
+    u = rng.uniform(0, 10, 2000)
+    truth = ARXModel(b=(0.0, 0.5, -0.2), a=(1.0, -1.2, 0.5), output_offset=5.0)
+    model = ARXEstimator(na=2, nb=2, nk=1).fit(u, truth.simulate(u)).model_
+    np.testing.assert_allclose(model.a, truth.a, atol=1e-10)
+    np.testing.assert_allclose(model.b, truth.b, atol=1e-10)
+    assert model.output_offset == pytest.approx(5.0, abs=1e-12) and model.offset == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(model.simulate(u), truth.simulate(u), atol=1e-9)
 
 
 @pytest.mark.parametrize("method", ["rls", "lstsq", "ridge", "nnls"])
