@@ -60,7 +60,7 @@ _ADC_MIN, _ADC_MAX = 0.0, 65535.0
 # hysteresis family codes
 H_PLAY, H_RATE_PLAY, H_RELAY, H_SMOOTH_HYSTERON, H_DUHEM, H_BOUC_WEN = 1, 2, 3, 4, 5, 6
 
-MAX_HYSTERONS = 528  # a 33-level Preisach grid (528 relays) is the largest member
+MAX_HYSTERONS = 528  # operators per axis: up to a 33-level Preisach grid (528 relays)
 MAX_CREEP = 3
 
 # ---- params columns (per axis) ----
@@ -95,7 +95,7 @@ S_XD = 8  # driver state, 3
 S_FIFO = 11  # delayed commands, 3 (S_FIFO + i holds u(k−1−i))
 S_XF = 14  # flexure state, 2
 S_C = 16  # creep terms, 3
-S_SCALAR = 19  # Duhem s / Bouc–Wen η
+S_SCALAR = 19  # Duhem s / Bouc–Wen η / Preisach Σ μ γ
 S_OP = 20  # operator memories (play z, relay γ, hysteron k)
 N_STATE = S_OP + MAX_HYSTERONS
 # record signals: command, applied, measured, position, drive (v), hysteresis (h), creep, sensor_true

@@ -363,3 +363,25 @@ def test_a_closed_loop_runs_compiled_and_stepped_alike(name):
     assert ex_a.driver.measure().tobytes() == ex_b.driver.measure().tobytes()
     tracked = cols_a["x.measured"][-3000:] - cols_a["x.reference"][-3000:]
     assert np.max(np.abs(tracked)) < 0.1 * (high - low)
+
+
+def test_the_zoo_shares_no_code_with_the_models():
+    """Plants are written from the physics, models from the estimators' side: the zoo imports
+    nothing of piezolab outside piezolab.plants (relative imports stay inside it)."""
+    import ast
+    from pathlib import Path
+
+    import piezolab.plants as plants
+
+    paths = sorted(Path(plants.__file__).parent.glob("*zoo*.py"))
+    assert len(paths) == 5
+    for path in paths:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 0:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            else:
+                continue
+            for name in names:
+                assert not name.startswith("piezolab") or name.startswith("piezolab.plants"), (path.name, name)
