@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cache
-from typing import ClassVar
 
 import numpy as np
 
@@ -203,6 +202,8 @@ class ZooPlant(Plant):
     _meas_index = Z.S_MEAS
 
     def __init__(self, seed: int = 0) -> None:
+        if not hasattr(type(self), "name"):
+            raise TypeError("ZooPlant is the zoo members' base class; use make_plant(name) with a name of zoo_members()")
         member = build_member(self.name)
         self.member = member
         self.sensor_range = member.sensor_range
@@ -216,6 +217,8 @@ class ZooPlant(Plant):
     @classmethod
     def describe(cls) -> str:
         """One line: the member's classes and both axes' main numbers (x/y)."""
+        if not hasattr(cls, "name"):
+            raise TypeError("ZooPlant is the zoo members' base class; describe a member (PLANTS[name].describe())")
         return build_member(cls.name).description
 
     @property

@@ -52,6 +52,13 @@ def test_catalogue_is_registered_and_described():
         assert 1e-3 <= plant.noise_std_um <= 5e-3
 
 
+def test_the_base_class_is_not_a_member():
+    with pytest.raises(TypeError, match="make_plant"):
+        ZooPlant()
+    with pytest.raises(ValueError, match="unknown zoo member 'zoo-nope'.*zoo-pi-sym"):
+        build_member("zoo-nope")
+
+
 def test_catalogue_covers_the_issue_classes():
     specs = {s.name: s for s in ZOO_SPECS}
     families = {s.family for s in ZOO_SPECS}
