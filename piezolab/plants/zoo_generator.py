@@ -278,7 +278,8 @@ def describe_member(spec: MemberSpec, axes: list[ZooAxis]) -> str:
     delay = f"{spec.delay} sample{'s' if spec.delay != 1 else ''} delay"
     flex_hz = _pair([a.flexure.freq_hz / 1000 for a in axes], ".2f")
     flex_z = _pair([a.flexure.zeta for a in axes], ".3f")
-    parts = [family, f"{order}-order driver, {delay}", f"flexure {flex_hz} kHz ζ {flex_z}"]
+    slowest = _pair([min(sec.freq_hz for sec in a.driver) / 1000 for a in axes], ".1f")
+    parts = [family, f"{order}-order driver (slowest pole {slowest} kHz), {delay}", f"flexure {flex_hz} kHz ζ {flex_z}"]
     if spec.creep_tau_s:
         taus = ", ".join(_pair([a.creep_tau_s[i] * 1000 for a in axes], ".0f") for i in range(len(spec.creep_tau_s)))
         total = _pair([100 * sum(a.creep_fraction) for a in axes], ".1f")
