@@ -22,10 +22,10 @@ over time).
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
-
-from piezolab.plants import rate_independent_bouc_wen
 
 __all__ = [
     "backlash_inverse",
@@ -34,12 +34,66 @@ __all__ = [
     "pi_inverse",
     "pi_inverse_parameters",
     "pi_operator",
+    "bouc_wen_h",
+    "bouc_wen_increment",
     "play",
-    "rate_independent_bouc_wen",
 ]
 
 
 # --------------------------------------------------------------------------- kernels
+
+
+@numba.njit(cache=True)
+def _relax(h0, a, c, lam):
+    """h after a path length λ of h' = a − c·h from h0 (exact; c = 0: a straight line)."""
+    if c == 0.0:
+        return h0 + a * lam
+    return h0 + (a - c * h0) * (-math.expm1(-c * lam)) / c
+
+
+@numba.njit(cache=True)
+def bouc_wen_increment(h, dw, alpha_d, beta, gamma):
+    """The Bouc–Wen state h after a monotone input increment dw, integrated exactly.
+
+    dh = αd·dw − β|dw|h − γ·dw|h| along a path of length λ = |dw| in direction s = sign(dw)
+    is h' = s·αd − c·h with c = β + γ where s·h ≥ 0 (towards saturation) and c = β − γ where
+    s·h < 0 (h returns towards 0 first); in the second case the increment is split at the
+    path length λ₀ where h reaches 0: h(λ₀) = 0 gives λ₀ = log1p(−c·h/a)/c (λ₀ = −h/a for
+    c = 0). Written for the models (the plants integrate their
+    own, from the physics: the two share no code).
+    """
+    if dw == 0.0:
+        return h
+    s = 1.0 if dw > 0.0 else -1.0
+    lam = abs(dw)
+    a = s * alpha_d
+    if s * h >= 0.0:
+        return _relax(h, a, beta + gamma, lam)
+    c = beta - gamma
+    # Does h reach 0 within this increment? Only if it is heading there (a·s > 0 pulls towards
+    # the direction of motion, and h lies on the other side).
+    crossing = -1.0
+    if a != 0.0 and (a - c * h) * s > 0.0:
+        if c == 0.0:
+            crossing = -h / a
+        else:
+            ratio = -c * h / a
+            if ratio > -1.0:
+                crossing = math.log1p(ratio) / c
+    if crossing >= 0.0 and lam > crossing:
+        return _relax(0.0, a, beta + gamma, lam - crossing)
+    return _relax(h, a, c, lam)
+
+
+@numba.njit(cache=True)
+def _bouc_wen_kernel(w1, h0, alpha_d, beta, gamma):
+    h = np.empty(w1.shape[0])
+    if w1.shape[0] == 0:
+        return h
+    h[0] = h0
+    for i in range(1, w1.shape[0]):
+        h[i] = bouc_wen_increment(h[i - 1], w1[i] - w1[i - 1], alpha_d, beta, gamma)
+    return h
 
 
 @numba.njit(cache=True)
@@ -213,19 +267,27 @@ def elementary_hysteresis(x, x0=0.0, f0=0.0) -> np.ndarray:
     return _elementary_kernel(x, float(x0), float(f0))
 
 
+def bouc_wen_h(w1, d: float, alpha: float, beta: float, gamma: float, h0: float = 0.0) -> np.ndarray:
+    """The Bouc–Wen state h along the sampled path ``w1`` (h[0] = h0 at w1[0]), each increment
+    exact (:func:`bouc_wen_increment`)."""
+    w1 = _path(w1, "w1")
+    return _bouc_wen_kernel(w1, float(h0), float(alpha) * float(d), float(beta), float(gamma))
+
+
 def bouc_wen(w1, d: float, alpha: float, beta: float, gamma: float, h0: float = 0.0) -> np.ndarray:
-    """Rate-independent Bouc–Wen hysteresis w1 → w2 (the ``xt-stage`` H, PLANT.md).
+    """Rate-independent Bouc–Wen hysteresis w1 → w2.
 
     .. math::
 
         dh = \\alpha d\\,dw_1 - \\beta |dw_1| h - \\gamma\\,dw_1 |h|,\\qquad w_2 = d\\,w_1 - h
 
-    integrated exactly along each sampled increment (the plant's own
-    :func:`piezolab.plants.rate_independent_bouc_wen`, so this block and the plant agree
-    bit for bit). ``h[0] = h0`` at ``w1[0]``: a record from rest starts at w1 = 0.
+    integrated exactly along each sampled increment (:func:`bouc_wen_increment`: the models'
+    own integrator, independent of the plants'; the two agree to rounding, which
+    ``tests/unit/test_hysteresis.py`` checks). ``h[0] = h0`` at ``w1[0]``: a record from rest
+    starts at w1 = 0.
     """
     w1 = _path(w1, "w1")
-    return d * w1 - rate_independent_bouc_wen(w1, d, alpha, beta, gamma, h0)
+    return d * w1 - bouc_wen_h(w1, d, alpha, beta, gamma, h0)
 
 
 # --------------------------------------------------------------------------- Prandtl–Ishlinskii

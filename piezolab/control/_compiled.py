@@ -33,8 +33,8 @@ and ``ST`` = [I, e_prev, u_ff, s2, s1].
 
 Cache caveat: numba's on-disk cache notices edits to this file only. The kernels called
 here from :mod:`piezolab.control._stepping`, :mod:`piezolab.plants._kernels`,
-:mod:`piezolab.plants._zoo_kernels` and :mod:`piezolab.models.hysteresis_models` are compiled into these; after editing one of
-those, touch this file (the bit-for-bit tests fail on a stale kernel).
+:mod:`piezolab.plants._zoo_kernels`, :mod:`piezolab.models.hysteresis_models` and :mod:`piezolab.hysteresis` (the
+models' Bouc–Wen increment) are compiled into these; after editing one of those, touch this file (the bit-for-bit tests fail on a stale kernel).
 """
 
 from __future__ import annotations

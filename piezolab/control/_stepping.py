@@ -13,7 +13,8 @@ and the Bouc–Wen blocks, to rounding (≲1e−12) for the others (sums in anot
 anti-windup at clamped samples).
 
 All kernels live in this module: numba's on-disk cache only notices edits to the file
-that holds the cached function (see :mod:`piezolab.plants._kernels`).
+that holds the cached function (see :mod:`piezolab.plants._kernels`; the models' Bouc–Wen
+increment lives in :mod:`piezolab.hysteresis`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from piezolab.models.hysteresis_models import (BoucWenHysteresis, BoucWenInverse
                                                GeneralizedPIHysteresis, GeneralizedPIInverse,
                                                bouc_wen_inverse_increment)
 from piezolab.models.lti import LTIModel
-from piezolab.plants._kernels import bouc_wen_step
+from piezolab.hysteresis import bouc_wen_increment as bouc_wen_step
 
 __all__ = ["LTIBlock", "block_for", "solve_input"]
 

@@ -55,6 +55,7 @@ from scipy.signal import lfilter
 
 from piezolab.identify.hysteresis_fit import _single_blas, fit_inverse
 from piezolab.identify.registry import FAMILIES  # the one list of families
+from piezolab.identify.separable import separable_sandwich
 from piezolab.identify.refine import refine_sandwich, sandwich_rms
 from piezolab.identify.structure import PARSIMONY, LinearStructure
 from piezolab.models.lti import LTIModel
@@ -277,6 +278,7 @@ def _failure(error: Exception) -> str:
 # cheap parametric ones, with fewer epochs than their final refinement.
 STRUCTURE_FAMILIES = ("gpi", "bw")
 STRUCTURE_EPOCHS = {"gpi": 10, "bw": 25}
+SEPARABLE_NFEV = 20  # evaluations of the projection's search per candidate structure
 MAX_STRUCTURES = 10  # candidates the greedy search may score (its time is most of the procedure's)
 
 
@@ -345,6 +347,15 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     offset = rest_offset([*records, held[:2]]) if fit_offset else 0.0
     slope = _static_slope(records, offset)
 
+    def projected(candidate: LinearStructure, l1: LTIModel, l2: LTIModel, max_nfev: int):
+        """The generalised PI by variable projection (weights exact for each linear part tried)."""
+        t = time.perf_counter()
+        model = separable_sandwich(records, candidate, (l1, l2), max_nfev=max_nfev)
+        if fixed_l1 is not None:
+            raise ValueError("separable: the Hammerstein model holds L1; projection is for the sandwich")
+        rms = float(model.fitted_on["separable_rms"])
+        return (rms, None, model, model, {"step2": time.perf_counter() - t, "refine": 0.0})
+
     def refined(name: str, start: str, l1: LTIModel, l2: LTIModel, max_epochs: int):
         t = time.perf_counter()
         est, two_step = _step2(name, settings.get(name, {}), l1, l2, records, offset)
@@ -372,7 +383,10 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             fits: dict[str, tuple] = {}
             for name in STRUCTURE_FAMILIES:
                 try:
-                    result = refined(name, "neutral", l1, l2, STRUCTURE_EPOCHS[name])
+                    if name == "gpi" and fixed_l1 is None:
+                        result = projected(candidate, l1, l2, SEPARABLE_NFEV)
+                    else:
+                        result = refined(name, "neutral", l1, l2, STRUCTURE_EPOCHS[name])
                     hmax, hrms = _errors(result[3], held[0], held[1], held[2])
                 except Exception as error:  # noqa: BLE001 - a family that cannot fit this candidate is noted
                     entry["families"][name] = {"failed": _failure(error)}
@@ -448,6 +462,18 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             if not tried[name]:
                 del tried[name]
 
+    projected_model = by_structure.get(structure, {}).get("gpi")
+    if "gpi" in names and projected_model is not None and fixed_l1 is None:
+        # the projection's generalised PI, refined on (its weights and linear parts are the start)
+        try:
+            t = time.perf_counter()
+            model = refine_sandwich(projected_model[3].with_parts(fitted_on={"start": "separable"}), records,
+                                    max_epochs=epochs["gpi"], fit_offset=fit_offset)
+            tried.setdefault("gpi", {})["structure (gpi)"] = (
+                float(model.fitted_on["rms_after"]), None, projected_model[3], model,
+                {"step2": projected_model[4]["step2"], "refine": time.perf_counter() - t})
+        except Exception as error:  # noqa: BLE001 - the family's other starts still run
+            failed["gpi@structure (gpi)"] = _failure(error)
     for name in (n for n in names if n in _PARAMETRIC):
         for start, (l1, l2) in starts.items():
             if start.startswith("structure (") and start != f"structure ({name})":

@@ -37,10 +37,9 @@ import numpy as np
 from numba import njit
 from scipy.signal import lfilter
 
-from piezolab.hysteresis import backlash_inverse, pi_inverse, play
+from piezolab.hysteresis import backlash_inverse, bouc_wen_h, pi_inverse, play
+from piezolab.hysteresis import bouc_wen_increment as bouc_wen_step
 from piezolab.models.base import envelope, register_model
-from piezolab.plants import rate_independent_bouc_wen
-from piezolab.plants._kernels import bouc_wen_step
 
 __all__ = [
     "BoucWenHysteresis",
@@ -107,7 +106,7 @@ class BoucWenHysteresis:
 
     def simulate(self, w1) -> np.ndarray:
         x = np.concatenate(([0.0], _path(w1, "w1")))
-        return (self.d * x - rate_independent_bouc_wen(x, self.d, self.alpha, self.beta, self.gamma))[1:]
+        return (self.d * x - bouc_wen_h(x, self.d, self.alpha, self.beta, self.gamma))[1:]
 
     def rescaled_input(self, s: float) -> "BoucWenHysteresis":
         """H[·/s]: the same loops for an input s times larger (slope at the origin / s)."""

@@ -181,7 +181,9 @@ def test_elementary_operator_example():
 # ---------------------------------------------------------------------- Bouc–Wen
 
 
-def test_bouc_wen_block_matches_the_plant_bit_for_bit():
+def test_bouc_wen_block_matches_the_plant():
+    """The models' Bouc–Wen integrator and the plant's are written apart (they share no code):
+    on the plant's own record they agree to rounding."""
     plant = make_plant("xt-stage", seed=0)
     t = np.arange(3000) / 30000.0
     u = 5.0 + 4.0 * np.sin(2 * np.pi * 40 * t) * np.exp(-20 * t)
@@ -189,7 +191,17 @@ def test_bouc_wen_block_matches_the_plant_bit_for_bit():
     for axis, p in XT_AXES.items():
         w1 = np.concatenate([[0.0], record.columns[f"{axis}.w1"]])  # from rest at w1 = 0
         w2 = bouc_wen(w1, p.d, p.alpha, p.beta, p.gamma)[1:]
-        np.testing.assert_allclose(w2, record.columns[f"{axis}.w2"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(w2, record.columns[f"{axis}.w2"], rtol=0, atol=1e-10)
+
+
+def test_bouc_wen_models_and_plants_share_no_code():
+    import piezolab.control._stepping as stepping
+    import piezolab.hysteresis as hysteresis
+    import piezolab.models.hysteresis_models as models
+    from piezolab.plants import _kernels
+
+    for module in (hysteresis, models, stepping):
+        assert _kernels.bouc_wen_step not in vars(module).values(), module.__name__
 
 
 @checked

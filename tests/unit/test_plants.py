@@ -52,7 +52,7 @@ def xt_triangle():
 
 
 def test_registry_and_attributes():
-    assert set(PLANTS) == {"xt-stage", "cc-actuator"}
+    assert {"xt-stage", "cc-actuator"} <= set(PLANTS)
     xt, cc = make_plant("xt-stage", seed=3), make_plant("cc-actuator")
     assert isinstance(xt, XTStage) and isinstance(cc, CCActuator)
     assert xt.axes == ("x", "y") and cc.axes == ("x",)

@@ -1,0 +1,158 @@
+"""Linear parts by separable least squares: for given L̂1, L̂2 the best play weights are linear.
+
+With Ĥ a Prandtl–Ishlinskii operator (a linear term and plays, non-negative weights), the
+sandwich's output is linear in the weights once L̂1 and L̂2 are fixed:
+
+.. math::
+
+    \\hat y = c + p_0\\, \\hat L_2[\\hat w_1] + \\sum_i w_i\\, \\hat L_2\\bigl[F_{r_i}[\\hat w_1]\\bigr],
+    \\qquad \\hat w_1 = \\hat L_1(u)
+
+so for every candidate (L̂1, L̂2) the weights and the offset c are a non-negative least
+squares problem, solved exactly, and only the few linear coefficients are searched
+(variable projection, Golub & Pereyra 1973). This finds linear parts where the joint
+refinement from a neutral start stalls in a local minimum: the weights are always the best
+ones for the linear parts tried, so the search sees the linear parts' own error surface.
+
+The result starts every family's refinement (:func:`~piezolab.identify.step2.fit_sandwich`).
+Normalisation as the sandwich's: L̂1's key term holds the gain 1 (the plays' weights absorb
+the scale, the thresholds follow ŵ1's range), L̂2's b21 = 1.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from scipy.optimize import least_squares, nnls
+from scipy.signal import lfilter
+
+from piezolab.hysteresis import play
+from piezolab.identify.hysteresis_fit import _single_blas
+from piezolab.identify.structure import LinearStructure
+from piezolab.models.hysteresis_models import GeneralizedPIHysteresis
+from piezolab.models.lti import LTIModel
+from piezolab.models.sandwich import SandwichModel
+
+__all__ = ["SEPARABLE_OPERATORS", "separable_sandwich"]
+
+SEPARABLE_OPERATORS = 16  # plays of the projection (the refinement and the families take it from there)
+_BIG = 1e3
+
+
+def _unpack(structure: LinearStructure, theta: np.ndarray) -> tuple[LTIModel, LTIModel]:
+    i = 0
+    a1 = theta[i: i + structure.n1a]
+    i += structure.n1a
+    b1_rest = theta[i: i + structure.n1b - 1]
+    i += structure.n1b - 1
+    a2 = theta[i: i + structure.n2a]
+    i += structure.n2a
+    b2_rest = theta[i: i + structure.n2b - 1]
+    b1 = np.r_[np.zeros(structure.q1 + 1), 1.0, b1_rest]
+    b2 = np.r_[np.zeros(structure.q2 + 1), 1.0, b2_rest]
+    return (LTIModel(tuple(map(float, b1)), (1.0, *map(float, a1))),
+            LTIModel(tuple(map(float, b2)), (1.0, *map(float, a2))))
+
+
+def _pack(structure: LinearStructure, l1: LTIModel, l2: LTIModel) -> np.ndarray:
+    """θ of (L̂1, L̂2), L̂1's numerator divided by its key term (the gain goes to the weights)."""
+    b1, b2 = np.asarray(l1.b, dtype=np.float64), np.asarray(l2.b, dtype=np.float64)
+    k1, k2 = structure.q1 + 1, structure.q2 + 1
+    key1 = b1[k1] if len(b1) > k1 and b1[k1] != 0 else 1.0
+    key2 = b2[k2] if len(b2) > k2 and b2[k2] != 0 else 1.0
+
+    def part(values, start, n):
+        out = np.zeros(n)
+        values = np.asarray(values, dtype=np.float64)[start: start + n]
+        out[: len(values)] = values
+        return out
+
+    return np.r_[part(l1.a, 1, structure.n1a), part(b1 / key1, k1 + 1, structure.n1b - 1),
+                 part(l2.a, 1, structure.n2a), part(b2 / key2, k2 + 1, structure.n2b - 1)]
+
+
+def _nnls_normal(a: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+    """argmin ‖a x − y‖, x ≥ 0, through the m × m normal equations: with aᵀa = RᵀR the same
+    minimiser is that of ‖R x − R⁻ᵀ aᵀy‖ (m ≈ 20 columns, n ≈ 10⁴ rows: 30× faster)."""
+    gram = a.T @ a
+    gram[np.diag_indices_from(gram)] += 1e-12 * max(float(np.trace(gram)), 1e-300)
+    try:
+        r = np.linalg.cholesky(gram).T
+    except np.linalg.LinAlgError:
+        return None
+    target = np.linalg.solve(r.T, a.T @ y)
+    return nnls(r, target, maxiter=50 * a.shape[1])[0]
+
+
+def _stable(a: tuple[float, ...]) -> bool:
+    return len(a) <= 1 or bool(np.all(np.abs(np.roots(a)) < 0.9995))
+
+
+class _Projection:
+    """The weights' NNLS for given linear parts, on every record."""
+
+    def __init__(self, records, structure: LinearStructure, n_operators: int) -> None:
+        self.records = [(np.asarray(u, dtype=np.float64), np.asarray(y, dtype=np.float64)) for u, y in records]
+        self.structure = structure
+        self.n_operators = n_operators
+        self.y = np.concatenate([y for _, y in self.records])
+
+    def solve(self, theta: np.ndarray):
+        l1, l2 = _unpack(self.structure, theta)
+        if not (_stable(l1.a) and _stable(l2.a)):
+            return None
+        w1s = [l1.simulate(u) for u, _ in self.records]
+        span = max(float(np.max(np.abs(w))) for w in w1s)
+        if not np.isfinite(span) or span <= 0.0:
+            return None
+        thresholds = np.arange(1, self.n_operators + 1) * (span / (self.n_operators + 1))
+        blocks = []
+        for w in w1s:
+            features = np.vstack([w[None, :], play(w, thresholds).T])  # rows: filtered along the last axis
+            blocks.append(lfilter(l2.b, l2.a, features, axis=-1))
+        a = np.hstack(blocks)
+        ones = np.ones((1, a.shape[1]))
+        design = np.vstack([a, ones, -ones]).T  # the offset c = c₊ − c₋, free in sign
+        scale = np.maximum(np.sqrt(np.sum(design * design, axis=0)), 1e-300)
+        coef = _nnls_normal(design / scale, self.y) / scale
+        if coef is None or not np.all(np.isfinite(coef)):
+            return None
+        residual = design @ coef - self.y
+        return residual, l1, l2, thresholds, coef
+
+    def residual(self, theta: np.ndarray) -> np.ndarray:
+        solved = self.solve(theta)
+        if solved is None:
+            return np.full(len(self.y), _BIG)
+        return np.clip(solved[0], -_BIG, _BIG)
+
+
+@_single_blas
+def separable_sandwich(records: Sequence[tuple[np.ndarray, np.ndarray]], structure: LinearStructure,
+                       start: tuple[LTIModel, LTIModel], *, n_operators: int = SEPARABLE_OPERATORS,
+                       max_nfev: int = 60, degree: int = 3) -> SandwichModel:
+    """Linear parts of the given ``structure`` from ``start`` by variable projection; returns the
+    sandwich with its generalised-PI Ĥ (weights from the projection, output polynomial of
+    ``degree`` started at the identity) and offset, ready for the joint refinement."""
+    projection = _Projection(records, structure, n_operators)
+    theta0 = _pack(structure, *start)
+    if projection.solve(theta0) is None:  # an unstable or degenerate start: the neutral one
+        from piezolab.identify.structure import neutral_parts
+
+        theta0 = _pack(structure, *neutral_parts(structure))
+    solution = least_squares(projection.residual, theta0, method="trf", x_scale="jac", diff_step=1e-6,
+                             max_nfev=max_nfev)
+    solved = projection.solve(solution.x)
+    if solved is None:
+        raise ValueError("separable: no stable linear parts found from the start")
+    residual, l1, l2, thresholds, coef = solved
+    linear, weights, offset = float(coef[0]), coef[1: n_operators + 1], float(coef[-2] - coef[-1])
+    if linear <= 0.0:  # the PI part must stay invertible: a small positive linear term
+        linear = 1e-3 * max(float(np.sum(weights)), 1e-6)
+    w2_scale = max(float(np.max(np.abs(linear * l1.simulate(records[0][0])))), 1e-6)
+    h = GeneralizedPIHysteresis(tuple(map(float, thresholds)), tuple(map(float, weights)), linear,
+                                (0.0,) * (degree - 1), w2_scale)
+    info = {"start": "separable", "separable_rms": float(np.sqrt(np.mean(residual ** 2))),
+            "separable_nfev": int(solution.nfev)}
+    return SandwichModel(l1, h, l2, fitted_on=info, offset=offset)
