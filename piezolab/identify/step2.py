@@ -428,6 +428,7 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
 
     # -- starts of the refinement at that structure
     l1_s1 = l2_s1 = None
+    step1_failure = None
     starts: dict[str, tuple[LTIModel, LTIModel]] = {}
     if fixed_l1 is None and (step1 is not None or degenerate is not None):
         t = time.perf_counter()
@@ -435,7 +436,7 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             l1_s1, l2_s1 = _step1_models(step1, *(degenerate or (None, None)), structure)
             starts["step1"] = (_stabilised(l1_s1), _stabilised(l2_s1))
         except Exception as error:  # noqa: BLE001 - step 1 is a start among others
-            timings["step1_failed"] = _failure(error)  # type: ignore[assignment]
+            step1_failure = _failure(error)
         timings["step1"] = time.perf_counter() - t
     l1_n, l2_n = neutral_parts(structure)
     l1_n = fixed_l1 if fixed_l1 is not None else LTIModel(
@@ -449,7 +450,7 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
         starts = {name: (fixed_l1, l2) for name, (_, l2) in starts.items()}
 
     names = list(FAMILIES) if family == "auto" else [family]
-    failed: dict[str, str] = {}
+    failed: dict[str, str] = {"step1": step1_failure} if step1_failure else {}
     t_families = time.perf_counter()
 
     def run(name: str, start: str, l1: LTIModel, l2: LTIModel):
@@ -504,7 +505,7 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
         secs["total"] = sum(v[4]["step2"] + v[4]["refine"] for v in tried[name].values())
         results[name] = FamilyResult(name, refined_model, two_step, est, hmax, hrms, rms, start, secs,
                                      {s: v[0] for s, v in tried[name].items()})
-    failed = {k: v for k, v in failed.items() if "@" not in k or k.split("@")[0] not in results}
+    failed = {k: v for k, v in failed.items() if k == "step1" or "@" not in k or k.split("@")[0] not in results}
     if not results:
         raise ValueError("family: every hysteresis family failed: "
                          + "; ".join(f"{k}: {v}" for k, v in failed.items()))

@@ -8,10 +8,9 @@ records, never assumed:
 - **offset** c (:func:`rest_offset`): every record starts at rest and every stage has at
   least one sample of delay, so the first sample of each record is the sensor's reading
   at rest; their mean starts c, which the refinement then fits with everything else;
-- **total delay** (:func:`estimate_delay`): one sample before the first lag at which a
-  finite impulse response of Δy on Δu (least squares on the increments, which removes the
-  offset and most of the slowly varying hysteresis state) is clearly significant; the
-  search below may add samples. A
+- **total delay** (:func:`estimate_delay`): the smallest input lag of an ARX model whose
+  residual is near the best lag's (erring early; L̂1 gets :data:`SPARE_LEAD` numerator
+  terms for it, and the search below may move the delay by a sample at a time). A
   rate-independent Ĥ commutes with a pure delay (its output depends on the path of its
   input only), so where the delay sits in the sandwich does not change its output: it is
   given to L̂1 and L̂2 keeps the one sample its key term b21 needs;
@@ -23,7 +22,7 @@ records, never assumed:
   the record, so a structure counts with the better of its families.
 
 Every numerator has as many free terms as its denominator has poles (a zero-order-hold
-discretisation of an n-th order driver has n numerator terms).
+discretisation of an n-th order driver has n numerator terms), L̂1's :data:`SPARE_LEAD` more.
 """
 
 from __future__ import annotations
@@ -40,9 +39,10 @@ __all__ = ["LinearStructure", "MAX_ORDER", "PARSIMONY", "candidate_structures", 
 
 PARSIMONY = 0.05  # a larger structure must lower the held-out RMS error by more than 5 %
 _FIR_LAGS = 16
-EARLY = 0  # samples the delay estimate is moved early (measured on the zoo: the first significant lag
-# comes 0–2 samples after the true delay when a slow driver or a hysteresis loop blurs the first response)
-_DELAY_T = 8.0  # t-statistic a lag of the impulse response must exceed to count as the response
+DELAY_ARX_NB = 8  # input lags of the delay probe: nested enough that an early n_k contains the later ones
+DELAY_TOLERANCE = 0.02  # residual above the best n_k still counted as near-best (chosen on the zoo: 2 % keeps all
+# but one member at or before its true delay)
+SPARE_LEAD = 2  # L̂1 numerator terms beyond its order: room for a delay estimated early
 
 
 @dataclass(frozen=True)
@@ -102,40 +102,33 @@ def rest_offset(records: Sequence[tuple[np.ndarray, np.ndarray]]) -> float:
 def estimate_delay(records: Sequence[tuple[np.ndarray, np.ndarray]], *, max_delay: int = 8) -> int:
     """Total delay of u → y in samples (≥ 1), erring early.
 
-    A finite impulse response of Δy on Δu (all records at once, least squares) and the
-    t-statistic of each lag from the residual: the first lag whose coefficient is positive and
-    clearly significant (t > :data:`_DELAY_T`) is where the response shows. The first samples
-    of a higher-order driver's response are small, so the estimate is that lag minus :data:`EARLY`: a
-    structure one sample early only needs a numerator coefficient near 0, one sample late
-    cannot fit at all. (The search of ``step2.fit_sandwich`` may still add a sample.)
+    An ARX(4, :data:`DELAY_ARX_NB`, n_k) model with an intercept is fitted (least squares on the equation error,
+    every record, each from rest) for every n_k = 1 … ``max_delay``; the estimate is the
+    smallest n_k whose residual is within :data:`DELAY_TOLERANCE` of the best one. A lag
+    before the true delay only adds a coefficient near 0 (the residual barely changes), a lag
+    after it loses the first response (the residual grows), so the smallest near-best n_k
+    errs early — which the sandwich's spare numerator terms (:data:`SPARE_LEAD`) absorb.
     """
-    rows, targets = [], []
-    lags = max(_FIR_LAGS, max_delay + 4)
-    for u, y in records:
-        du, dy = np.diff(np.asarray(u, dtype=np.float64)), np.diff(np.asarray(y, dtype=np.float64))
-        if len(du) <= lags + 1:
-            continue
-        rows.append(np.column_stack([du[lags - j: len(du) - j] for j in range(lags + 1)]))
-        targets.append(dy[lags:])
-    if not rows:
+    def lagged(x: np.ndarray, lag: int) -> np.ndarray:
+        return np.concatenate([np.zeros(lag), x[: len(x) - lag]]) if lag else x
+
+    records = [(np.asarray(u, dtype=np.float64), np.asarray(y, dtype=np.float64)) for u, y in records]
+    if sum(len(u) for u, _ in records) < 10 * (max_delay + 9):
         raise ValueError("records: too short to estimate the delay")
-    a, b = np.vstack(rows), np.concatenate(targets)
-    g = np.linalg.lstsq(a, b, rcond=None)[0]
-    residual = b - a @ g
-    dof = max(len(b) - a.shape[1], 1)
-    try:
-        cov = (residual @ residual / dof) * np.linalg.inv(a.T @ a)
-    except np.linalg.LinAlgError:
-        raise ValueError("records: the commands do not vary enough to estimate the delay") from None
-    t = g / np.sqrt(np.maximum(np.diag(cov), 1e-300))
-    significant = np.flatnonzero((g > 0) & (t > _DELAY_T))
-    if not len(significant):
-        # Narrow-band records (the paper's sweep alone) leave every lag uncertain: take the first
-        # lag reaching half the largest t instead (the search moves the delay from there).
-        if not np.any(t > 0):
-            raise ValueError("records: the output does not follow the command, so no delay can be estimated")
-        significant = np.flatnonzero((g > 0) & (t >= 0.5 * float(np.max(t))))
-    return int(min(max(int(significant[0]) - EARLY, 1), max_delay))
+    target = np.concatenate([y for _, y in records])
+    residuals = []
+    for nk in range(1, max_delay + 1):
+        design = np.vstack([np.column_stack([*(-lagged(y, i) for i in range(1, 5)),
+                                             *(lagged(u, nk + j) for j in range(DELAY_ARX_NB)), np.ones(len(u))])
+                            for u, y in records])
+        coef = np.linalg.lstsq(design, target, rcond=None)[0]
+        r = target - design @ coef
+        residuals.append(float(r @ r))
+    residuals = np.asarray(residuals)
+    if not np.all(np.isfinite(residuals)) or residuals.min() <= 0.0 and residuals.max() <= 0.0:
+        raise ValueError("records: the output does not follow the command, so no delay can be estimated")
+    near = np.flatnonzero(residuals <= (1.0 + DELAY_TOLERANCE) * residuals.min())
+    return int(near[0]) + 1
 
 
 MAX_DELAY = 6  # samples of L̂1's delay q1 the search may reach
@@ -147,8 +140,8 @@ def smallest_structure(total_delay: int, *, fixed_l1: bool = False, l1_delay: in
     second-order flexure (L̂2, one mode), at the estimated delay (``fixed_l1``: L̂1 is held, with
     ``l1_delay`` samples of delay, and L̂2 carries the rest)."""
     if fixed_l1:
-        return LinearStructure(0, 1, 0, 2, 2, max(total_delay - 1 - l1_delay, 0))
-    return LinearStructure(1, 1, max(total_delay - 2, -1), 2, 2, 0)
+        return LinearStructure(0, 1, 0, 2, 2 + SPARE_LEAD, max(total_delay - 1 - l1_delay, 0))
+    return LinearStructure(1, 1 + SPARE_LEAD, max(total_delay - 2, -1), 2, 2, 0)
 
 
 def grown(structure: LinearStructure, *, fixed_l1: bool = False) -> list[LinearStructure]:
