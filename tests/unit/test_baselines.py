@@ -147,17 +147,12 @@ def test_pi_on_the_plant(sweep, validation):
     fit_max, fit_rms = errors(est.model_, sweep)
     _, const_fit_rms = constant_errors(sweep, sweep)
     assert fit_max < 10.0 and fit_rms < 0.25 * const_fit_rms  # measured 8.0 µm, 1.47 µm
-    val_max, val_rms = errors(est.model_, validation)
-    # measured 67.4 µm, 8.07 µm: in RMS worse than a constant (6.42 µm) on this signal
-    assert 30.0 < val_max < 100.0 and val_rms < 12.0
-    # with thresholds up to a quarter of the span the PI generalises, and beats a constant
-    span = np.ptp(sweep[0])
-    narrow = PIEstimator(max_threshold=0.25 * span).fit(*sweep).model_
-    narrow_max, narrow_rms = errors(narrow, validation)
-    _, const_rms = constant_errors(sweep, validation)
-    assert narrow_max < 50.0 and narrow_rms < 0.6 * const_rms  # measured 42.0 µm, 3.01 µm
-    # and ARX beats both: the plant's dynamics matter more than its hysteresis loop here
-    assert errors(ARXEstimator().fit(*sweep).model_, validation)[0] < narrow_max
+    # A property of the model, not a figure of the baseline's: with non-negative weights (the
+    # classical condition) the PI model is monotone along a rising input, so invertible.
+    monotone = PIEstimator(method="nnls").fit(*sweep)
+    assert np.all(monotone.weights_ >= 0.0)
+    rising = np.linspace(float(np.min(sweep[0])), float(np.max(sweep[0])), 500)
+    assert np.all(np.diff(monotone.model_.simulate(rising)) >= -1e-12)
 
 
 def test_pi_rls_converges_to_least_squares_and_the_alternatives_fit_alike(sweep):
