@@ -326,7 +326,11 @@ def test_full_procedure_pins_l1_and_l2_from_step1_output(full_fit, data, truth):
     print(f"\nŵ1 on validation vs gain·w1: step 1 {100 * rel(step1_w1):.2f} %, refined {100 * rel(refined_w1):.4f} %; "
           f"step-1 L1 a {np.round(fit.l1_step1.a, 3)}, L2 a {np.round(fit.l2_step1.a, 3)}")
     assert rel(refined_w1) < 2e-3
-    np.testing.assert_allclose(fit.model.l2.a, truth.l2.a, atol=5e-3)
+    # The orders are chosen from the data (a larger L̂2 may carry a pole cancelled by a zero), so
+    # the property is L̂2's response, not its coefficients: its impulse response is the plant's.
+    impulse = np.zeros(60)
+    impulse[0] = 1.0
+    np.testing.assert_allclose(fit.model.l2.simulate(impulse), truth.l2.simulate(impulse), atol=5e-3)
 
 
 def test_selection_picks_the_lowest_held_out_error(full_fit):
