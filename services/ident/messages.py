@@ -6,8 +6,11 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from piezolab.identify.registry import FAMILY_CHOICES, METHOD_NAMES
+
+
 # second_order: CC eq. 3's continuous linear part (m/T, c/T, k/T), the compound controller's model.
-Method = Literal["sandwich", "hammerstein", "pi", "arx", "second_order"]
+Method = Literal[METHOD_NAMES]  # piezolab.identify.registry: the one list
 
 
 class Strict(BaseModel):
@@ -28,7 +31,7 @@ class DatasetRefs(Strict):
                              description="Further identification records for step 2 (e.g. the sweep with pulses).")
 
 
-FAMILIES = ("auto", "nn", "gpi", "bw")  # the sandwich's hysteresis families (piezolab.identify)
+FAMILIES = FAMILY_CHOICES  # the sandwich's hysteresis families (piezolab.identify.registry)
 
 
 class JobRequest(Strict):

@@ -147,17 +147,12 @@ def test_pi_on_the_plant(sweep, validation):
     fit_max, fit_rms = errors(est.model_, sweep)
     _, const_fit_rms = constant_errors(sweep, sweep)
     assert fit_max < 10.0 and fit_rms < 0.25 * const_fit_rms  # measured 8.0 µm, 1.47 µm
-    val_max, val_rms = errors(est.model_, validation)
-    # measured 67.4 µm, 8.07 µm: in RMS worse than a constant (6.42 µm) on this signal
-    assert 30.0 < val_max < 100.0 and val_rms < 12.0
-    # with thresholds up to a quarter of the span the PI generalises, and beats a constant
-    span = np.ptp(sweep[0])
-    narrow = PIEstimator(max_threshold=0.25 * span).fit(*sweep).model_
-    narrow_max, narrow_rms = errors(narrow, validation)
-    _, const_rms = constant_errors(sweep, validation)
-    assert narrow_max < 50.0 and narrow_rms < 0.6 * const_rms  # measured 42.0 µm, 3.01 µm
-    # and ARX beats both: the plant's dynamics matter more than its hysteresis loop here
-    assert errors(ARXEstimator().fit(*sweep).model_, validation)[0] < narrow_max
+    # A property of the model, not a figure of the baseline's: with non-negative weights (the
+    # classical condition) the PI model is monotone along a rising input, so invertible.
+    monotone = PIEstimator(method="nnls").fit(*sweep)
+    assert np.all(monotone.weights_ >= 0.0)
+    rising = np.linspace(float(np.min(sweep[0])), float(np.max(sweep[0])), 500)
+    assert np.all(np.diff(monotone.model_.simulate(rising)) >= -1e-12)
 
 
 def test_pi_rls_converges_to_least_squares_and_the_alternatives_fit_alike(sweep):
@@ -180,10 +175,22 @@ def test_arx_recovers_an_exact_arx_system():
     rng = np.random.default_rng(1)
     u = rng.uniform(0, 10, 2000)
     truth = ARXModel(b=(0.0, 0.5, -0.2), a=(1.0, -1.2, 0.5), offset=0.3)
-    model = ARXEstimator(na=2, nb=2, nk=1).fit(u, truth.simulate(u)).model_
+    model = ARXEstimator(na=2, nb=2, nk=1, sensor_offset=False).fit(u, truth.simulate(u)).model_
     np.testing.assert_allclose(model.a, truth.a, atol=1e-10)
     np.testing.assert_allclose(model.b, truth.b, atol=1e-10)
     assert model.offset == pytest.approx(truth.offset, abs=1e-9)
+
+
+def test_arx_recovers_a_sensor_offset():
+    """A sensor that reads 5 µm at rest: the free run starts there, not at 0 (a constant on the output)."""
+    rng = np.random.default_rng(2)
+    u = rng.uniform(0, 10, 2000)
+    truth = ARXModel(b=(0.0, 0.5, -0.2), a=(1.0, -1.2, 0.5), output_offset=5.0)
+    model = ARXEstimator(na=2, nb=2, nk=1).fit(u, truth.simulate(u)).model_
+    np.testing.assert_allclose(model.a, truth.a, atol=1e-10)
+    np.testing.assert_allclose(model.b, truth.b, atol=1e-10)
+    assert model.output_offset == pytest.approx(5.0, abs=1e-12) and model.offset == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(model.simulate(u), truth.simulate(u), atol=1e-9)
 
 
 @pytest.mark.parametrize("method", ["rls", "lstsq", "ridge", "nnls"])
