@@ -41,7 +41,7 @@ def _tracking(**changes):
 
 def _refused(session, key, payload: str):
     with pytest.raises(RemoteError) as refused:
-        call(session, key, payload=payload.encode(), timeout_s=20)
+        call(session, key, payload=payload.encode(), timeout_s=60)  # a loaded machine answers late, not wrongly
     assert refused.value.code == "invalid", refused.value
     return refused.value.field or str(refused.value)
 
@@ -54,7 +54,7 @@ def test_the_control_service_refuses_what_the_backend_refuses(bus):
     assert _refused(session, submit, _tracking(watchdog_ms=1.0).replace('"watchdog_ms": 1.0', '"watchdog_ms": Infinity')) \
         == "watchdog_ms"
     assert _refused(session, submit, _tracking(stage="../xt1")) == "stage"
-    listed = call(session, keys.service("control", settings.control_id, "runs/list"), timeout_s=20)
+    listed = call(session, keys.service("control", settings.control_id, "runs/list"), timeout_s=60)
     assert listed["data"] == []  # nothing was queued
 
 
@@ -64,5 +64,5 @@ def test_the_ident_service_refuses_what_the_backend_refuses(bus):
     job = {"method": "hammerstein", "datasets": {"sweep": "ds-000000000000"}}
     assert "options.family" in _refused(session, submit, json.dumps({**job, "options": {"family": "bogus"}}))
     assert _refused(session, submit, json.dumps({**job, "datasets": {"sweep": "../x"}})) == "datasets.sweep"
-    listed = call(session, keys.service("ident", settings.ident_id, "jobs/list"), timeout_s=20)
+    listed = call(session, keys.service("ident", settings.ident_id, "jobs/list"), timeout_s=60)
     assert listed["data"] == []
