@@ -6,6 +6,7 @@ time, keeps a job's wall time predictable. Tracking jobs hold a stage: one lane 
 
 from __future__ import annotations
 
+import logging
 import secrets
 import threading
 import time
@@ -13,6 +14,8 @@ import traceback
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
+
+log = logging.getLogger(__name__)
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 JobFunction = Callable[["Job", Callable[[float, str], None]], dict[str, Any]]
@@ -124,7 +127,9 @@ class JobQueue:
             except Cancelled:
                 job.status = "cancelled"
             except Exception as error:  # a failed fit is a failed job, not a dead service
-                job.status, job.error = "failed", f"{type(error).__name__}: {error}"
+                # The person reads the sentence; the exception's type and traceback go to the log.
+                log.exception("job %s failed", job.id)
+                job.status, job.error = "failed", str(error) or type(error).__name__
                 job.message = traceback.format_exc(limit=3)
             job.finished = time.time()
             self._on_change(job)

@@ -17,14 +17,15 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from backend.deps import SessionDep, SettingsDep
 from backend.errors import ApiError, FieldErrorBody, NotFound
+from backend.registry import families
 from backend.routes.datasets import ident_call
+from backend.runs.provenance import origin
 from piezolab.identify.procedure import simulate_json
 from services.ident.messages import DatasetRefs, IdRef, JobRequest, Method
 from services.job_service import JobRef
 
 router = APIRouter(prefix="/models", tags=["models"])
 
-FAMILIES = ("auto", "nn", "gpi", "bw")
 ModelStatus = Literal["queued", "running", "ready", "failed"]
 _STATUS = {"queued": "queued", "running": "running", "succeeded": "ready", "failed": "failed", "cancelled": "failed"}
 
@@ -47,6 +48,11 @@ class ModelAccepted(BaseModel):
     status: ModelStatus
 
 
+class ModelRecordRef(BaseModel):
+    role: str = Field(description="degenerate, sweep, extra.N, heldout or validation.")
+    dataset: str
+
+
 class ModelPublic(BaseModel):
     id: str
     method: str | None = Field(description="Identification method (null only if the backend lost track of it).")
@@ -55,6 +61,17 @@ class ModelPublic(BaseModel):
     error: str | None = None
     metrics: dict[str, Any] | None = None
     model: dict[str, Any] | None = Field(None, description="The serialised model (GET of one ready model only).")
+    # Where it came from (backend/runs/provenance.py); null where it is not known (e.g. a model of CSV uploads).
+    stage: str | None = Field(None, description="The stage its records were played on.")
+    axis: str | None = Field(None, description="The axis of that stage.")
+    plant: str | None = Field(None, description="The stage's plant, when the stage is simulated.")
+    source_run: str | None = Field(None, description="The run that recorded its records.")
+    family: str | None = Field(None, description="Hysteresis family of a sandwich or Hammerstein model (auto's choice).")
+    records: list[ModelRecordRef] = Field(default_factory=list, description="The datasets it was fitted and scored on.")
+    created: float | None = Field(None, description="When it was queued (Unix seconds).")
+    name: str = ""
+    procedure: dict[str, Any] | None = Field(None, description="The identification procedure's provenance "
+                                             "(model.fitted_on.procedure: options, records, selection, …).")
 
 
 class ModelsPublic(BaseModel):
@@ -85,22 +102,25 @@ def _job(session, settings, job_id: str) -> dict[str, Any] | None:
         raise
 
 
-def _public(job: dict[str, Any], method: str | None, record: dict[str, Any] | None = None,
+def _public(job: dict[str, Any], known: dict[str, Any] | None, record: dict[str, Any] | None = None,
             with_model: bool = False) -> ModelPublic:
     status = _STATUS.get(job["status"], "failed")
     result = job.get("result") or {}
     error = "cancelled" if job["status"] == "cancelled" else job.get("error")
     metrics = (record or {}).get("metrics") or result.get("metrics")
+    method = (known or {}).get("method")
     return ModelPublic(id=job["job"], method=(record or {}).get("method", method), status=status,
                        progress=job.get("progress", 0.0), error=error if status == "failed" else None,
                        metrics=metrics if status == "ready" else None,
-                       model=(record or {}).get("model") if with_model and status == "ready" else None)
+                       model=(record or {}).get("model") if with_model and status == "ready" else None,
+                       **origin(known, record))
 
 
 def _stored_public(model_id: str, known: dict[str, Any], record: dict[str, Any], with_model: bool) -> ModelPublic:
     """A model whose job the ident service no longer holds (it restarted): ready, from its stored record."""
     return ModelPublic(id=model_id, method=record.get("method", known["method"]), status="ready", progress=1.0,
-                       metrics=record.get("metrics"), model=record.get("model") if with_model else None)
+                       metrics=record.get("metrics"), model=record.get("model") if with_model else None,
+                       **origin(known, record))
 
 
 def _record(session, settings, store, job: dict[str, Any]) -> dict[str, Any] | None:
@@ -120,7 +140,7 @@ def model_public(session, settings, store, model_id: str, with_model: bool = Fal
             record = ident_call(session, settings, "models/get", IdRef(id=known["model_ref"]))
             return _stored_public(model_id, known, record, with_model)
         raise NotFound(f"model {model_id!r} not found")
-    return _public(job, known["method"] if known else None, _record(session, settings, store, job), with_model)
+    return _public(job, known, _record(session, settings, store, job), with_model)
 
 
 @router.post("", response_model=ModelAccepted, status_code=202)
@@ -130,23 +150,35 @@ def create_model(body: ModelCreate, request: Request, response: Response, sessio
     if body.method == "sandwich" and not body.datasets.degenerate:
         raise _invalid("datasets.degenerate", "a sandwich needs the degenerated (step-1) record as well as the sweep")
     family = body.options.get("family")
-    if family is not None and family not in FAMILIES:
-        raise _invalid("options.family", f"unknown family {family!r}; known: {', '.join(FAMILIES)}")
+    if family is not None and family not in families():
+        raise _invalid("options.family", f"unknown family {family!r}; known: {', '.join(families())}")
     job_request = JobRequest.model_validate(body.model_dump())
+    recorded = _recorded_on(session, settings, body.datasets.sweep)
     try:
         job = ident_call(session, settings, "jobs/submit", job_request)
     except ApiError as error:
         if error.status_code == 404 and error.fields:  # a referenced dataset that does not exist
             error.status_code, error.code = 422, "validation_error"
         raise
-    request.app.state.store.add_model(job["job"], body.method, name=body.name)
+    request.app.state.store.add_model(job["job"], body.method, name=body.name, **recorded)
     response.headers["Location"] = f"/api/models/{job['job']}"
     return ModelAccepted(id=job["job"], status=_STATUS.get(job["status"], "failed"))
 
 
+def _recorded_on(session, settings, dataset_id: str) -> dict[str, Any]:
+    """Stage, axis, plant and run of a dataset that a run recorded (its meta); nothing for an upload."""
+    try:
+        meta = ident_call(session, settings, "datasets/get", IdRef(id=dataset_id)).get("meta") or {}
+    except ApiError:
+        return {}  # the submission itself names the missing dataset
+    return {"stage": meta.get("stage"), "axis": meta.get("axis"), "plant": meta.get("plant"), "run_id": meta.get("run")}
+
+
 @router.get("", response_model=ModelsPublic)
-def read_models(request: Request, session: SessionDep, settings: SettingsDep) -> ModelsPublic:
-    """Every model: the ident service's jobs, and the stored models of jobs it no longer holds."""
+def read_models(request: Request, session: SessionDep, settings: SettingsDep, stage: str | None = None,
+                axis: str | None = None) -> ModelsPublic:
+    """Every model (or those identified on ``stage`` and/or ``axis``): the ident service's jobs, and the
+    stored models of jobs it no longer holds."""
     store = request.app.state.store
     jobs = ident_call(session, settings, "jobs/list")["data"]
     records = {record["id"]: record for record in ident_call(session, settings, "models/list")["data"]}
@@ -154,11 +186,12 @@ def read_models(request: Request, session: SessionDep, settings: SettingsDep) ->
     for job in jobs:
         known = store.model(job["job"])
         record = records.get((job.get("result") or {}).get("model_id"))
-        data.append(_public(job, known["method"] if known else None, record))
+        data.append(_public(job, known, record))
     seen = {job["job"] for job in jobs}
     for known in store.models():
         if known["id"] not in seen and known["model_ref"] in records:
             data.append(_stored_public(known["id"], known, records[known["model_ref"]], with_model=False))
+    data = [m for m in data if (stage is None or m.stage == stage) and (axis is None or m.axis == axis)]
     return ModelsPublic(data=data, count=len(data))
 
 

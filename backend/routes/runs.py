@@ -11,10 +11,10 @@ import numpy as np
 import anyio
 from fastapi import APIRouter, Query, Request, Response, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse
-from pydantic import BaseModel, TypeAdapter
+from pydantic import BaseModel, Field, TypeAdapter
 
 from backend.deps import RunsDep, SettingsDep
-from backend.errors import ApiError, NotFound
+from backend.errors import ApiError, FieldErrorBody, NotFound
 from backend.runs.events import _finite_list
 from backend.runs.schemas import TERMINAL_STATUSES, RunAccepted, RunCreate, RunKind, RunPublic, RunsPublic, RunStatus
 from services.logs.read import read_run, recover
@@ -37,11 +37,13 @@ async def json_body(request: Request) -> Any:
 
 class RunData(BaseModel):
     fs: float
-    n_samples: int
+    n_samples: int = Field(description="Samples in the whole log (not only the range asked for).")
     decimation: int
-    k: list[int]
+    k: list[int] = Field(description="The sample index of each value returned.")
     columns: dict[str, list[float | None]]
     complete: bool
+    start: int = Field(0, description="First sample of the range returned.")
+    end: int = Field(0, description="End (exclusive) of the range returned.")
 
 
 # The run specs' schemas, for OpenAPI's components (app.py adds them: no route model names them).
@@ -62,6 +64,25 @@ async def create_run(request: Request, response: Response, runs: RunsDep) -> Run
     run = await anyio.to_thread.run_sync(runs.submit, spec)  # it queries the bus: off the event loop
     response.headers["Location"] = f"/api/runs/{run['id']}"
     return RunAccepted(id=run["id"], status=run["status"])
+
+
+class RunCheck(BaseModel):
+    ok: bool = Field(description="True: POST /api/runs would accept this spec now (else the reply is the 422).")
+    kind: RunKind
+    stage: str
+
+
+@router.post("/runs/check", response_model=RunCheck,
+             openapi_extra={"requestBody": {"required": True, "content": {"application/json": {"schema": {
+                 "oneOf": [{"$ref": "#/components/schemas/IdentificationRunCreate"},
+                           {"$ref": "#/components/schemas/TrackingRunCreate"}],
+                 "discriminator": {"propertyName": "kind"}}}}}})
+async def check_run(request: Request, runs: RunsDep) -> RunCheck:
+    """Check a run spec as ``POST /api/runs`` does (types, stage, signals, models) without queueing it:
+    the console's forms ask while the person edits, and keep their submit button off while it is a 422."""
+    spec = await json_body(request)
+    parsed = await anyio.to_thread.run_sync(runs.check, spec)
+    return RunCheck(ok=True, kind=parsed.kind, stage=parsed.stage)
 
 
 @router.get("/runs", response_model=RunsPublic)
@@ -103,16 +124,22 @@ def read_run_log(run_id: str, runs: RunsDep, settings: SettingsDep) -> FileRespo
 
 @router.get("/runs/{run_id}/data", response_model=RunData)
 def read_run_data(run_id: str, runs: RunsDep, settings: SettingsDep,
-                  max_points: Annotated[int, Query(ge=10, le=MAX_DATA_POINTS)] = 2000) -> RunData:
-    """The recorded columns read back from the log, every ``decimation``-th sample (display only)."""
+                  max_points: Annotated[int, Query(ge=10, le=MAX_DATA_POINTS)] = 2000,
+                  start: Annotated[int, Query(ge=0)] = 0, end: Annotated[int | None, Query(ge=1)] = None) -> RunData:
+    """The recorded columns read back from the log, samples ``start`` … ``end`` (default: all), every
+    ``decimation``-th sample of them (display only; a record of up to 20 000 samples comes whole)."""
     path = _log_path(runs, settings, run_id)
     running = runs.store.run(run_id)["status"] not in TERMINAL_STATUSES
     data = recover(path) if running else read_run(path)
     n = max((len(v) for v in data.columns.values()), default=0)
-    step = max(1, -(-n // max_points))
-    return RunData(fs=data.fs or 0.0, n_samples=n, decimation=step, k=list(range(0, n, step)),
-                   columns={name: _finite_list(np.asarray(values)[::step]) for name, values in data.columns.items()},
-                   complete=data.complete)
+    stop = n if end is None else min(end, n)
+    if start >= max(stop, 1) and n:
+        raise ApiError(422, "validation_error", f"start: {start} is not below the end of the range ({stop})",
+                       [FieldErrorBody(field="start", message=f"must be below {stop}", limit=stop - 1)])
+    step = max(1, -(-(stop - start) // max_points))
+    return RunData(fs=data.fs or 0.0, n_samples=n, decimation=step, k=list(range(start, stop, step)),
+                   columns={name: _finite_list(np.asarray(values)[start:stop:step]) for name, values in data.columns.items()},
+                   complete=data.complete, start=start, end=stop)
 
 
 async def _stream(websocket: WebSocket, runs, run_id: str | None) -> None:

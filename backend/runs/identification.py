@@ -14,6 +14,7 @@ from typing import Any
 
 from backend.runs.activity import RunAborted, RunActivity
 from backend.runs.plan import identification_records
+from backend.runs.provenance import log_attachment
 from backend.runs.schemas import IdentificationRunCreate
 from piezolab.identify.procedure import simulate_json
 from services.ident.client import IdentClient
@@ -67,14 +68,14 @@ def execute(activity: RunActivity) -> dict[str, Any]:
                 dataset = ident.put_dataset(recording.columns[f"{axis}.applied"], recording.columns[f"{axis}.measured"],
                                             fs, name=f"{spec.name or activity.run_id} {axis} {role}",
                                             meta={"run": activity.run_id, "stage": spec.stage, "axis": axis, "role": role,
-                                                  "start_k": offset})
+                                                  "start_k": offset, "plant": info.plant if info.simulated else None})
                 activity.store.add_dataset(dataset["id"], name=dataset.get("name", ""), samples=len(commands), fs=fs,
                                            run_id=activity.run_id, axis=axis, role=role)
                 datasets[axis][role] = dataset["id"]
     finally:
         stage.release(lease)
 
-    models, metrics = _identify(activity, spec, ident, datasets)
+    models, metrics = _identify(activity, spec, ident, datasets, plant=info.plant if info.simulated else None)
     _log_predictions(activity, ident, validation_u, starts, models)
     return {"datasets": datasets, "models": models, "metrics": metrics, "summary": summaries,
             "records": {axis: {role: [s, s + len(records[axis][role])] for role, s in roles.items()}
@@ -82,7 +83,8 @@ def execute(activity: RunActivity) -> dict[str, Any]:
 
 
 def _identify(activity: RunActivity, spec: IdentificationRunCreate, ident: IdentClient,
-              datasets: dict[str, dict[str, str]]) -> tuple[dict[str, dict[str, str]], dict[str, dict[str, Any]]]:
+              datasets: dict[str, dict[str, str]], *,
+              plant: str | None) -> tuple[dict[str, dict[str, str]], dict[str, dict[str, Any]]]:
     jobs: dict[tuple[str, str], str] = {}
     for axis, refs in datasets.items():
         extra = [refs[role] for role in sorted(refs) if role.startswith("extra.")]
@@ -96,7 +98,9 @@ def _identify(activity: RunActivity, spec: IdentificationRunCreate, ident: Ident
                                  name=f"{spec.name or activity.run_id} {axis} {method}")
             job = ident.submit(request)
             jobs[(axis, method)] = job["job"]
-            activity.store.add_model(job["job"], method, run_id=activity.run_id, axis=axis, name=request.name)
+            # Where the model comes from: a tracking run checks it against its own stage and axis.
+            activity.store.add_model(job["job"], method, run_id=activity.run_id, axis=axis, name=request.name,
+                                     stage=spec.stage, plant=plant)
     activity.on_abort(lambda: [ident.cancel(job) for job in jobs.values()])
 
     finished: dict[tuple[str, str], dict[str, Any]] = {}
@@ -134,7 +138,8 @@ def _log_predictions(activity: RunActivity, ident: IdentClient, validation_u, st
     """Each model's free-run output on the validation record, as /<axis>/prediction/<method>."""
     for axis, by_method in models.items():
         for method, job_id in by_method.items():
-            record = ident.model(activity.store.model(job_id)["model_ref"])
-            activity.log.attach_model(f"{axis}.{method}", record["model"])
+            known = activity.store.model(job_id)
+            record = ident.model(known["model_ref"])
+            activity.log.attach_model(f"{axis}.{method}", log_attachment(job_id, known, record))
             activity.log.write_prediction(axis, method, simulate_json(record["model"], validation_u[axis]),
                                           start_index=starts[axis]["validation"])

@@ -11,6 +11,7 @@ States: queued → running → succeeded | failed | aborted | interrupted (store
 from __future__ import annotations
 
 import logging
+import re
 import secrets
 import threading
 import time
@@ -21,10 +22,12 @@ import zenoh
 from pydantic import TypeAdapter, ValidationError
 
 from backend.errors import ApiError, Busy, FieldErrorBody, NotFound, remote_error
+from backend.registry import wrong_model_kind
 from backend.runs import identification, tracking
 from backend.runs.activity import RunAborted, RunActivity
 from backend.runs.events import EventHub
 from backend.runs.plan import identification_records, invalid, tracking_references
+from backend.runs.provenance import ALLOW_FOREIGN, foreign_reason
 from backend.runs.schemas import (TERMINAL_STATUSES, BatchCreate, IdentificationRunCreate, RunCreate, RunPublic,
                                   TrackingRunCreate)
 from backend.runs.store import INTERRUPTED_REASON, RunStore
@@ -194,9 +197,12 @@ class RunManager:
             if not isinstance(model, str):
                 continue
             if model.startswith(tracking.RUN_REF):
-                ref = model[len(tracking.RUN_REF):].split("/")[0]
-                if batch_refs is None or ref not in batch_refs:
+                parts = model[len(tracking.RUN_REF):].split("/")
+                if batch_refs is None or parts[0] not in batch_refs:
                     raise invalid(field, f"{model!r}: run references work inside a batch, to an earlier run's ref")
+                if len(parts) == 3 and parts[1] != axis and not spec.allow_foreign_model:
+                    raise invalid(field, f"{model!r}: the model of axis {parts[1]!r} for axis {axis!r}; name axis "
+                                  f"{axis!r}'s model, or set \"{ALLOW_FOREIGN}\": true to use it anyway")
                 continue
             ident = ident or IdentClient(self.session, self.settings.ident_id, timeout_s=5.0)
             try:
@@ -207,6 +213,14 @@ class RunManager:
                 raise remote_error(error) from None
             if status["status"] in ("failed", "cancelled"):
                 raise invalid(field, f"model {model!r} is {status['status']}; it has no model to control with")
+            known = self.store.model(model)
+            why = None if spec.allow_foreign_model else foreign_reason(known, spec.stage, axis)
+            if why:
+                raise invalid(field, f"model {model!r} {why}")
+            controller_type = spec.axes[axis].controller.get("type")
+            why = wrong_model_kind(controller_type, (known or {}).get("method")) if key == "model" else None
+            if why:
+                raise invalid(field, f"model {model!r} {why}")
 
     # -- running ------------------------------------------------------------------------------
     def _enqueue(self, stage: str, run_id: str) -> None:
@@ -254,10 +268,12 @@ class RunManager:
         except ApiError as error:
             status, reason = "failed", error.message
         except RemoteError as error:
-            status, reason = "failed", f"{error.code}: {error.reply.message}"
+            log.warning("run %s failed: %s: %s", run_id, error.code, error.reply.message)
+            status, reason = "failed", person_reason(error.reply.message)
         except Exception as error:
             log.exception("run %s failed", run_id)
-            status, reason = "failed", f"{type(error).__name__}: {error}"
+            # A sentence for the person; the exception's type stays in the server log above.
+            status, reason = "failed", person_reason(str(error)) or "the run stopped on an internal error"
         if status == "failed" and activity.abort_requested.is_set():
             status, reason = "aborted", f"aborted by request ({reason})"
         if status != "succeeded" and self._stopping:
@@ -275,6 +291,15 @@ class RunManager:
         self.hub.publish({"type": "state", "run": self.get(run_id)})
 
 
+_TYPE_PREFIX = re.compile(r"(?:(?<=^)|(?<=: )|(?<=; ))(?:[A-Za-z_][A-Za-z0-9_.]*(?:Error|Exception|Warning): )+")
+
+
+def person_reason(message: str) -> str:
+    """A failure's message without the Python exception types that layers below prefixed it with
+    ("RuntimeError: StageError: the stage faulted" -> "the stage faulted"); the types are in the log."""
+    return _TYPE_PREFIX.sub("", message.strip())
+
+
 def public_run(run: dict[str, Any]) -> dict[str, Any]:
     result = run.get("result") or {}
     public = RunPublic(
@@ -283,5 +308,5 @@ def public_run(run: dict[str, Any]) -> dict[str, Any]:
         models=result.get("models"), datasets=result.get("datasets"), spec=run["spec"], batch=run["batch"],
         ref=run["ref"], created=run["created"], started=run["started"], finished=run["finished"],
         samples=run["samples"], log=f"/api/runs/{run['id']}/log" if run.get("log") else None,
-        summary=result.get("summary"))
+        summary=result.get("summary"), records=result.get("records"))
     return public.model_dump(mode="json")

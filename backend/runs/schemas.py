@@ -10,6 +10,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, Field
 
+from backend.registry import DEFAULT_METHODS
 from services.bus.messages import Message
 from services.control.messages import AxisTracking, Placement
 from services.ident.messages import Method
@@ -17,7 +18,7 @@ from services.ident.messages import Method
 RunKind = Literal["identification", "tracking"]
 RunStatus = Literal["queued", "running", "succeeded", "failed", "aborted", "interrupted"]
 TERMINAL_STATUSES = ("succeeded", "failed", "aborted", "interrupted")
-METHODS: tuple[str, ...] = ("sandwich", "hammerstein", "pi", "arx")
+METHODS = DEFAULT_METHODS  # the methods a run that names none identifies
 
 
 class Strict(Message):
@@ -64,6 +65,8 @@ class TrackingRunCreate(RunCommon):
     placement: Placement = "colocated"
     axes: dict[str, AxisTracking] = Field(min_length=1)
     watchdog_ms: float | None = Field(None, gt=0, description="Remote placement: the stage's watchdog for this run.")
+    allow_foreign_model: bool = Field(False, description="Use a model identified on another stage or axis "
+                                                         "(refused otherwise: backend/runs/provenance.py).")
 
 
 RunCreate = Annotated[Union[IdentificationRunCreate, TrackingRunCreate], Field(discriminator="kind")]
@@ -96,6 +99,9 @@ class RunPublic(BaseModel):
     samples: int = Field(0, description="Samples recorded in the run's log so far.")
     log: str | None = Field(None, description="URL of the MCAP log once it exists.")
     summary: dict[str, Any] | None = Field(None, description="The stage's summary of each recorded operation.")
+    records: dict[str, dict[str, list[int]]] | None = Field(
+        None, description="Identification runs: per axis, role -> [first, end) sample of that record in the log "
+                          "(GET /api/runs/{id}/data?start=&end= reads one).")
 
 
 class RunsPublic(BaseModel):

@@ -51,7 +51,9 @@ CREATE TABLE IF NOT EXISTS models (
     axis    TEXT,
     name    TEXT NOT NULL DEFAULT '',
     created REAL NOT NULL,
-    model_ref TEXT                                 -- the ident service's id of the stored model, once ready
+    model_ref TEXT,                                -- the ident service's id of the stored model, once ready
+    stage   TEXT,                                  -- the stage its records were played on (null: unknown, e.g. a CSV)
+    plant   TEXT                                   -- that stage's plant, when it is simulated
 );
 CREATE TABLE IF NOT EXISTS datasets (
     id      TEXT PRIMARY KEY,
@@ -68,6 +70,8 @@ CREATE TABLE IF NOT EXISTS datasets (
 _RUN_COLUMNS = ("id", "kind", "stage", "name", "status", "progress", "message", "reason", "spec", "result", "batch",
                 "ref", "created", "started", "finished", "samples", "log")
 _UPDATABLE = {"status", "progress", "message", "reason", "result", "started", "finished", "samples", "log"}
+# Columns added after the first release of the schema (CREATE TABLE IF NOT EXISTS keeps old tables as they were).
+_ADDED_COLUMNS = {"models": (("stage", "TEXT"), ("plant", "TEXT"))}
 INTERRUPTED_REASON = "the backend stopped while the run was running"
 
 
@@ -81,11 +85,21 @@ class RunStore:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.executescript(SCHEMA)
+        self._add_missing_columns()
         self.interrupted = self._interrupt_running()
 
     def close(self) -> None:
         with self._lock:
             self._db.close()
+
+    def _add_missing_columns(self) -> None:
+        """A store written by an older version lacks the newer columns: add them (null for old rows)."""
+        with self._lock:
+            for table, columns in _ADDED_COLUMNS.items():
+                have = {row["name"] for row in self._db.execute(f"PRAGMA table_info({table})")}
+                for name, sql_type in columns:
+                    if name not in have:
+                        self._db.execute(f"ALTER TABLE {table} ADD COLUMN {name} {sql_type}")
 
     def _interrupt_running(self) -> list[str]:
         with self._lock:
@@ -155,10 +169,12 @@ class RunStore:
 
     # -- models and datasets ------------------------------------------------------------
     def add_model(self, model_id: str, method: str, *, run_id: str | None = None, axis: str | None = None,
-                  name: str = "") -> None:
+                  name: str = "", stage: str | None = None, plant: str | None = None) -> None:
+        """Remember a model job and where its records came from (stage, axis, plant, source run)."""
         with self._lock:
-            self._db.execute("INSERT OR REPLACE INTO models (id, method, run_id, axis, name, created) "
-                             "VALUES (?, ?, ?, ?, ?, ?)", (model_id, method, run_id, axis, name, time.time()))
+            self._db.execute("INSERT OR REPLACE INTO models (id, method, run_id, axis, name, created, stage, plant) "
+                             "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                             (model_id, method, run_id, axis, name, time.time(), stage, plant))
 
     def set_model_ref(self, model_id: str, model_ref: str) -> None:
         """The ident service keeps jobs in memory but models on disk: remember which model a job made."""

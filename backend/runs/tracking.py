@@ -18,6 +18,7 @@ import numpy as np
 
 from backend.runs.activity import RunAborted, RunActivity
 from backend.runs.plan import invalid, tracking_references
+from backend.runs.provenance import ALLOW_FOREIGN, foreign_reason, log_attachment
 from backend.runs.schemas import TrackingRunCreate
 from services.bus import frames
 from services.control.client import ControlClient
@@ -57,9 +58,14 @@ def _run_model(activity: RunActivity, model: str, field: str) -> str:
     if source["status"] != "succeeded":
         raise invalid(field, f"{model!r}: run {source['id']} ({ref}) is {source['status']}, not succeeded")
     try:
-        return source["result"]["models"][ref_axis][method]
+        model_id = source["result"]["models"][ref_axis][method]
     except KeyError:
         raise invalid(field, f"{model!r}: run {source['id']} produced no {method} model for axis {ref_axis}") from None
+    why = None if activity.spec.get(ALLOW_FOREIGN) else foreign_reason(
+        {"stage": source["stage"], "axis": ref_axis}, activity.spec["stage"], field.split(".")[1])
+    if why:
+        raise invalid(field, f"{model!r}: the model {why}")
+    return model_id
 
 
 def stored_model_ids(activity: RunActivity, spec: dict[str, Any]) -> dict[str, Any]:
@@ -191,5 +197,5 @@ def _models_used(activity: RunActivity, spec: dict[str, Any]) -> dict[str, dict[
             known = activity.store.model(model_id)
             record = ident.model(known["model_ref"]) if known and known["model_ref"] else ident.model_of(model_id)
             used.setdefault(axis, {})[record.get("method", "model")] = model_id
-            activity.log.attach_model(f"{axis}.{record.get('method', 'model')}", record["model"])
+            activity.log.attach_model(f"{axis}.{record.get('method', 'model')}", log_attachment(model_id, known, record))
     return used

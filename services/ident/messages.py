@@ -6,8 +6,11 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-# second_order: CC eq. 3's continuous linear part (m/T, c/T, k/T), the compound controller's model.
-Method = Literal["sandwich", "hammerstein", "pi", "arx", "second_order"]
+from piezolab.identify.procedure import METHODS
+
+# The identification procedure's registry (sandwich, hammerstein, pi, arx, and second_order: CC eq. 3's
+# continuous linear part m/T, c/T, k/T, the compound controller's model): one list, not a copy.
+Method = Literal[tuple(METHODS)]  # type: ignore[valid-type]
 
 
 class Strict(BaseModel):

@@ -128,10 +128,50 @@ def test_tracking_run_with_the_identified_sandwich_model(stack, identified):
     log = _read_bytes(data)
     assert log.complete and len(log.columns["x.reference"]) == run["samples"] == run["summary"]["n_samples"]
     assert "x.sandwich" in log.models()
+    provenance = log.models()["x.sandwich"]["provenance"]  # the model's origin travels with the log
+    assert provenance["id"] == model_id and provenance["stage"] == "xt1" and provenance["axis"] == "x"
+    assert provenance["source_run"] == identified["id"] and provenance["method"] == "sandwich"
     status, shown, _ = call(base, "GET", f"/api/runs/{run['id']}/data?max_points=500")
     assert status == 200 and shown["n_samples"] == run["samples"] and len(shown["columns"]["x.measured"]) <= 500
     status, listed, _ = call(base, "GET", "/api/runs?kind=tracking&status=succeeded")
     assert run["id"] in [r["id"] for r in listed["data"]]
+
+
+def test_models_carry_their_origin_and_filter_by_stage_and_axis(stack, identified):
+    _, base = stack
+    model_id = identified["models"]["x"]["sandwich"]
+    status, model, _ = call(base, "GET", f"/api/models/{model_id}")
+    assert status == 200
+    assert (model["stage"], model["axis"], model["plant"], model["source_run"]) == ("xt1", "x", "xt-stage", identified["id"])
+    assert model["method"] == "sandwich" and model["family"] in ("nn", "gpi", "bw")
+    assert model["family"] == model["procedure"]["family"]  # the family auto chose, from the model's provenance
+    assert {r["role"] for r in model["records"]} >= {"degenerate", "sweep", "heldout", "validation"}
+    assert model["records"][0]["dataset"] == identified["datasets"]["x"]["degenerate"]
+    assert model["created"] and identified["created"] <= model["created"] and model["name"].endswith("x sandwich")
+    status, arx, _ = call(base, "GET", f"/api/models/{identified['models']['x']['arx']}")
+    assert arx["axis"] == "x" and arx["family"] is None
+    on_x = call(base, "GET", "/api/models?stage=xt1&axis=x")[1]
+    assert model_id in [m["id"] for m in on_x["data"]] and all(m["axis"] == "x" for m in on_x["data"])
+    assert on_x["count"] == len(on_x["data"])
+    assert model_id not in [m["id"] for m in call(base, "GET", "/api/models?axis=y")[1]["data"]]
+    assert call(base, "GET", "/api/models?stage=cc1")[1]["count"] == 0
+
+
+def test_a_model_of_another_axis_is_refused_unless_the_spec_allows_it(stack, identified):
+    _, base = stack
+    model_id = identified["models"]["x"]["sandwich"]
+    spec = tracking_spec(model_id, n_samples=1500)
+    spec["axes"] = {"y": spec["axes"]["x"]}
+    status, body, _ = call(base, "POST", "/api/runs", spec)
+    assert status == 422
+    assert_error(body, "validation_error", "axes.y.controller.model")
+    message = body["error"]["fields"][0]["message"]
+    assert "axis 'x'" in message and "allow_foreign_model" in message
+    status, body, _ = call(base, "POST", "/api/runs", {**spec, "allow_foreign_model": True})
+    assert status == 201, body
+    run = wait_for(base, body["id"])
+    assert run["status"] == "succeeded", run["reason"]
+    assert run["spec"]["allow_foreign_model"] is True and run["models"] == {"y": {"sandwich": model_id}}
 
 
 def test_live_socket_sends_state_samples_and_the_end(stack):
@@ -291,6 +331,12 @@ controller = { type = "imc", model = "run:ident/x/sandwich", a_f = 0.355, refere
     status, error, _ = call(base, "POST", "/api/batches", bad.encode(), headers={"Content-Type": "application/toml"})
     assert status == 422
     assert_error(error, "validation_error", "runs.1.axes.x.controller.model")
+    # The x model of the batch's identification named for axis y: refused, naming the way out.
+    foreign = toml.replace("[runs.axes.x]\ninitial", "[runs.axes.y]\ninitial")
+    status, error, _ = call(base, "POST", "/api/batches", foreign.encode(), headers={"Content-Type": "application/toml"})
+    assert status == 422
+    assert_error(error, "validation_error", "runs.1.axes.y.controller.model")
+    assert "allow_foreign_model" in error["error"]["message"]
 
 
 @pytest.mark.parametrize("how", ["terminate", "kill"])
