@@ -5,7 +5,8 @@
 
 The options are declared in tests/conftest.py. Without ``--stage`` the suite starts
 ``piezolab stage`` (simulated xt-stage) on a free Zenoh port in peer mode and joins it
-with a session that does not listen on the well-known port.
+with a session that does not listen on the well-known port; with ``--stage`` (peer mode) it
+listens there when the port is free, so that a lone stage finds it.
 
 The suite talks to the stage on the wire (raw Zenoh queries, frames decoded here) so
 that it checks the protocol, not only the project's client; :class:`StageClient` is used
@@ -321,7 +322,10 @@ def stage(pytestconfig: pytest.Config) -> Iterator[StageUnderTest]:
     stage_id = pytestconfig.getoption("--stage")
     if stage_id is not None:
         settings = _stage_settings(pytestconfig)
-        session = open_session(settings, listen=False)
+        # In peer mode the suite listens on the well-known port when it is free (as every piezolab
+        # process does), so a lone stage configured as docs/stage-protocol.md §1 says — listening on
+        # an ephemeral port, connecting to the well-known one — meets it without a stack running.
+        session = open_session(settings, listen=settings.zenoh_mode == "peer")
         try:
             _wait_for_stage(session, stage_id, ", ".join([settings.zenoh_endpoint, *settings.zenoh_connect]))
             yield StageUnderTest(session, stage_id, launched=False)

@@ -248,6 +248,9 @@ def test_abort_stops_a_long_playback_which_reports_it_and_goes_safe(stage, event
     assert status.saturation_counts[first] - before.saturation_counts[first] == summary.n_samples, (
         "status counts only the samples actually played")
     events.wait_for(lambda e: e.event == "aborted", "'aborted' event")
+    # §15: an aborted operation finishes "ok" (not a fault; the aborted event says what happened).
+    events.wait_for(lambda e: e.event == "operation_finished" and e.detail == "playback: ok",
+                    "'operation_finished' with detail 'playback: ok' after the abort")
     events.wait_for(lambda e: e.event == "safe_state", "'safe_state' event")
 
 

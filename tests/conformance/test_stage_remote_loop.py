@@ -194,6 +194,8 @@ def test_steps_in_any_valid_layout_are_applied_in_order(stage):
         if k % 3 == 1:
             columns = dict(reversed(list(columns.items())))  # the columns in the other order
         header = {"loop": opened.loop, **({"k": k} if k % 3 == 2 else {})}  # an extra header field
+        if k % 4 == 3:  # §13: columns other than the loop axes' commands are ignored
+            columns[f"{axes[0]}.reference"] = [1.0]
         replies = stage.query(keys.STAGE_LOOP_STEP, stage.frame(columns, header))
         assert len(replies) == 1 and replies[0].ok, replies
         frame = frames.decode(replies[0].payload)

@@ -1,0 +1,49 @@
+"""An outside vendor's stage, alone on a host (no piezolab stack running), configured exactly
+as docs/stage-protocol.md §1 says (peer, listen on an ephemeral loopback port, connect to the
+well-known port), meets the conformance suite: the suite's session listens on the well-known
+port when it is free. Here the vendor's stage is the project's StageService on a session
+opened from that JSON5 configuration, and the suite runs in its own pytest process with the
+project's venv (§18)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import zenoh
+
+from services.launch import free_port
+from services.stage.driver import SimulatedStageDriver
+from services.stage.service import StageService
+
+REPO = Path(__file__).resolve().parents[2]
+PROTOCOL = REPO / "docs" / "stage-protocol.md"
+
+
+def _vendor_config(port: int) -> zenoh.Config:
+    """§1's "same host as the rest of the stack" configuration, with the test's well-known port."""
+    text = PROTOCOL.read_text()
+    start = text.index("// same host as the rest of the stack")
+    block = text[start:text.index("// another host, through a router")]
+    block = block.split("\n", 1)[1].replace("7447", str(port))
+    config = zenoh.Config.from_json5(block)
+    assert json.loads(config.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]  # not the well-known port
+    return config
+
+
+def test_the_suite_finds_a_stage_that_only_connects_to_the_well_known_port():
+    port = free_port()
+    session = zenoh.open(_vendor_config(port))
+    service = StageService(session, "lone1", SimulatedStageDriver("xt-stage", seed=0), max_samples=200_000)
+    try:
+        env = {key: value for key, value in os.environ.items() if not key.startswith("PIEZOLAB_")}
+        done = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+             "tests/conformance/test_stage_discovery.py", "--stage", "lone1", "--zenoh-port", str(port)],
+            cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    finally:
+        service.close()
+        session.close()
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
+    assert "6 passed" in done.stdout, done.stdout[-2000:]
