@@ -46,9 +46,10 @@ def registry() -> dict[str, Any]:
     return {
         "methods": [{"name": name, "default": name in DEFAULT_METHODS} for name in METHODS],
         "families": families(),
+        # In the order of CONTROLLER_FORMS (a form's first choice is its default), then any others.
         "controllers": {name: {**CONTROLLER_FORMS.get(name, {"models": (), "model_required": False, "defaults": {},
                                                              "description": ""})}
-                        for name in sorted(CONTROLLER_TYPES)},
+                        for name in sorted(CONTROLLER_TYPES, key=lambda t: (list(CONTROLLER_FORMS) + [t]).index(t))},
     }
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import anyio
@@ -17,7 +17,9 @@ from backend.deps import RunsDep, SettingsDep
 from backend.errors import ApiError, FieldErrorBody, NotFound
 from backend.runs.events import _finite_list
 from backend.runs.schemas import TERMINAL_STATUSES, RunAccepted, RunCreate, RunKind, RunPublic, RunsPublic, RunStatus
-from services.logs.read import read_run, recover
+from backend.runs.columns_cache import load as finished_columns
+from piezolab.decimation import envelope, path_indices
+from services.logs.read import recover
 
 router = APIRouter(tags=["runs"])
 
@@ -44,6 +46,7 @@ class RunData(BaseModel):
     complete: bool
     start: int = Field(0, description="First sample of the range returned.")
     end: int = Field(0, description="End (exclusive) of the range returned.")
+    mode: str = Field("stride", description="How it was decimated: stride, envelope or path.")
 
 
 # The run specs' schemas, for OpenAPI's components (app.py adds them: no route model names them).
@@ -125,21 +128,39 @@ def read_run_log(run_id: str, runs: RunsDep, settings: SettingsDep) -> FileRespo
 @router.get("/runs/{run_id}/data", response_model=RunData)
 def read_run_data(run_id: str, runs: RunsDep, settings: SettingsDep,
                   max_points: Annotated[int, Query(ge=10, le=MAX_DATA_POINTS)] = 2000,
-                  start: Annotated[int, Query(ge=0)] = 0, end: Annotated[int | None, Query(ge=1)] = None) -> RunData:
-    """The recorded columns read back from the log, samples ``start`` … ``end`` (default: all), every
-    ``decimation``-th sample of them (display only; a record of up to 20 000 samples comes whole)."""
+                  start: Annotated[int, Query(ge=0)] = 0, end: Annotated[int | None, Query(ge=1)] = None,
+                  decimate: Literal["stride", "envelope", "path"] = "stride") -> RunData:
+    """The recorded columns, samples ``start`` … ``end`` (default: all), decimated for display to about
+    ``max_points`` (a range of up to ``max_points`` samples comes whole). ``decimate``: ``stride``
+    (every ``decimation``-th sample), ``envelope`` (each bucket's min and max, for time plots) or
+    ``path`` (the samples where an XY path moves on, for y against x; piezolab/decimation.py)."""
     path = _log_path(runs, settings, run_id)
     running = runs.store.run(run_id)["status"] not in TERMINAL_STATUSES
-    data = recover(path) if running else read_run(path)
-    n = max((len(v) for v in data.columns.values()), default=0)
+    if running:
+        data = recover(path)
+        all_columns, fs, complete = data.columns, data.fs or 0.0, data.complete
+    else:
+        all_columns, fs, complete = finished_columns(path)
+    n = max((len(v) for v in all_columns.values()), default=0)
     stop = n if end is None else min(end, n)
     if start >= max(stop, 1) and n:
         raise ApiError(422, "validation_error", f"start: {start} is not below the end of the range ({stop})",
                        [FieldErrorBody(field="start", message=f"must be below {stop}", limit=stop - 1)])
+    columns = {name: np.asarray(values)[start:stop] for name, values in all_columns.items()}
     step = max(1, -(-(stop - start) // max_points))
-    return RunData(fs=data.fs or 0.0, n_samples=n, decimation=step, k=list(range(start, stop, step)),
-                   columns={name: _finite_list(np.asarray(values)[start:stop:step]) for name, values in data.columns.items()},
-                   complete=data.complete, start=start, end=stop)
+    if decimate == "stride" or stop - start <= max_points:
+        k, shown = np.arange(0, stop - start, step), {name: values[::step] for name, values in columns.items()}
+    elif decimate == "envelope":
+        k, shown = envelope(columns, max_points)
+    else:
+        axes = sorted({name.split(".")[0] for name in columns})
+        pairs = [(columns[f"{axes[0]}.{signal}"], columns[f"{axes[1]}.{signal}"]) for signal in ("measured", "reference")
+                 if len(axes) >= 2 and f"{axes[0]}.{signal}" in columns and f"{axes[1]}.{signal}" in columns]
+        k = path_indices(pairs, max_points) if pairs else np.arange(0, stop - start, step)
+        shown = {name: values[k] for name, values in columns.items()}
+    return RunData(fs=fs, n_samples=n, decimation=step, k=[int(i) + start for i in k],
+                   columns={name: _finite_list(values) for name, values in shown.items()},
+                   complete=complete, start=start, end=stop, mode=decimate if stop - start > max_points else "stride")
 
 
 async def _stream(websocket: WebSocket, runs, run_id: str | None) -> None:

@@ -30,6 +30,8 @@ class StagePublic(StageInfo):
     owner: str | None = Field(None, description="Who holds the stage's lease, if anyone.")
     running_run: str | None = Field(None, description="The run of this backend running on the stage.")
     queue: list[str] = Field(default_factory=list, description="Runs of this backend waiting for the stage, in order.")
+    position: dict[str, float] = Field(default_factory=dict, description="Measured position per axis (µm), while idle.")
+    last_applied: dict[str, float] = Field(default_factory=dict, description="The last command applied per axis (V).")
 
 
 class StagesPublic(BaseModel):
@@ -46,7 +48,8 @@ def stage_public(session: zenoh.Session, stage_id: str, runs: RunManager) -> Sta
         return None
     busy = status.state == "running" or status.owner is not None
     return StagePublic(**info.model_dump(), online=True, busy=busy, state=status.state, owner=status.owner,
-                       running_run=runs.running_on(stage_id), queue=runs.queued_on(stage_id))
+                       running_run=runs.running_on(stage_id), queue=runs.queued_on(stage_id),
+                       position=status.position, last_applied=status.last_applied)
 
 
 @router.get("", response_model=StagesPublic)

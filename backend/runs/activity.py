@@ -8,6 +8,7 @@ at most about a second of the record.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
+from backend.runs.columns_cache import ColumnCollector
 from backend.runs.events import EventHub, LiveDecimator
 from backend.runs.store import RunStore
 from services.logs.mcap_log import RunLog
@@ -24,6 +26,7 @@ from services.settings import Settings
 # Per-sample messages (what Foxglove's Plot panel draws) cost ~7x the blocks; past this
 # many samples a log has blocks only (the reader and our tools need nothing else).
 PER_SAMPLE_LIMIT = 200_000
+log = logging.getLogger(__name__)
 STATE_INTERVAL_S = 1.0
 
 
@@ -43,6 +46,7 @@ class RunActivity:
         self.log: RunLog | None = None
         self.log_path: Path | None = None
         self._live: LiveDecimator | None = None
+        self._columns = ColumnCollector()  # saved beside the log for the console's plots (columns_cache.py)
         self._last_progress_store = 0.0
         self._publish_state = publish_state  # the run's public state to the watchers (samples so far, …)
         self._last_state = time.monotonic()
@@ -83,6 +87,7 @@ class RunActivity:
         if not columns:
             return
         self.log.write_columns(columns, start)
+        self._columns.add(columns, start)
         self.store.update_run(self.run_id, samples=self.log.samples_written)
         event = self._live.event(columns, start)
         if event is not None:
@@ -114,3 +119,7 @@ class RunActivity:
             self.log.write_event(state, reason)
         finally:
             self.log.close()
+        try:
+            self._columns.save(self.log_path, self.log.fs, self.log.samples_written)
+        except OSError:
+            log.exception("run %s: the columns beside its log were not saved (the log is read instead)", self.run_id)

@@ -64,6 +64,8 @@ class StageStatus(Message):
     fault: str | None = None
     saturation_counts: dict[str, int]
     last_applied: dict[str, float]
+    position: dict[str, float] = Field(default_factory=dict, description="Measured position per axis (µm) while idle "
+                                       "(optional: a stage may leave it empty; docs/stage-protocol.md §6).")
 
 
 class AcquireRequest(Message):

@@ -303,6 +303,9 @@ class StageService:
             id=self.stage_id, state=executor.state, operation=executor.operation, owner=self.leases.owner,
             fault=executor.fault, saturation_counts=dict(executor.guard.saturation_counts),
             last_applied={axis: float(value) for axis, value in zip(self.driver.info.axes, executor.last_applied)},
+            # Between operations only: measure() does not advance time, but a loop owns the driver while it runs.
+            position=({axis: float(value) for axis, value in zip(self.driver.info.axes, self.driver.measure())}
+                      if executor.state == "idle" else {}),
         )
         self._reply_json(query, keys.STAGE_STATUS, status)
 

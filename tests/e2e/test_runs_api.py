@@ -406,3 +406,56 @@ def _read_bytes(data: bytes):
 
 def _nan(value) -> bool:
     return value != value
+
+
+REST_MD = Path(__file__).resolve().parents[2] / "docs" / "rest.md"
+
+
+def documented(anchor: str) -> set[str]:
+    """The field names of the first ``{…}`` after ``anchor`` in docs/rest.md (its top level only)."""
+    text = REST_MD.read_text()
+    start = text.index("{", text.index(anchor) + len(anchor) - 1)
+    depth, names, i = 0, set(), start
+    while True:
+        char = text[i]
+        if char in "{[":
+            depth += 1
+        elif char in "}]":
+            depth -= 1
+            if depth == 0:
+                return names
+        elif char == '"' and depth == 1:
+            end = text.index('"', i + 1)
+            after = text[end + 1:end + 3].lstrip()
+            if not after.startswith(":") or text[end + 1:end + 2] == ":":  # a key, not a value ("ok")
+                names.add(text[i + 1:end])
+            i = end
+        i += 1
+
+
+def test_rest_md_names_every_field_that_runs_models_stages_and_data_return(stack, identified):
+    """docs/rest.md is what outside tools read: each reply's fields, checked against real replies."""
+    _, base = stack
+    run = call(base, "GET", f"/api/runs/{identified['id']}")[1]
+    assert set(run) == documented("run = `")
+    model = call(base, "GET", f"/api/models/{identified['models']['x']['sandwich']}")[1]
+    assert set(model) == documented("model = `")
+    assert set(identified["metrics"]["x"]["sandwich"]) == documented('`metrics: {"x": {"sandwich": ')
+    assert set(identified["records"]["x"]) >= {"degenerate", "sweep", "heldout", "validation"}
+    data = call(base, "GET", f"/api/runs/{identified['id']}/data?max_points=100&decimate=envelope")[1]
+    assert set(data) == documented("`GET /api/runs/{id}/data?max_points=2000&start=&end=&decimate=stride` | `")
+    assert data["mode"] == "envelope"
+    stage = call(base, "GET", "/api/stages/xt1")[1]
+    assert set(stage) == documented("stage = `")
+    assert set(call(base, "GET", "/api/registry")[1]) == documented("`GET /api/registry` | `")
+    checked = call(base, "POST", "/api/runs/check", pid_spec())[1]
+    assert set(checked) == documented("`POST /api/runs/check` with the same body → 200 `") and checked["ok"] is True
+    # Tracking metrics: the three figures; the pass figures only when the reference is repeated.
+    once = wait_for(base, call(base, "POST", "/api/runs", pid_spec(n_samples=1500))[1]["id"])
+    twice_spec = pid_spec(n_samples=1500)
+    twice_spec["axes"]["x"]["repeat"] = 2
+    twice = wait_for(base, call(base, "POST", "/api/runs", twice_spec)[1]["id"])
+    base_figures = documented('The result carries\n`metrics: {"x": ')
+    assert set(once["metrics"]["x"]) == base_figures
+    assert set(twice["metrics"]["x"]) == base_figures | documented("with `\"repeat\"` above 1 also\n`")
+    assert twice["metrics"]["x"]["passes"] == 2 and len(twice["metrics"]["x"]["per_pass_max_err_um"]) == 2
