@@ -1,12 +1,15 @@
-// The header's stage picker and its always-visible stop button, which aborts the run
-// that is running on the chosen stage (POST /api/runs/{id}/abort).
+// The header's stage picker, its always-visible stop button, which aborts the run that is
+// running on the chosen stage (POST /api/runs/{id}/abort), and a live readout of the stage's
+// measured position between runs (GET /api/stages/{id}, once a second), as a vendor's
+// console shows it.
 
 import { get, post } from "./api";
-import { h, showError, errorBox } from "./dom";
+import { h, num, showError, errorBox } from "./dom";
 import { onRunChange } from "./events";
 import type { Listing, Run, Stage } from "./types";
 
 const KEY = "piezolab.stage";
+const READOUT_MS = 1000;
 let stages: Stage[] = [];
 const changeListeners = new Set<(stage: string) => void>();
 
@@ -48,8 +51,9 @@ export function mountStagebar(root: HTMLElement, banner: HTMLElement): void {
   const picker = h("select", { id: "current-stage", "aria-label": "stage" });
   const stop = h("button", { id: "stop", class: "stop", title: "Abort the run that is running on this stage" }, "■ STOP");
   const state = h("span", { id: "stage-state", class: "muted" });
+  const readout = h("span", { id: "stage-position", class: "readout muted", title: "measured position, between runs" });
   const problem = errorBox();
-  root.append(h("label", {}, "Stage ", picker), state, stop);
+  root.append(h("label", {}, "Stage ", picker), state, readout, stop);
   banner.append(problem);
 
   const render = () => {
@@ -89,4 +93,23 @@ export function mountStagebar(root: HTMLElement, banner: HTMLElement): void {
   onRunChange(() => void load());
   void load();
   window.setInterval(() => void load(), 10_000);
+
+  const readPosition = async () => {
+    const chosen = currentStage();
+    if (!chosen || document.hidden) return;
+    try {
+      const stage = await get<Stage>(`/api/stages/${encodeURIComponent(chosen)}`);
+      const position = stage.position ?? {};
+      const axes = Object.keys(position);
+      readout.textContent = axes.length
+        ? axes.map((axis) => `${axis} ${num(position[axis], 5)} µm`).join(" · ")
+        : stage.state === "running" ? "position: in a run" : "";
+      readout.dataset.axes = axes.join(",");
+      readout.dataset.stage = chosen;
+    } catch {
+      readout.textContent = ""; // the stage list above says when a stage is away
+    }
+  };
+  void readPosition();
+  window.setInterval(() => void readPosition(), READOUT_MS);
 }

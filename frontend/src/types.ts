@@ -27,15 +27,6 @@ export interface StageAxis {
   output_unit?: string;
 }
 
-export interface StageStatus {
-  state?: string;
-  operation?: string | null;
-  owner?: string | null;
-  fault?: string | null;
-  saturation_counts?: Record<string, number>;
-  last_applied?: Record<string, number>;
-}
-
 export interface Stage {
   id: string;
   online: boolean;
@@ -54,8 +45,9 @@ export interface Stage {
   /** The run of this backend running on the stage, and the ones waiting for it. */
   running_run?: string | null;
   queue?: string[];
-  /** docs/rest.md names a "status": the stage's status record or a word. */
-  status?: string | StageStatus;
+  /** Measured position per axis (µm) while idle; the last command applied per axis (V). */
+  position?: Record<string, number>;
+  last_applied?: Record<string, number>;
 }
 
 export interface Listing<T> {
@@ -97,9 +89,8 @@ export interface Preview {
   fs: number;
   n_samples: number;
   decimation: number;
-  /** The (decimated) samples; docs/rest.md calls them "values". */
-  samples?: number[];
-  values?: number[];
+  /** Every ``decimation``-th sample (docs/rest.md). */
+  samples: number[];
   min?: number;
   max?: number;
   value_range?: [number, number];
@@ -128,6 +119,9 @@ export interface Run {
   finished?: number | null;
   samples?: number;
   log?: string | null;
+  /** Identification runs: per axis, role -> [first, end) sample of the record in the log. */
+  records?: Record<string, Record<string, [number, number]>> | null;
+  summary?: Record<string, unknown> | null;
 }
 
 export interface RunData {
@@ -136,6 +130,19 @@ export interface RunData {
   decimation: number;
   k: number[];
   columns: Record<string, (number | null)[]>;
+  /** False for a log still being written or torn by a crash. */
+  complete: boolean;
+  /** The range returned: samples start … end (exclusive) of the log (?start=&end=). */
+  start?: number;
+  end?: number;
+  /** stride, envelope (min and max per bucket) or path (along an XY path). */
+  mode?: string;
+}
+
+/** POST /api/runs and POST /api/runs/check reply with these, not with the whole run. */
+export interface RunAccepted {
+  id: string;
+  status: RunStatus;
 }
 
 export interface Model {
@@ -146,6 +153,23 @@ export interface Model {
   error?: string | null;
   metrics?: Record<string, number> | null;
   model?: Record<string, unknown> | null;
+  /** Where it came from (null when unknown, e.g. a model of uploaded CSV records). */
+  stage?: string | null;
+  axis?: string | null;
+  plant?: string | null;
+  source_run?: string | null;
+  family?: string | null;
+  records?: { role: string; dataset: string }[];
+  created?: number | null;
+  name?: string;
+  /** The identification procedure's provenance (options, records, selection, …), shown as it is. */
+  procedure?: Record<string, unknown> | null;
+}
+
+export interface Registry {
+  methods: { name: string; default: boolean }[];
+  families: string[];
+  controllers: Record<string, { models: string[]; model_required: boolean; defaults: Record<string, unknown>; description: string }>;
 }
 
 export interface Dataset {

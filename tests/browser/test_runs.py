@@ -1,6 +1,8 @@
-"""Runs from the browser, on the real stack: an identification run and a tracking run
-launched from the forms, their live plots receiving data, success and metrics, the models
-page, the log download, re-run and abort (with its confirmation) and the stop button.
+"""Runs from the browser, on the real stack: the operator's path with two axes — identify x
+and y from the forms, track x and y with each axis' own model (a model of the other axis is
+offered only on request, and then with a warning), their live plots receiving data, success
+and metrics, the models page with its named records, the log download, re-run and abort
+(with its confirmation) and the stop button.
 
 The module fixtures do what a person does (fill a form, press start, watch) and record
 what the page showed; the tests check it. The runs are played on the simulated xt-stage.
@@ -67,10 +69,30 @@ def identification(console):
 
 
 @pytest.fixture(scope="module")
-def tracking(console, identification):
+def identification_y(console, identification):
+    """The y axis identified too (its sandwich model only), from the same form."""
+    with console.page() as page:
+        console.goto(page, "launch/identification", "identification")
+        page.select_option("#stage", STAGE)
+        page.select_option("#axes", "y")
+        for method in ("hammerstein", "pi", "arx"):
+            page.uncheck(f"#method-{method}")
+        page.fill("#run-name", "browser identification y")
+        page.click("#launch-identification")
+        run_id = _run_id(page)
+        status = _wait_for_status(page, "succeeded", "failed", "aborted", "interrupted")
+        seen = {"run": run_id, "status": status, "header": page.locator("#run-header").inner_text(),
+                "models": page.locator("#run-models").inner_text()}
+    return {**seen, "api": console.stack.get(f"/api/runs/{run_id}")}
+
+
+@pytest.fixture(scope="module")
+def tracking(console, identification, identification_y):
     """A sandwich-IMC tracking run on x and y: the reference designed in the signal designer
-    (XT's reference, made long), the model of the identification run picked in the form."""
+    (XT's reference, made long), each axis' own sandwich model — what the form picks itself."""
+    assert identification_y["status"] == "succeeded", identification_y["header"]
     sandwich = identification["api"]["models"]["x"]["sandwich"]
+    sandwich_y = identification_y["api"]["models"]["y"]["sandwich"]
     with console.page() as page:
         console.goto(page, "signals", "signals")
         page.select_option("#signal-type", "xt_reference")
@@ -83,10 +105,9 @@ def tracking(console, identification):
         page.select_option("#axes", "xy")
         page.select_option("#placement", "colocated")
         page.select_option("#controller-type", "imc")
-        # The x sandwich model for both axes: the y axis of the simulated stage is close
-        # enough for the IMC to track; the test is about the console, not the y model.
-        page.select_option("#model-x", sandwich)
-        page.select_option("#model-y", sandwich)
+        # Each axis defaults to its own newest sandwich model; the other axis' is not offered.
+        defaults = {"x": page.input_value("#model-x"), "y": page.input_value("#model-y")}
+        offered_y = page.locator("#model-y option").evaluate_all("options => options.map(o => o.value)")
         page.select_option("#reference", "draft")
         page.fill("#run-name", "browser tracking")
         page.click("#launch-tracking")
@@ -103,7 +124,9 @@ def tracking(console, identification):
         expect(page.locator("#metrics")).to_be_visible()
         seen = {"run": run_id, "status": status, "header": page.locator("#run-header").inner_text(),
                 "metrics": page.locator("#metrics").inner_text(), "live": live,
-                "error_points": _points(page, "tracking error (reference − measured)")}
+                "error_points": _points(page, "tracking error (reference − measured)"),
+                "defaults": defaults, "own": {"x": sandwich, "y": sandwich_y}, "offered_y": offered_y,
+                "models_table": page.locator("#run-models").inner_text(), "warnings": page.locator(".warning").count()}
         console.screenshot(page, "run-tracking")
     return {**seen, "api": console.stack.get(f"/api/runs/{run_id}")}
 
@@ -119,6 +142,14 @@ def test_identification_run_from_the_ui_succeeds_with_metrics_and_models(identif
     assert f"{float(f'{fit:.4g}'):g}" in metrics
     # The recorded command and position are drawn (from the log, after the run).
     assert identification["position_points"] > 100 and identification["command_points"] > 100
+
+
+def test_the_tracking_form_offers_each_axis_its_own_models_only(tracking):
+    assert tracking["defaults"] == tracking["own"]
+    assert tracking["own"]["x"] not in tracking["offered_y"]  # the x model is not offered for y
+    assert tracking["api"]["models"] == {"x": {"sandwich": tracking["own"]["x"]}, "y": {"sandwich": tracking["own"]["y"]}}
+    assert "xt1/x" in tracking["models_table"] and "xt1/y" in tracking["models_table"]
+    assert tracking["warnings"] == 0  # nothing foreign was used
 
 
 def test_tracking_run_from_the_ui_plots_live_and_succeeds_with_metrics(tracking):
@@ -166,24 +197,39 @@ def test_models_page_compares_the_models_on_the_tracking_record(console, identif
         # the page says so instead of simulating a decimated command.
         page.click("#simulate")
         expect(page.locator(".error.visible")).to_contain_text("more than the 20000")
-        # The identification run's validation record: the last 5000 samples of its record
+        # The identification run's validation record, one click among its named records
         # (backend/runs/plan.py plays degenerate, sweep, extras, held-out, validation, each from rest).
         page.select_option("#record-run", identification["run"])
-        n = identification["api"]["samples"]
-        page.fill("#record-from", str(n - VALIDATION_SAMPLES))
-        page.click("#simulate")
+        segments = page.locator("#segments [data-segment]").evaluate_all("buttons => buttons.map(b => b.dataset.segment)")
+        page.click("#segments [data-segment='validation']")
         validation = page.locator("#validation")
         expect(validation).to_contain_text("sandwich")
         expect(validation).to_contain_text("arx")
         assert _points(page, "measured and simulated") > 0 and _points(page, "error (measured − simulated)") > 0
         rows = {row.locator("td").nth(1).inner_text(): row.locator("td").all_inner_texts()
                 for row in validation.locator("tbody tr").all()}
+        record_label = page.locator("#validation-record").inner_text()
+        sandwich_id = identification["api"]["models"]["x"]["sandwich"]
+        sandwich_row = table.locator("tr", has=page.locator(f"input[data-model='{sandwich_id}']")).inner_text()
+        page.locator(f"[data-procedure='{sandwich_id}'] summary").click()
+        procedure = page.locator(f"[data-procedure='{sandwich_id}']").inner_text()
+        # Filtered to axis y: the x models leave the table.
+        page.select_option("#models-axis", "y")
+        x_rows_on_y = table.locator(f"input[data-model='{sandwich_id}']").count() if table.count() else 0
         console.screenshot(page, "models")
+    assert segments[:2] == ["degenerate", "sweep"] and "validation" in segments and "heldout" in segments
+    start, end = identification["api"]["records"]["x"]["validation"]
+    assert end - start == VALIDATION_SAMPLES and f"samples {start}…{end}" in record_label
+    # Where the model comes from, and the family auto chose (from its provenance, shown as written).
+    family = console.stack.get(f"/api/models/{sandwich_id}")["family"]
+    assert family in sandwich_row and STAGE in sandwich_row and identification["run"] in sandwich_row
+    assert "family" in procedure and "records" in procedure
+    assert x_rows_on_y == 0
     # The page's figures on that record are the backend's own validation figures (XT Fig. 7).
     for method, cells in rows.items():
         backend = identification["api"]["metrics"]["x"][method]
-        assert float(cells[2]) == pytest.approx(backend["max_err_um"], rel=1e-3, abs=1e-6), method
-        assert float(cells[4]) == pytest.approx(backend["fit_pct"], rel=1e-3), method
+        assert float(cells[3]) == pytest.approx(backend["max_err_um"], rel=1e-3, abs=1e-6), method
+        assert float(cells[5]) == pytest.approx(backend["fit_pct"], rel=1e-3), method
 
 
 def _start_long_tracking_run(page: Page, console, model: str) -> str:
@@ -245,17 +291,97 @@ def test_runs_table_rerun_then_abort_with_confirmation(console, tracking, stoppe
     assert run["status"] == "aborted" and run["spec"]["axes"] == stopped["api"]["spec"]["axes"]
 
 
-def test_a_bad_tracking_form_shows_the_backend_error_next_to_the_field(console):
+def test_a_bad_tracking_form_shows_the_backend_error_next_to_the_field_and_cannot_be_sent(console):
     with console.page() as page:
         console.goto(page, "launch/tracking", "tracking")
         page.select_option("#stage", STAGE)
         page.select_option("#controller-type", "pid")
         page.select_option("#model-x", "")
+        page.fill("#controller-params", '{"kp": 0.39, "ki": 0.12, "kd": 0.31}')
+        expect(page.locator("#launch-tracking")).to_be_enabled()  # the backend checked it: valid
         page.fill("#initial-offset", "a lot")
-        page.click("#launch-tracking")
+        # Checked by the backend as it is typed (POST /api/runs/check): its 422 next to the field.
         expect(page.locator(".error.visible")).to_contain_text("422")
         slot = page.locator("#initial-offset + small + .field-error, #initial-offset ~ .field-error")
         expect(slot.first).to_contain_text("initial_offset_um")
         expect(page.locator("#initial-offset")).to_have_class("invalid")
-        assert Path(page.url).name == "tracking"  # nothing was started
+        expect(page.locator("#launch-tracking")).to_be_disabled()
         console.screenshot(page, "tracking-form-error")
+        page.fill("#initial-offset", "3")
+        expect(page.locator("#launch-tracking")).to_be_enabled()
+        expect(page.locator("#initial-offset")).not_to_have_class("invalid")
+        assert Path(page.url).name == "tracking"  # nothing was started
+
+
+def test_the_identification_form_stays_off_while_invalid_and_offers_the_registry(console):
+    with console.page() as page:
+        console.goto(page, "launch/identification", "identification")
+        page.select_option("#stage", STAGE)
+        expect(page.locator("#launch-identification")).to_be_enabled()
+        methods = page.locator("[id^='method-']").evaluate_all("boxes => boxes.map(b => [b.id.slice(7), b.checked])")
+        families = page.locator("#family option").evaluate_all("options => options.map(o => o.value)")
+        axes = page.locator("#axes option").evaluate_all("options => options.map(o => o.value)")
+        for method, _ in methods:
+            page.uncheck(f"#method-{method}")
+        expect(page.locator("#launch-identification")).to_be_disabled()
+        expect(page.locator("[data-fields='methods'] ~ .field-error")).to_contain_text("methods")
+        page.check("#method-arx")
+        expect(page.locator("#launch-identification")).to_be_enabled()
+    registry = console.stack.get("/api/registry")
+    assert methods == [[m["name"], m["default"]] for m in registry["methods"]]
+    assert ["second_order", False] in methods  # offered, not ticked by default
+    assert families == registry["families"] and families[0] == "auto"
+    assert axes == ["x", "y", "xy"]
+
+
+def test_on_a_cc_stage_the_forms_offer_its_axis_and_no_model_of_another_stage(console, identification):
+    with console.page() as page:
+        console.goto(page, "launch/tracking", "tracking")
+        page.select_option("#stage", "cc1")
+        axes = page.locator("#axes option").evaluate_all("options => options.map(o => o.value)")
+        page.select_option("#controller-type", "compound")
+        offered = page.locator("#model-x option").evaluate_all("options => options.map(o => o.value)")
+        hidden_y = page.locator("[data-model-axis='y']").get_attribute("class") or ""
+        page.check("#allow-foreign")
+        with_foreign = page.locator("#model-x option").evaluate_all("options => options.map(o => o.value)")
+    assert axes == ["x"] and "hidden" in hidden_y
+    xt_models = set(identification["api"]["models"]["x"].values())
+    assert not xt_models & set(offered)  # xt1's models are not offered on cc1
+    assert not xt_models & set(with_foreign)  # …nor when foreign ones are: a compound needs a second_order model
+
+
+def test_a_model_of_the_other_axis_needs_the_box_warns_and_the_run_says_so(console, identification, identification_y):
+    sandwich_x = identification["api"]["models"]["x"]["sandwich"]
+    with console.page() as page:
+        console.goto(page, "launch/tracking", "tracking")
+        page.select_option("#stage", STAGE)
+        page.select_option("#axes", "y")
+        page.select_option("#controller-type", "imc")
+        assert sandwich_x not in page.locator("#model-y option").evaluate_all("o => o.map(x => x.value)")
+        expect(page.locator("#model-warning-y")).to_be_hidden()
+        page.check("#allow-foreign")
+        page.select_option("#model-y", sandwich_x)
+        warning = page.locator("#model-warning-y")
+        expect(warning).to_be_visible()
+        expect(warning).to_contain_text("xt1/x")
+        page.fill("#run-name", "browser: foreign model on y")
+        page.click("#launch-tracking")  # the paper's 5000-sample reference: 0.17 s, replayed at the end
+        run_id = _run_id(page)
+        _wait_for_status(page, "succeeded", "failed", "aborted", "interrupted")
+        expect(page.locator(f"#run-results .warning[data-foreign='{sandwich_x}']")).to_be_visible()
+        page.wait_for_selector("#run-plots[data-replay='done']", timeout=60_000)
+        expect(page.locator("#replay")).to_be_visible()
+        console.screenshot(page, "run-foreign-model")
+    run = console.stack.get(f"/api/runs/{run_id}")
+    assert run["status"] == "succeeded", run["reason"]
+    assert run["spec"]["allow_foreign_model"] is True and run["models"] == {"y": {"sandwich": sandwich_x}}
+
+
+def test_the_header_reads_the_stage_position_between_runs(console):
+    with console.page() as page:
+        console.goto(page, "runs", "runs")
+        page.select_option("#current-stage", STAGE)
+        page.wait_for_function("() => (document.querySelector('#stage-position')?.dataset.axes || '') === 'x,y'",
+                               timeout=60_000)
+        text = page.locator("#stage-position").inner_text()
+    assert text.startswith("x ") and " · y " in text and text.endswith("µm")

@@ -1,18 +1,27 @@
 // Run view: while the run goes, live plots from /api/runs/{id}/live (per axis: position
 // and reference, command; the tracking error; the XY trajectory with equal scales);
-// after it ends, the whole record from /api/runs/{id}/data, the metrics table and the
-// models the run produced or used.
+// after it ends, the whole record from /api/runs/{id}/data (the min/max envelope for the
+// time plots, decimated along the path for the XY plot), the metrics table (a compound
+// run's certificate as its own table, with units) and the models the run produced or used,
+// with where they came from. A record shorter than a second went by too fast to watch: it is
+// replayed at the end, slowed down to last a few seconds.
 
 import { ApiError, get, wsUrl } from "../api";
+import { certificateTable } from "../kvtable";
+import { isForeign, origin } from "../modelchoice";
+import { everyNth } from "../plots/ticks";
 import { badge, duration, errorBox, h, num, progressBar, showError, table, time } from "../dom";
 import { LiveBuffer } from "../livebuffer";
 import { TimePlot } from "../plots/timeplot";
 import { XYPlot } from "../plots/xyplot";
 import { runButtons } from "../runactions";
-import { TERMINAL, type LiveMessage, type Run, type RunData } from "../types";
+import { TERMINAL, type LiveMessage, type Model, type Run, type RunData } from "../types";
 
 const REDRAW_MS = 200; // at most five redraws a second: the page stays responsive
-const DATA_POINTS = 20_000; // the finished record, decimated by the backend for display
+const ENVELOPE_POINTS = 4_000; // the finished record's time plots: min and max of 2000 buckets (two per pixel)
+const PATH_POINTS = 20_000; // its XY plot: samples along the path
+const REPLAY_BELOW_S = 1.0; // records shorter than this are replayed when they end…
+const REPLAY_S = 4.0; // …over this long
 
 interface AxisPlots {
   position: TimePlot;
@@ -29,6 +38,9 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
 
   let run = await get<Run>(`/api/runs/${encodeURIComponent(id)}`);
   const buffer = new LiveBuffer();
+  let pathBuffer: LiveBuffer | null = null; // the finished record along its XY path
+  let watchedLive = false;
+  let replayFrame: number | undefined;
   const axisPlots = new Map<string, AxisPlots>();
   let errorPlot: TimePlot | null = null;
   let xyPlot: XYPlot | null = null;
@@ -85,23 +97,52 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
     return r.map((value, i) => (value === null || y[i] === null || y[i] === undefined ? null : value - (y[i] as number)));
   };
 
-  const redraw = () => {
+  /** Draw what is known; ``upTo`` (a sample index) draws only the record before it (a replay). */
+  const redraw = (upTo = Infinity) => {
     redrawTimer = undefined;
     if (closed) return;
     ensurePlots();
-    const t = buffer.times();
+    const shown = upTo === Infinity ? buffer.k.length : buffer.k.findIndex((k) => k > upTo);
+    const count = shown < 0 ? buffer.k.length : shown;
+    const cut = <T,>(values: T[]) => (count === values.length ? values : values.slice(0, count));
+    const t = cut(buffer.times());
     const none = t.map(() => null);
+    const column = (name: string) => { const c = buffer.column(name); return c ? cut(c) : none; };
     for (const [axis, p] of axisPlots) {
-      p.position.setData(t, [buffer.column(`${axis}.measured`) ?? none, buffer.column(`${axis}.reference`) ?? none]);
-      p.command.setData(t, [buffer.column(`${axis}.command`) ?? none]);
+      p.position.setData(t, [column(`${axis}.measured`), column(`${axis}.reference`)]);
+      p.command.setData(t, [column(`${axis}.command`)]);
     }
     const axes = [...axisPlots.keys()];
-    errorPlot?.setData(t, axes.map(errorColumn));
+    errorPlot?.setData(t, axes.map((axis) => cut(errorColumn(axis))));
+    const xy = pathBuffer ?? buffer;
+    const xyCount = upTo === Infinity ? xy.k.length : (() => { const i = xy.k.findIndex((k) => k > upTo); return i < 0 ? xy.k.length : i; })();
+    const xyColumn = (name: string) => (xy.column(name) ?? []).slice(0, xyCount);
     xyPlot?.setData([
-      { label: "measured", color: "#1f6feb", x: buffer.column("x.measured") ?? [], y: buffer.column("y.measured") ?? [] },
-      { label: "reference", color: "#e65100", dash: [6, 4], x: buffer.column("x.reference") ?? [], y: buffer.column("y.reference") ?? [] },
+      { label: "measured", color: "#1f6feb", x: xyColumn("x.measured"), y: xyColumn("y.measured") },
+      { label: "reference", color: "#e65100", dash: [6, 4], x: xyColumn("x.reference"), y: xyColumn("y.reference") },
     ]);
     plots.dataset.samples = String(buffer.k.length);
+  };
+
+  /** Play the finished record again over REPLAY_S (it lasted less than REPLAY_BELOW_S). */
+  const replay = (nSamples: number, fs: number) => {
+    window.cancelAnimationFrame(replayFrame ?? 0);
+    const seconds = nSamples / fs;
+    const started = performance.now();
+    plots.dataset.replay = "playing";
+    live.textContent = `replay of the ${(seconds * 1000).toFixed(0)} ms record, ${Math.round(REPLAY_S / seconds)}× slower than it ran`;
+    const frame = () => {
+      if (closed) return;
+      const fraction = Math.min(1, (performance.now() - started) / (REPLAY_S * 1000));
+      redraw(fraction * nSamples);
+      if (fraction < 1) {
+        replayFrame = window.requestAnimationFrame(frame);
+      } else {
+        plots.dataset.replay = "done";
+        live.textContent = `record from the log: ${nSamples} samples at ${num(fs)} Hz (replayed ${Math.round(REPLAY_S / seconds)}× slower)`;
+      }
+    };
+    replayFrame = window.requestAnimationFrame(frame);
   };
 
   const scheduleRedraw = () => {
@@ -112,23 +153,39 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
     socket?.close();
     socket = null;
     try {
-      const data = await get<RunData>(`/api/runs/${encodeURIComponent(id)}/data?max_points=${DATA_POINTS}`);
+      const path = `/api/runs/${encodeURIComponent(id)}/data`;
+      const twoAxes = ["x", "y"].every((axis) => axis in ((run.spec?.axes as Record<string, unknown>) ?? {}));
+      const [data, along] = await Promise.all([
+        get<RunData>(`${path}?max_points=${ENVELOPE_POINTS}&decimate=envelope`),
+        twoAxes ? get<RunData>(`${path}?max_points=${PATH_POINTS}&decimate=path`) : Promise.resolve(null)]);
       buffer.replace(data);
+      if (along) { pathBuffer = new LiveBuffer(); pathBuffer.replace(along); }
       live.textContent = `record from the log: ${data.n_samples} samples at ${num(data.fs)} Hz` +
-        (data.decimation > 1 ? `, every ${data.decimation}th shown` : "");
-      redraw();
+        (data.mode === "envelope" ? `, the min and max of every ${2 * data.decimation} samples shown` : "");
+      plots.dataset.mode = data.mode ?? "stride";
+      const seconds = data.n_samples / (data.fs || 1);
+      if (data.n_samples > 0 && seconds < REPLAY_BELOW_S) {
+        const again = h("button", { id: "replay", type: "button" }, "▶ replay");
+        again.addEventListener("click", () => replay(data.n_samples, data.fs));
+        live.after(again);
+        if (watchedLive) replay(data.n_samples, data.fs);
+        else redraw();
+      } else {
+        redraw();
+      }
     } catch (error) {
       // A run that failed before recording has no data; say so rather than hide it.
       live.textContent = "";
       showError(problem, error);
     }
-    renderResults(run, results);
+    void renderResults(run, results);
   };
 
   const onMessage = (message: LiveMessage) => {
     if (message.type === "samples") {
       buffer.append(message.k0, message.decimation, message.fs, message.columns);
-      live.textContent = `live: ${buffer.received} samples received (every ${message.decimation}th of the stage's ${num(message.fs)} Hz)`;
+      watchedLive = true;
+      live.textContent = `live: ${buffer.received} samples received (${everyNth(message.decimation)} of the stage's ${num(message.fs)} Hz)`;
       live.dataset.received = String(buffer.received);
       scheduleRedraw();
     } else if (message.type === "progress") {
@@ -179,6 +236,7 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
   }
   return () => {
     closed = true;
+    window.cancelAnimationFrame(replayFrame ?? 0);
     socket?.close();
     window.clearTimeout(redrawTimer);
     for (const p of axisPlots.values()) { p.position.destroy(); p.command.destroy(); }
@@ -187,22 +245,40 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
   };
 }
 
-/** The metrics table and the models of a finished run. */
-function renderResults(run: Run, root: HTMLElement): void {
+/** The metrics table (and certificates) and the models of a finished run, with their origin. */
+async function renderResults(run: Run, root: HTMLElement): Promise<void> {
   root.replaceChildren();
   const metrics = run.metrics ?? {};
   if (Object.keys(metrics).length) {
     root.append(h("h2", {}, "Metrics"), metricsTable(metrics));
+    for (const [axis, figures] of Object.entries(metrics)) {
+      const certificate = (figures as Record<string, unknown> | null)?.certificate;
+      if (certificate && typeof certificate === "object") root.append(certificateTable(certificate as Record<string, unknown>, axis));
+    }
   } else if (run.status === "succeeded") {
     root.append(h("p", { class: "muted" }, "this run reported no metrics"));
   }
   const models = run.models ?? {};
+  const ids = [...new Set(Object.values(models).flatMap((byMethod) => Object.values(byMethod)))];
+  const known = new Map<string, Model>();
+  await Promise.all(ids.map(async (modelId) => {
+    try { known.set(modelId, await get<Model>(`/api/models/${encodeURIComponent(modelId)}`)); } catch { /* shown without its origin */ }
+  }));
+  const warnings: HTMLElement[] = [];
   const rows = Object.entries(models).flatMap(([axis, byMethod]) =>
-    Object.entries(byMethod).map(([method, modelId]) => [axis, method,
-      h("a", { href: `#/models?model=${encodeURIComponent(modelId)}&run=${encodeURIComponent(run.id)}` }, modelId)]));
+    Object.entries(byMethod).map(([method, modelId]) => {
+      const model = known.get(modelId);
+      if (run.kind === "tracking" && model && isForeign(model, run.stage, axis)) {
+        warnings.push(h("p", { class: "warning", "data-foreign": modelId },
+          `⚠ axis ${axis} was controlled with a model identified on ${origin(model)} (allow_foreign_model)`));
+      }
+      return [axis, method,
+        h("a", { href: `#/models?model=${encodeURIComponent(modelId)}&run=${encodeURIComponent(run.id)}` }, modelId),
+        model ? origin(model) : "—", model?.family ?? "—"];
+    }));
   if (rows.length) {
-    root.append(h("h2", {}, run.kind === "identification" ? "Models it produced" : "Models it used"),
-      table(["axis", "method", "model"], rows, { id: "run-models" }));
+    root.append(h("h2", {}, run.kind === "identification" ? "Models it produced" : "Models it used"), ...warnings,
+      table(["axis", "method", "model", "identified on", "family"], rows, { id: "run-models" }));
     if (run.kind === "identification") {
       root.append(h("p", {}, h("a", { href: `#/models?run=${encodeURIComponent(run.id)}` }, "Compare these models on a record →")));
     }
@@ -224,9 +300,12 @@ export function metricsTable(metrics: Record<string, unknown>): HTMLTableElement
       rows.push({ axis, method: "", values: value as Record<string, unknown> });
     }
   }
-  const keys = [...new Set(rows.flatMap((row) => Object.keys(row.values)))];
+  // Nested figures (a compound run's certificate) get their own table below; lists are joined.
+  const keys = [...new Set(rows.flatMap((row) => Object.keys(row.values)))]
+    .filter((key) => !rows.some((row) => { const v = row.values[key]; return v && typeof v === "object" && !Array.isArray(v); }));
+  const cell = (value: unknown) => (Array.isArray(value) ? value.map((v) => num(v)).join(", ") : num(value));
   const withMethod = rows.some((row) => row.method);
   return table(["axis", ...(withMethod ? ["method"] : []), ...keys],
-    rows.map((row) => [row.axis, ...(withMethod ? [row.method] : []), ...keys.map((key) => num(row.values[key]))]),
+    rows.map((row) => [row.axis, ...(withMethod ? [row.method] : []), ...keys.map((key) => cell(row.values[key]))]),
     { id: "metrics", class: "metrics" });
 }

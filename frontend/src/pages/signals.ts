@@ -90,7 +90,7 @@ export async function renderSignals(root: HTMLElement): Promise<() => void> {
   const preview = debounce(() => void previewNow(), PREVIEW_DELAY_MS);
 
   const drawPreview = (p: Preview) => {
-    const samples = p.samples ?? p.values ?? [];
+    const samples = p.samples;
     const step = p.decimation / p.fs;
     const t = samples.map((_, i) => i * step);
     if (!plot) {

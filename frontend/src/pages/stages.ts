@@ -8,12 +8,10 @@ import { refreshStages, runningRun } from "../stagebar";
 import type { Stage } from "../types";
 
 function safety(stage: Stage): string {
-  const status = typeof stage.status === "object" && stage.status ? stage.status : { state: stage.state ?? (typeof stage.status === "string" ? stage.status : undefined) };
-  const parts = [status.state ?? (stage.busy ? "busy" : "idle")];
+  const parts = [stage.state ?? (stage.busy ? "busy" : "idle")];
   if (stage.owner) parts.push(`leased to ${stage.owner}`);
-  if (status.fault) parts.push(`fault: ${status.fault}`);
-  const clamped = Object.entries(status.saturation_counts ?? {}).filter(([, count]) => count > 0);
-  if (clamped.length) parts.push(`clamped ${clamped.map(([axis, count]) => `${axis}: ${count}`).join(", ")}`);
+  const position = Object.entries(stage.position ?? {});
+  if (position.length) parts.push(`at ${position.map(([axis, um]) => `${axis} ${num(um, 5)} µm`).join(", ")}`);
   return parts.join(" · ");
 }
 

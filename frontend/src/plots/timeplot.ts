@@ -2,6 +2,7 @@
 
 import uPlot from "uplot";
 import { decimateForDisplay, type Column } from "./decimate";
+import { paddedRange, tickLabels } from "./ticks";
 
 export interface SeriesSpec {
   label: string;
@@ -34,13 +35,16 @@ export class TimePlot {
       title: options.title,
       width,
       height: options.height ?? 220,
-      scales: { x: { time: false } },
+      // The y range from the data (not uPlot's 0–100 when a series has no sample yet).
+      scales: { x: { time: false }, y: { range: (_u, min, max) => paddedRange(min, max) } },
       legend: { live: true },
       series: [
         { label: options.xLabel ?? "t (s)" },
         ...options.series.map((s) => ({ label: s.label, stroke: s.color, width: 1.25, dash: s.dash, spanGaps: false })),
       ],
-      axes: [{ label: options.xLabel ?? "t (s)" }, { label: options.yLabel, size: 60 }],
+      // Labels with the decimals their tick step needs, at every zoom (ticks.ts).
+      axes: [{ label: options.xLabel ?? "t (s)", values: (_u, splits) => tickLabels(splits) },
+        { label: options.yLabel, size: 60, values: (_u, splits) => tickLabels(splits) }],
     }, [[], ...options.series.map(() => [])] as unknown as uPlot.AlignedData, this.element);
     this.observer = new ResizeObserver(() => {
       const w = this.element.clientWidth;

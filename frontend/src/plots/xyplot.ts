@@ -2,6 +2,7 @@
 // the same length on both axes, so a circle looks round), drawn on a canvas.
 
 import type { Column } from "./decimate";
+import { decimatePath } from "./xypath";
 
 export interface XYSeries {
   label: string;
@@ -65,27 +66,17 @@ export class XYPlot {
     ctx.fillStyle = "#222";
     ctx.fillText(this.title, MARGIN.left, 16);
 
-    // Decimate each path for display only. A path is kept by plain strides, not the
-    // min/max envelope of the time plots: that would pair the x and y extremes of
-    // different samples and draw points the stage never visited.
-    const maxPoints = 4000;
-    const paths = this.series.map((s) => {
-      const n = Math.min(s.x.length, s.y.length);
-      const step = Math.max(1, Math.ceil(n / maxPoints));
-      const xs: number[] = [], ys: number[] = [];
-      for (let i = 0; i < n; i += step) {
-        const x = s.x[i], y = s.y[i];
-        if (x === null || y === null || !Number.isFinite(x) || !Number.isFinite(y)) continue;
-        xs.push(x); ys.push(y);
-      }
-      return { spec: s, xs, ys };
-    });
-    this.pointsDrawn = paths.reduce((total, p) => total + p.xs.length, 0);
+    // Decimate each path for display only, along the path (xypath.ts): not by the min/max
+    // envelope of the time plots, which pairs the x and y extremes of different samples, nor
+    // by strides, which cut chords across a fast path.
+    const maxPoints = 20_000;
+    const paths = this.series.map((s) => ({ spec: s, ...decimatePath(s.x, s.y, maxPoints) }));
+    this.pointsDrawn = paths.reduce((total, p) => total + p.xs.filter(Number.isFinite).length, 0);
     this.element.dataset.points = String(this.pointsDrawn);
     let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
     for (const p of paths) {
-      for (const v of p.xs) { x0 = Math.min(x0, v); x1 = Math.max(x1, v); }
-      for (const v of p.ys) { y0 = Math.min(y0, v); y1 = Math.max(y1, v); }
+      for (const v of p.xs) if (Number.isFinite(v)) { x0 = Math.min(x0, v); x1 = Math.max(x1, v); }
+      for (const v of p.ys) if (Number.isFinite(v)) { y0 = Math.min(y0, v); y1 = Math.max(y1, v); }
     }
     const plotW = width - MARGIN.left - MARGIN.right;
     const plotH = height - MARGIN.top - MARGIN.bottom;
@@ -136,7 +127,12 @@ export class XYPlot {
       ctx.lineWidth = 1.25;
       ctx.setLineDash(p.spec.dash ?? []);
       ctx.beginPath();
-      p.xs.forEach((x, i) => (i === 0 ? ctx.moveTo(px(x), py(p.ys[i])) : ctx.lineTo(px(x), py(p.ys[i]))));
+      let pen = false; // a NaN lifts the pen: a gap in the record is not drawn as a line
+      p.xs.forEach((x, i) => {
+        if (!Number.isFinite(x)) { pen = false; return; }
+        if (pen) ctx.lineTo(px(x), py(p.ys[i])); else ctx.moveTo(px(x), py(p.ys[i]));
+        pen = true;
+      });
       ctx.stroke();
     }
     ctx.restore();
