@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 # The browser console: npm packages from frontend/package-lock.json, built into frontend/dist.
 NODE_STAMP := frontend/node_modules/.installed
 CONSOLE    := frontend/dist/index.html
-CONSOLE_SOURCES := $(shell find frontend/src frontend/tools -type f 2>/dev/null) frontend/tsconfig.json
+CONSOLE_SOURCES := $(shell find frontend/src frontend/tools -type f 2>/dev/null) frontend/tsconfig.json frontend/openapi.json
 # Debian's chromium drives the browser tests (tests/browser); pip's playwright brings no browser.
 CHROMIUM   := /usr/bin/chromium
 

@@ -1,4 +1,11 @@
-// Shapes of the backend's replies (docs/rest.md). Only the fields the console reads.
+// Shapes of the backend's replies. Those the backend declares in its OpenAPI document are the
+// generated types (src/generated/api.d.ts, from frontend/openapi.json: `npm run generate`,
+// run by the build; tests/unit/test_console_types.py fails when they drift from the backend);
+// the rest (signal schemas, live messages) are written here.
+
+import type { components } from "./generated/api";
+
+type Schemas = components["schemas"];
 
 export interface FieldError {
   field: string;
@@ -18,37 +25,8 @@ export interface Health {
   panels_url?: string | null;
 }
 
-export interface StageAxis {
-  name: string;
-  input_range: [number, number];
-  output_range: [number, number];
-  sensor_range?: [number, number];
-  input_unit?: string;
-  output_unit?: string;
-}
-
-export interface Stage {
-  id: string;
-  online: boolean;
-  busy: boolean;
-  simulated: boolean;
-  plant?: string;
-  sample_rate: number;
-  axes: StageAxis[];
-  max_samples?: number;
-  watchdog_ms?: number;
-  capabilities?: string[];
-  controllers?: string[];
-  /** The stage's own state: idle, running, fault (its safe state after a NaN or a watchdog). */
-  state?: string;
-  owner?: string | null;
-  /** The run of this backend running on the stage, and the ones waiting for it. */
-  running_run?: string | null;
-  queue?: string[];
-  /** Measured position per axis (µm) while idle; the last command applied per axis (V). */
-  position?: Record<string, number>;
-  last_applied?: Record<string, number>;
-}
+export type StageAxis = Schemas["AxisInfo"];
+export type Stage = Schemas["StagePublic"];
 
 export interface Listing<T> {
   data: T[];
@@ -97,80 +75,16 @@ export interface Preview {
   warnings: string[];
 }
 
-export type RunStatus = "queued" | "running" | "succeeded" | "failed" | "aborted" | "interrupted";
+export type RunStatus = Run["status"];
 export const TERMINAL: RunStatus[] = ["succeeded", "failed", "aborted", "interrupted"];
 
-export interface Run {
-  id: string;
-  kind: "identification" | "tracking";
-  stage: string;
-  name: string;
-  status: RunStatus;
-  progress: number;
-  message?: string;
-  reason?: string | null;
-  metrics?: Record<string, unknown> | null;
-  models?: Record<string, Record<string, string>> | null;
-  datasets?: Record<string, Record<string, unknown>> | null;
-  spec: Record<string, unknown>;
-  batch?: string | null;
-  created: number;
-  started?: number | null;
-  finished?: number | null;
-  samples?: number;
-  log?: string | null;
-  /** Identification runs: per axis, role -> [first, end) sample of the record in the log. */
-  records?: Record<string, Record<string, [number, number]>> | null;
-  summary?: Record<string, unknown> | null;
-}
-
-export interface RunData {
-  fs: number;
-  n_samples: number;
-  decimation: number;
-  k: number[];
-  columns: Record<string, (number | null)[]>;
-  /** False for a log still being written or torn by a crash. */
-  complete: boolean;
-  /** The range returned: samples start … end (exclusive) of the log (?start=&end=). */
-  start?: number;
-  end?: number;
-  /** stride, envelope (min and max per bucket) or path (along an XY path). */
-  mode?: string;
-}
-
+export type Run = Schemas["RunPublic"];
+export type RunData = Schemas["RunData"];
 /** POST /api/runs and POST /api/runs/check reply with these, not with the whole run. */
-export interface RunAccepted {
-  id: string;
-  status: RunStatus;
-}
-
-export interface Model {
-  id: string;
-  method: string | null;
-  status: "queued" | "running" | "ready" | "failed";
-  progress?: number;
-  error?: string | null;
-  metrics?: Record<string, number> | null;
-  model?: Record<string, unknown> | null;
-  /** Where it came from (null when unknown, e.g. a model of uploaded CSV records). */
-  stage?: string | null;
-  axis?: string | null;
-  plant?: string | null;
-  source_run?: string | null;
-  family?: string | null;
-  records?: { role: string; dataset: string }[];
-  created?: number | null;
-  name?: string;
-  /** The identification procedure's provenance (options, records, selection, …), shown as it is. */
-  procedure?: Record<string, unknown> | null;
-}
-
-export interface Registry {
-  methods: { name: string; default: boolean }[];
-  families: string[];
-  controllers: Record<string, { models: string[]; model_required: boolean; defaults: Record<string, unknown>; description: string }>;
-}
+export type RunAccepted = Schemas["RunAccepted"];
+export type RunCheck = Schemas["RunCheck"];
+export type Model = Schemas["ModelPublic"];
+export type Registry = Schemas["RegistryPublic"];
 
 export interface Dataset {
   id: string;

@@ -174,6 +174,26 @@ def test_a_model_of_another_axis_is_refused_unless_the_spec_allows_it(stack, ide
     assert run["spec"]["allow_foreign_model"] is True and run["models"] == {"y": {"sandwich": model_id}}
 
 
+def test_a_controller_given_the_wrong_kind_of_model_is_refused_before_it_is_queued(stack, identified):
+    _, base = stack
+    spec = tracking_spec(identified["models"]["x"]["sandwich"], n_samples=1500)
+    spec["axes"]["x"]["controller"] = {"type": "compound", "model": identified["models"]["x"]["sandwich"],
+                                       "reference": "auto"}
+    status, body, _ = call(base, "POST", "/api/runs", spec)
+    assert status == 422
+    assert_error(body, "validation_error", "axes.x.controller.model")
+    assert "second_order" in body["error"]["message"] and "Error:" not in body["error"]["message"]
+    # The same answer from the check the console's forms ask while they are edited.
+    status, checked, _ = call(base, "POST", "/api/runs/check", spec)
+    assert status == 422 and checked == body
+    # A failure found while running reads as a sentence; the Python type stays in the server log.
+    untuned = pid_spec()
+    untuned["axes"]["x"]["controller"] = {"type": "pid", "tuning": "ziegler_nichols"}
+    run = wait_for(base, call(base, "POST", "/api/runs", untuned)[1]["id"])
+    assert run["status"] == "failed" and "needs a model" in run["reason"]
+    assert "Error" not in run["reason"], run["reason"]
+
+
 def test_live_socket_sends_state_samples_and_the_end(stack):
     _, base = stack
     status, body, _ = call(base, "POST", "/api/runs", pid_spec(n_samples=12_000))

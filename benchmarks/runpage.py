@@ -1,0 +1,99 @@
+"""``piezolab bench runpage``: how long the console's run page of a 300,000-sample XY run takes to
+show its plots (issue 14: at most 1 s).
+
+A stack (``piezolab up`` on free ports), one co-located PID tracking run on x and y of the XT
+reference made 300,000 samples long (10 s at 30 kHz), then the run page opened in headless
+chromium (Debian's, as tests/browser) ``LOADS`` times: from the navigation to the moment every
+plot of the page has drawn the finished record (each ``.plot`` has ``data-points`` > 0 and the
+run view has fetched the record, ``#run-plots[data-mode]``), read as ``performance.now()`` in
+the page. Beside it, the two ``/api/runs/{id}/data`` requests the page makes (envelope for the
+time plots, along the path for the XY plot), and the read of the MCAP log itself, which a
+page waited for before the run's columns were saved beside the log.
+
+Fields (a contract): ``samples``, ``page_plots_s`` (every load), ``page_plots_median_s``,
+``data_envelope_s``, ``data_path_s``, ``log_read_s``, ``target_s``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from benchmarks.runs import _request, _wait
+from services.launch import free_port, start_service, stop_process
+from services.logs.read import read_run
+from services.settings import Settings
+
+SAMPLES = 300_000
+LOADS = 5
+TARGET_S = 1.0
+CHROMIUM = "/usr/bin/chromium"
+GAINS = {"kp": 0.39, "ki": 0.12, "kd": 0.31}  # a PID that follows the reference; the plots are what is measured
+
+
+def _spec() -> dict:
+    reference = {"type": "xt_reference", "params": {"n_samples": SAMPLES, "beta": 2e-5}}
+    return {"kind": "tracking", "stage": "xt1", "name": "bench runpage", "axes": {
+        axis: {"controller": {"type": "pid", **GAINS},
+               "reference": {**reference, "params": {**reference["params"], **({"shift": 79} if axis == "y" else {})}},
+               "initial_offset_um": 0.0} for axis in ("x", "y")}}
+
+
+def _timed(base: str, path: str) -> float:
+    start = time.perf_counter()
+    _request(base, "GET", path)
+    return time.perf_counter() - start
+
+
+def run(settings: Settings) -> dict:
+    from playwright.sync_api import sync_playwright
+
+    stack_settings = Settings(data_dir=Path(tempfile.mkdtemp(prefix="piezolab-bench-runpage-")), zenoh_port=free_port(),
+                              http_port=free_port(), viser_port=free_port(), extra_stages=[], seed=settings.seed)
+    base = f"http://127.0.0.1:{stack_settings.http_port}"
+    stack = start_service("up", stack_settings, ready_line="piezolab is up", timeout_s=300)
+    try:
+        tracked = _wait(base, _request(base, "POST", "/api/runs", _spec())["id"])
+        assert tracked["status"] == "succeeded", tracked["reason"]
+        run_id = tracked["id"]
+        loads = []
+        with sync_playwright() as playwright:
+            browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                                 args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"])
+            try:
+                for _ in range(LOADS):
+                    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+                    page.goto(f"{base}/#/runs/{run_id}")
+                    page.wait_for_function(
+                        "() => document.querySelector('#run-plots[data-mode]') && "
+                        "[...document.querySelectorAll('#run-plots .plot')].length >= 6 && "
+                        "[...document.querySelectorAll('#run-plots .plot')].every(p => Number(p.dataset.points) > 0)",
+                        timeout=120_000, polling="raf")
+                    loads.append(page.evaluate("performance.now()") / 1000.0)
+                    page.close()
+            finally:
+                browser.close()
+        data = f"/api/runs/{run_id}/data"
+        envelope_s = _timed(base, f"{data}?max_points=4000&decimate=envelope")
+        path_s = _timed(base, f"{data}?max_points=20000&decimate=path")
+        log_path = Path(stack_settings.data_dir) / "runs" / f"{run_id}.mcap"
+        start = time.perf_counter()
+        read_run(log_path)
+        log_read_s = time.perf_counter() - start
+    finally:
+        stop_process(stack, timeout_s=30)
+    return {"samples": tracked["samples"], "page_plots_s": [round(s, 3) for s in loads],
+            "page_plots_median_s": round(statistics.median(loads), 3), "data_envelope_s": round(envelope_s, 3),
+            "data_path_s": round(path_s, 3), "log_read_s": round(log_read_s, 2), "target_s": TARGET_S}
+
+
+def table(result: dict) -> str:
+    return "\n".join([
+        f"run page of {result['samples']} samples (x and y): plots drawn after {result['page_plots_median_s']:.3f} s "
+        f"(median of {len(result['page_plots_s'])} loads: {result['page_plots_s']}), target ≤ {result['target_s']} s",
+        f"  /data envelope (time plots)  {result['data_envelope_s']:.3f} s",
+        f"  /data path (XY plot)         {result['data_path_s']:.3f} s",
+        f"  reading the MCAP log itself  {result['log_read_s']:.2f} s (what the page waited for before)",
+    ])
