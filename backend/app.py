@@ -7,6 +7,7 @@ per-stage queues, and the viser panels (their own port) that share the manager.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -20,6 +21,7 @@ from backend.routes import batches, console, datasets, health, models, registry,
 from backend.panels.viser_app import start_panels
 from backend.runs.manager import RunManager
 from backend.runs.store import RunStore
+from piezolab import decimation
 from services.bus.config import open_session
 from services.settings import Settings
 
@@ -38,6 +40,8 @@ def create_app(settings: Settings) -> FastAPI:
         panels.signal_panel.add_stages(extra.stage_id for extra in settings.extra_stage_settings())
         app.state.panels_url = panels.url
         print(f"viser panels at {panels.url}", flush=True)
+        # The XY plots' decimation kernel, loaded off the event loop before a run page asks for it.
+        threading.Thread(target=decimation.warm_up, name="warm-decimation", daemon=True).start()
         try:
             yield
         finally:

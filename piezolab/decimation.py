@@ -21,6 +21,20 @@ import numpy as np
 from numba import njit
 
 
+def with_tracking_error(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``columns`` plus ``<axis>.error`` = reference − measured (µm, XT's tracking error) for each axis
+    that has both and no error column of its own: the error's envelope must be taken of the error
+    itself, not computed from the envelopes of r and y (whose extremes are of different samples)."""
+    out = dict(columns)
+    for name in columns:
+        axis, _, signal = name.partition(".")
+        if signal == "reference" and f"{axis}.measured" in columns and f"{axis}.error" not in columns:
+            reference, measured = np.asarray(columns[name], dtype=np.float64), np.asarray(columns[f"{axis}.measured"], dtype=np.float64)
+            n = min(len(reference), len(measured))
+            out[f"{axis}.error"] = reference[:n] - measured[:n]
+    return out
+
+
 def envelope(columns: dict[str, np.ndarray], max_points: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Per column, the min and max of each bucket of ``ceil(n / (max_points // 2))`` samples (NaN where
     a bucket has no finite sample), at the shared positions returned first (sample indices).
@@ -81,6 +95,12 @@ def path_indices(paths: list[tuple[np.ndarray, np.ndarray]], max_points: int) ->
         if keep.sum() <= max_points:
             return np.flatnonzero(keep)
         tol *= 1.3
+
+
+def warm_up() -> None:
+    """Load the compiled kernel now (numba's first call in a process costs ~1 s even from its
+    cache): a server calls this at start-up so that its first XY plot does not wait for it."""
+    _radial_keep(np.zeros(2), np.zeros(2), 1.0)
 
 
 def _path_length(x: np.ndarray, y: np.ndarray) -> float:

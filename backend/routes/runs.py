@@ -18,7 +18,7 @@ from backend.errors import ApiError, FieldErrorBody, NotFound
 from backend.runs.events import _finite_list
 from backend.runs.schemas import TERMINAL_STATUSES, RunAccepted, RunCreate, RunKind, RunPublic, RunsPublic, RunStatus
 from backend.runs.columns_cache import load as finished_columns
-from piezolab.decimation import envelope, path_indices
+from piezolab.decimation import envelope, path_indices, with_tracking_error
 from services.logs.read import recover
 
 router = APIRouter(tags=["runs"])
@@ -129,35 +129,50 @@ def read_run_log(run_id: str, runs: RunsDep, settings: SettingsDep) -> FileRespo
 def read_run_data(run_id: str, runs: RunsDep, settings: SettingsDep,
                   max_points: Annotated[int, Query(ge=10, le=MAX_DATA_POINTS)] = 2000,
                   start: Annotated[int, Query(ge=0)] = 0, end: Annotated[int | None, Query(ge=1)] = None,
-                  decimate: Literal["stride", "envelope", "path"] = "stride") -> RunData:
+                  decimate: Literal["stride", "envelope", "path"] = "stride",
+                  columns: Annotated[str | None, Query(description="Comma-separated column names (default: all).")] = None,
+                  ) -> RunData:
     """The recorded columns, samples ``start`` … ``end`` (default: all), decimated for display to about
     ``max_points`` (a range of up to ``max_points`` samples comes whole). ``decimate``: ``stride``
     (every ``decimation``-th sample), ``envelope`` (each bucket's min and max, for time plots) or
-    ``path`` (the samples where an XY path moves on, for y against x; piezolab/decimation.py)."""
+    ``path`` (the samples where an XY path moves on, for y against x; piezolab/decimation.py).
+    A tracking record's ``<axis>.error`` (reference − measured) is among the columns."""
     path = _log_path(runs, settings, run_id)
     running = runs.store.run(run_id)["status"] not in TERMINAL_STATUSES
+    wanted = [name for name in columns.split(",") if name] if columns is not None else None
+    # What to read: the columns asked for, and for a derived <axis>.error its reference and measured.
+    stored = None if wanted is None else {base for name in wanted for base in (
+        (name, f"{name.split('.')[0]}.reference", f"{name.split('.')[0]}.measured") if name.endswith(".error") else (name,))}
     if running:
         data = recover(path)
         all_columns, fs, complete = data.columns, data.fs or 0.0, data.complete
     else:
-        all_columns, fs, complete = finished_columns(path)
+        all_columns, fs, complete = finished_columns(path, stored)
+    all_columns = with_tracking_error(all_columns)
     n = max((len(v) for v in all_columns.values()), default=0)
+    if wanted is not None:
+        unknown = [name for name in wanted if name not in all_columns]
+        if unknown:
+            raise ApiError(422, "validation_error", f"columns: no column {unknown[0]!r} in this run's log",
+                           [FieldErrorBody(field="columns", message=f"unknown column {unknown[0]!r} (without "
+                                                                    "columns= the reply has every column of the log)")])
+        all_columns = {name: all_columns[name] for name in wanted}
     stop = n if end is None else min(end, n)
     if start >= max(stop, 1) and n:
         raise ApiError(422, "validation_error", f"start: {start} is not below the end of the range ({stop})",
                        [FieldErrorBody(field="start", message=f"must be below {stop}", limit=stop - 1)])
-    columns = {name: np.asarray(values)[start:stop] for name, values in all_columns.items()}
+    chosen = {name: np.asarray(values)[start:stop] for name, values in all_columns.items()}
     step = max(1, -(-(stop - start) // max_points))
     if decimate == "stride" or stop - start <= max_points:
-        k, shown = np.arange(0, stop - start, step), {name: values[::step] for name, values in columns.items()}
+        k, shown = np.arange(0, stop - start, step), {name: values[::step] for name, values in chosen.items()}
     elif decimate == "envelope":
-        k, shown = envelope(columns, max_points)
+        k, shown = envelope(chosen, max_points)
     else:
-        axes = sorted({name.split(".")[0] for name in columns})
-        pairs = [(columns[f"{axes[0]}.{signal}"], columns[f"{axes[1]}.{signal}"]) for signal in ("measured", "reference")
-                 if len(axes) >= 2 and f"{axes[0]}.{signal}" in columns and f"{axes[1]}.{signal}" in columns]
+        axes = sorted({name.split(".")[0] for name in chosen})
+        pairs = [(chosen[f"{axes[0]}.{signal}"], chosen[f"{axes[1]}.{signal}"]) for signal in ("measured", "reference")
+                 if len(axes) >= 2 and f"{axes[0]}.{signal}" in chosen and f"{axes[1]}.{signal}" in chosen]
         k = path_indices(pairs, max_points) if pairs else np.arange(0, stop - start, step)
-        shown = {name: values[k] for name, values in columns.items()}
+        shown = {name: values[k] for name, values in chosen.items()}
     return RunData(fs=fs, n_samples=n, decimation=step, k=[int(i) + start for i in k],
                    columns={name: _finite_list(values) for name, values in shown.items()},
                    complete=complete, start=start, end=stop, mode=decimate if stop - start > max_points else "stride")

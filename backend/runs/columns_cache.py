@@ -59,17 +59,20 @@ class ColumnCollector:
         _write(cache_path(log_path), columns, fs)
 
 
-def load(log_path: Path) -> tuple[dict[str, np.ndarray], float, bool]:
-    """The columns of a finished run's log, its sample rate and whether the log is complete."""
+def load(log_path: Path, names: set[str] | None = None) -> tuple[dict[str, np.ndarray], float, bool]:
+    """The columns of a finished run's log (only those in ``names`` that it has, when given: an
+    ``.npz`` member is read only when asked for), its sample rate and whether the log is complete."""
     path = cache_path(log_path)
     if path.exists() and path.stat().st_mtime >= log_path.stat().st_mtime:
         with np.load(path) as arrays:
             meta = json.loads(bytes(arrays["__meta__"]).decode())
-            return {name: arrays[name] for name in arrays.files if name != "__meta__"}, meta["fs"], meta["complete"]
+            chosen = [name for name in arrays.files if name != "__meta__" and (names is None or name in names)]
+            return {name: arrays[name] for name in chosen}, meta["fs"], meta["complete"]
     data = read_run(log_path)
     columns = {name: np.asarray(values, dtype=np.float64) for name, values in data.columns.items()}
     _write(path, columns, data.fs or 0.0, complete=data.complete)
-    return columns, data.fs or 0.0, data.complete
+    return ({name: v for name, v in columns.items() if names is None or name in names}, data.fs or 0.0,
+            data.complete)
 
 
 def _write(path: Path, columns: dict[str, np.ndarray], fs: float, complete: bool = True) -> None:

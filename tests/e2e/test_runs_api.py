@@ -463,8 +463,13 @@ def test_rest_md_names_every_field_that_runs_models_stages_and_data_return(stack
     assert set(identified["metrics"]["x"]["sandwich"]) == documented('`metrics: {"x": {"sandwich": ')
     assert set(identified["records"]["x"]) >= {"degenerate", "sweep", "heldout", "validation"}
     data = call(base, "GET", f"/api/runs/{identified['id']}/data?max_points=100&decimate=envelope")[1]
-    assert set(data) == documented("`GET /api/runs/{id}/data?max_points=2000&start=&end=&decimate=stride` | `")
+    assert set(data) == documented("`GET /api/runs/{id}/data?max_points=2000&start=&end=&decimate=stride&columns=` | `")
     assert data["mode"] == "envelope"
+    some = call(base, "GET", f"/api/runs/{identified['id']}/data?max_points=100&columns=x.measured,x.command")[1]
+    assert set(some["columns"]) == {"x.measured", "x.command"}
+    status, body, _ = call(base, "GET", f"/api/runs/{identified['id']}/data?columns=x.nothing")
+    assert status == 422
+    assert_error(body, "validation_error", "columns")
     stage = call(base, "GET", "/api/stages/xt1")[1]
     assert set(stage) == documented("stage = `")
     assert set(call(base, "GET", "/api/registry")[1]) == documented("`GET /api/registry` | `")

@@ -4,7 +4,7 @@ their shape (no chords the stage never followed)."""
 import numpy as np
 import pytest
 
-from piezolab.decimation import envelope, path_indices
+from piezolab.decimation import envelope, path_indices, with_tracking_error
 
 
 def test_a_short_record_comes_whole():
@@ -75,3 +75,16 @@ def test_the_path_is_the_union_over_its_series_and_keeps_nan_gaps():
     for px, py in ((x, y), (xr, yr)):
         finite = np.isfinite(px)
         assert _distance_to_polyline(np.where(finite, px, 0), np.where(finite, py, 0), kept)[2000:].max() < 0.01
+
+
+def test_the_tracking_error_is_derived_before_its_envelope_is_taken():
+    n = 100_000
+    k = np.arange(n)
+    reference = np.sin(k * 1e-2)
+    measured = reference - 0.01 * np.cos(k * 0.37)  # an error oscillating far faster than r
+    columns = with_tracking_error({"x.reference": reference, "x.measured": measured, "y.measured": measured})
+    assert set(columns) == {"x.reference", "x.measured", "x.error", "y.measured"}  # y has no reference
+    _, out = envelope(columns, 2000)
+    assert out["x.error"].max() == pytest.approx(0.01, abs=1e-6)
+    # r − y of the envelopes would be off by the signal's swing within a bucket, not the error's.
+    assert np.abs(out["x.reference"] - out["x.measured"]).max() > 0.03

@@ -262,6 +262,7 @@ export interface paths {
          *     ``max_points`` (a range of up to ``max_points`` samples comes whole). ``decimate``: ``stride``
          *     (every ``decimation``-th sample), ``envelope`` (each bucket's min and max, for time plots) or
          *     ``path`` (the samples where an XY path moves on, for y against x; piezolab/decimation.py).
+         *     A tracking record's ``<axis>.error`` (reference − measured) is among the columns.
          */
         get: operations["read_run_data_api_runs__run_id__data_get"];
         put?: never;
@@ -2020,6 +2021,8 @@ export interface operations {
                 start?: number;
                 end?: number | null;
                 decimate?: "stride" | "envelope" | "path";
+                /** @description Comma-separated column names (default: all). */
+                columns?: string | null;
             };
             header?: never;
             path: {

@@ -36,7 +36,9 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
   const results = h("div", { id: "run-results" });
   root.append(h("h1", {}, "Run ", h("code", {}, id)), problem, header, live, plots, results);
 
+  performance.mark("run-page");  // bench runpage reads these marks: where a page load's time goes
   let run = await get<Run>(`/api/runs/${encodeURIComponent(id)}`);
+  performance.mark("run-state");
   const buffer = new LiveBuffer();
   let pathBuffer: LiveBuffer | null = null; // the finished record along its XY path
   let watchedLive = false;
@@ -155,9 +157,17 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
     try {
       const path = `/api/runs/${encodeURIComponent(id)}/data`;
       const twoAxes = ["x", "y"].every((axis) => axis in ((run.spec?.axes as Record<string, unknown>) ?? {}));
+      const pathColumns = (run.kind === "tracking" ? ["measured", "reference"] : ["measured"])
+        .flatMap((signal) => [`x.${signal}`, `y.${signal}`]).join(",");
+      // The time plots draw measured, command (and reference and the error, which the backend
+      // derives before it takes the envelope); the XY plot the measured path and the reference.
+      const axes = Object.keys((run.spec?.axes as Record<string, unknown>) ?? {});
+      const timeColumns = (run.kind === "tracking" ? ["measured", "reference", "command", "error"] : ["measured", "command"])
+        .flatMap((signal) => axes.map((axis) => `${axis}.${signal}`)).join(",");
       const [data, along] = await Promise.all([
-        get<RunData>(`${path}?max_points=${ENVELOPE_POINTS}&decimate=envelope`),
-        twoAxes ? get<RunData>(`${path}?max_points=${PATH_POINTS}&decimate=path`) : Promise.resolve(null)]);
+        get<RunData>(`${path}?max_points=${ENVELOPE_POINTS}&decimate=envelope&columns=${timeColumns}`),
+        twoAxes ? get<RunData>(`${path}?max_points=${PATH_POINTS}&decimate=path&columns=${pathColumns}`) : Promise.resolve(null)]);
+      performance.mark("run-data");
       buffer.replace(data);
       if (along) { pathBuffer = new LiveBuffer(); pathBuffer.replace(along); }
       live.textContent = `record from the log: ${data.n_samples} samples at ${num(data.fs)} Hz` +
@@ -173,6 +183,7 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
       } else {
         redraw();
       }
+      performance.mark("run-plots");
     } catch (error) {
       // A run that failed before recording has no data; say so rather than hide it.
       live.textContent = "";
