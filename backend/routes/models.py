@@ -72,6 +72,9 @@ class ModelPublic(BaseModel):
     name: str = ""
     procedure: dict[str, Any] | None = Field(None, description="The identification procedure's provenance "
                                              "(model.fitted_on.procedure: options, records, selection, …).")
+    families: dict[str, dict[str, float | None]] | None = Field(
+        None, description="Sandwich and Hammerstein: every hysteresis family fitted, with its held-out max and RMS "
+                          "error and its RMS error on the identification records (µm).")
 
 
 class ModelsPublic(BaseModel):

@@ -30,7 +30,20 @@ def origin(known: dict[str, Any] | None, record: dict[str, Any] | None) -> dict[
     return {"stage": known.get("stage"), "axis": known.get("axis"), "plant": known.get("plant"),
             "source_run": known.get("run_id"), "name": known.get("name") or record.get("name") or "",
             "created": known.get("created"), "family": family, "records": records_of(record),
-            "procedure": procedure}
+            "procedure": procedure, "families": candidates_of(record)}
+
+
+CANDIDATE_FIGURES = ("heldout_max_err_um", "heldout_rms_err_um", "identification_rms_um")
+
+
+def candidates_of(record: dict[str, Any]) -> dict[str, dict[str, Any]] | None:
+    """Every hysteresis family the sandwich procedure fitted, with its held-out errors (the one with
+    the lowest is the model's ``family`` when it was ``auto``); None for the other methods."""
+    families = (record.get("report") or {}).get("families")
+    if not isinstance(families, dict):
+        return None
+    return {name: {key: figures.get(key) for key in CANDIDATE_FIGURES}
+            for name, figures in families.items() if isinstance(figures, dict)}
 
 
 def records_of(record: dict[str, Any]) -> list[dict[str, Any]]:
@@ -63,5 +76,5 @@ def foreign_reason(known: dict[str, Any] | None, stage: str, axis: str) -> str |
 def log_attachment(model_id: str, known: dict[str, Any] | None, record: dict[str, Any]) -> dict[str, Any]:
     """A model's JSON envelope as a run log attaches it, with its origin beside the envelope's fields
     (``"provenance"``: id, method and the REST origin fields; docs/mcap-layout.md)."""
-    fields = {key: value for key, value in origin(known, record).items() if key != "procedure"}
+    fields = {key: value for key, value in origin(known, record).items() if key not in ("procedure", "families")}
     return {**record["model"], "provenance": {"id": model_id, "method": record.get("method"), **fields}}

@@ -213,6 +213,8 @@ def test_models_page_compares_the_models_on_the_tracking_record(console, identif
         sandwich_row = table.locator("tr", has=page.locator(f"input[data-model='{sandwich_id}']")).inner_text()
         page.locator(f"[data-procedure='{sandwich_id}'] summary").click()
         procedure = page.locator(f"[data-procedure='{sandwich_id}']").inner_text()
+        page.locator(f"[data-families='{sandwich_id}'] summary").click()
+        families = page.locator(f"[data-families='{sandwich_id}']").inner_text()
         # Filtered to axis y: the x models leave the table.
         page.select_option("#models-axis", "y")
         x_rows_on_y = table.locator(f"input[data-model='{sandwich_id}']").count() if table.count() else 0
@@ -224,6 +226,7 @@ def test_models_page_compares_the_models_on_the_tracking_record(console, identif
     family = console.stack.get(f"/api/models/{sandwich_id}")["family"]
     assert family in sandwich_row and STAGE in sandwich_row and identification["run"] in sandwich_row
     assert "family" in procedure and "records" in procedure
+    assert f"{family} chosen" in families and all(name in families for name in ("nn", "gpi", "bw"))
     assert x_rows_on_y == 0
     # The page's figures on that record are the backend's own validation figures (XT Fig. 7).
     for method, cells in rows.items():

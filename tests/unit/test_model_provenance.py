@@ -10,7 +10,11 @@ from backend.runs.store import RunStore
 RECORD = {"method": "sandwich", "name": "r x sandwich",
           "model": {"schema": "piezolab.model/1", "type": "sandwich", "params": {},
                     "fitted_on": {"procedure": {"family": "bw", "selection": {"family": "bw"}}}},
-          "report": {"family": "bw"}, "validation": "ds-v",
+          "report": {"family": "bw", "families": {"bw": {"heldout_max_err_um": 0.01, "heldout_rms_err_um": 0.004,
+                                                          "identification_rms_um": 0.003, "model": {"big": 1}},
+                                                   "nn": {"heldout_max_err_um": 0.02, "heldout_rms_err_um": 0.008,
+                                                          "identification_rms_um": 0.002}}},
+          "validation": "ds-v",
           "datasets": {"degenerate": "ds-d", "sweep": "ds-s", "heldout": "ds-h", "extra": ["ds-e0", "ds-e1"]}}
 KNOWN = {"id": "job-1", "method": "sandwich", "run_id": "run-1", "axis": "x", "stage": "xt1", "plant": "xt-stage",
          "name": "r x sandwich", "created": 1.0}
@@ -22,6 +26,9 @@ def test_origin_joins_the_store_row_and_the_ident_record():
     assert o["procedure"]["selection"] == {"family": "bw"}  # whatever the procedure writes is passed through
     assert [r["role"] for r in o["records"]] == ["degenerate", "sweep", "extra.0", "extra.1", "heldout", "validation"]
     assert origin(None, None)["stage"] is None and origin(None, None)["records"] == []
+    assert o["families"] == {"bw": {"heldout_max_err_um": 0.01, "heldout_rms_err_um": 0.004, "identification_rms_um": 0.003},
+                             "nn": {"heldout_max_err_um": 0.02, "heldout_rms_err_um": 0.008, "identification_rms_um": 0.002}}
+    assert origin(KNOWN, {**RECORD, "report": {}})["families"] is None  # an ARX or PI model
 
 
 def test_records_of_a_baseline_have_only_the_sweep():
@@ -42,7 +49,7 @@ def test_the_log_attachment_is_the_envelope_plus_its_provenance():
     attached = log_attachment("job-1", KNOWN, RECORD)
     assert {k: attached[k] for k in ("schema", "type", "params", "fitted_on")} == RECORD["model"]
     assert attached["provenance"]["id"] == "job-1" and attached["provenance"]["axis"] == "x"
-    assert "procedure" not in attached["provenance"]  # it is in fitted_on already
+    assert "procedure" not in attached["provenance"] and "families" not in attached["provenance"]
 
 
 def test_the_store_keeps_stage_and_plant_and_adds_the_columns_to_an_old_file(tmp_path):

@@ -777,6 +777,15 @@ export interface components {
             /** Error */
             error?: string | null;
             /**
+             * Families
+             * @description Sandwich and Hammerstein: every hysteresis family fitted, with its held-out max and RMS error and its RMS error on the identification records (µm).
+             */
+            families?: {
+                [key: string]: {
+                    [key: string]: number | null;
+                };
+            } | null;
+            /**
              * Family
              * @description Hysteresis family of a sandwich or Hammerstein model (auto's choice).
              */

@@ -100,7 +100,13 @@ export async function renderModels(root: HTMLElement, query: URLSearchParams): P
       const m = model.metrics ?? {};
       const procedure = model.procedure
         ? h("details", { "data-procedure": model.id }, h("summary", {}, "procedure"), kvTable(model.procedure)) : "";
-      return [box, h("div", {}, model.name || "—", h("div", {}, h("code", { class: "small" }, model.id)), procedure),
+      // The hysteresis families the procedure fitted, with the held-out errors it chose by.
+      const families = model.families
+        ? h("details", { "data-families": model.id }, h("summary", {}, `families (${model.family ?? "?"} chosen)`),
+          table(["family", "held-out max |e| (µm)", "held-out RMS e (µm)", "identification RMS e (µm)", ""],
+            Object.entries(model.families).map(([name, f]) => [name, num(f.heldout_max_err_um), num(f.heldout_rms_err_um),
+              num(f.identification_rms_um), name === model.family ? "chosen" : ""]), { class: "compact" })) : "";
+      return [box, h("div", {}, model.name || "—", h("div", {}, h("code", { class: "small" }, model.id)), families, procedure),
         model.method ?? "?", model.stage ?? "—", model.axis ?? "—", model.plant ?? "—",
         model.source_run ? h("a", { href: `#/runs/${encodeURIComponent(model.source_run)}` }, model.source_run) : "—",
         model.family ?? "—", time(model.created ?? null), badge(model.status),
