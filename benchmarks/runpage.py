@@ -75,7 +75,10 @@ def run(settings: Settings) -> dict:
                         timeout=120_000, polling="raf")
                     loads.append(page.evaluate("performance.now()") / 1000.0)
                     marks.append(page.evaluate(
-                        "() => Object.fromEntries(performance.getEntriesByType('mark').map(m => [m.name, m.startTime / 1000]))"))
+                        "() => Object.fromEntries([...performance.getEntriesByType('mark').map(m => [m.name, m.startTime / 1000]),"
+                        " ...performance.getEntriesByType('resource').filter(r => r.name.includes('/api/'))"
+                        ".map(r => [r.name.split('/api/')[1].split('?')[0] + (r.name.includes('decimate=path') ? ' path' : ''),"
+                        " [r.startTime / 1000, r.responseStart / 1000, r.responseEnd / 1000]])])"))
                     page.close()
             finally:
                 browser.close()
@@ -97,7 +100,8 @@ def run(settings: Settings) -> dict:
             "seen_by_the_test_driver_s": [round(s, 3) for s in loads], "data_envelope_s": round(envelope_s, 3),
             "data_path_s": round(path_s, 3), "log_read_s": round(log_read_s, 2), "target_s": TARGET_S,
             # Per load, when (s after navigation) the run view started, had the run, had the record, had drawn it.
-            "page_marks_s": [{name: round(t, 3) for name, t in m.items()} for m in marks]}
+            "page_marks_s": [{name: (round(t, 3) if isinstance(t, float) else [round(v, 3) for v in t])
+                              for name, t in m.items()} for m in marks]}
 
 
 def table(result: dict) -> str:
