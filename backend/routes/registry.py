@@ -16,6 +16,8 @@ router = APIRouter(tags=["registry"])
 class MethodEntry(BaseModel):
     name: str
     default: bool = Field(description="Played by an identification run that names no methods.")
+    description: str = ""
+    needs: list[str] = Field(default_factory=list, description="The records it needs (degenerate, sweep, …).")
 
 
 class ControllerEntry(BaseModel):

@@ -6,11 +6,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from piezolab.identify.procedure import METHODS
+from piezolab.identify.registry import METHOD_NAMES
 
-# The identification procedure's registry (sandwich, hammerstein, pi, arx, and second_order: CC eq. 3's
-# continuous linear part m/T, c/T, k/T, the compound controller's model): one list, not a copy.
-Method = Literal[tuple(METHODS)]  # type: ignore[valid-type]
+# second_order: CC eq. 3's continuous linear part (m/T, c/T, k/T), the compound controller's model.
+Method = Literal[METHOD_NAMES]  # piezolab.identify.registry: the one list
 
 
 class Strict(BaseModel):

@@ -1,9 +1,9 @@
 """GET /api/registry's content (backend/registry.py): the library's registries, not copies."""
 
-from backend.registry import CONTROLLER_FORMS, DEFAULT_METHODS, families, registry, wrong_model_kind
+from backend.registry import CONTROLLER_FORMS, families, registry, wrong_model_kind
 from piezolab.control import CONTROLLER_TYPES
 from piezolab.identify.procedure import METHODS
-from piezolab.identify.step2 import FAMILIES
+from piezolab.identify.registry import DEFAULT_METHODS, FAMILIES
 from services.ident.messages import JobRequest
 
 
@@ -31,4 +31,5 @@ def test_a_controller_refuses_a_model_of_the_wrong_kind():
     assert "second_order" in wrong_model_kind("compound", "sandwich")
     assert wrong_model_kind("compound", "second_order") is None
     assert "sandwich or hammerstein" in wrong_model_kind("imc", "arx")
+    assert wrong_model_kind("imc", "hammerstein_delay") is None
     assert wrong_model_kind("imc", None) is None  # unknown method: the control service decides

@@ -653,7 +653,7 @@ export interface components {
              */
             kind: "IdentificationRunCreate";
             /** Methods */
-            methods?: ("sandwich" | "hammerstein" | "pi" | "arx" | "second_order")[];
+            methods?: ("sandwich" | "hammerstein" | "hammerstein_delay" | "pi" | "arx" | "second_order")[];
             /**
              * Name
              * @default
@@ -720,8 +720,18 @@ export interface components {
              * @description Played by an identification run that names no methods.
              */
             default: boolean;
+            /**
+             * Description
+             * @default
+             */
+            description: string;
             /** Name */
             name: string;
+            /**
+             * Needs
+             * @description The records it needs (degenerate, sweep, …).
+             */
+            needs?: string[];
         };
         /** ModelAccepted */
         ModelAccepted: {
@@ -743,7 +753,7 @@ export interface components {
              * Method
              * @enum {string}
              */
-            method: "sandwich" | "hammerstein" | "pi" | "arx" | "second_order";
+            method: "sandwich" | "hammerstein" | "hammerstein_delay" | "pi" | "arx" | "second_order";
             /**
              * Name
              * @default
