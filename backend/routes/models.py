@@ -26,6 +26,8 @@ from services.job_service import JobRef
 
 router = APIRouter(prefix="/models", tags=["models"])
 
+FAMILIES = tuple(families())  # piezolab.identify.registry's family choices, "auto" first
+
 ModelStatus = Literal["queued", "running", "ready", "failed"]
 _STATUS = {"queued": "queued", "running": "running", "succeeded": "ready", "failed": "failed", "cancelled": "failed"}
 
@@ -153,8 +155,8 @@ def create_model(body: ModelCreate, request: Request, response: Response, sessio
     if body.method == "sandwich" and not body.datasets.degenerate:
         raise _invalid("datasets.degenerate", "a sandwich needs the degenerated (step-1) record as well as the sweep")
     family = body.options.get("family")
-    if family is not None and family not in families():
-        raise _invalid("options.family", f"unknown family {family!r}; known: {', '.join(families())}")
+    if family is not None and family not in FAMILIES:
+        raise _invalid("options.family", f"unknown family {family!r}; known: {', '.join(FAMILIES)}")
     job_request = JobRequest.model_validate(body.model_dump())
     recorded = _recorded_on(session, settings, body.datasets.sweep)
     try:
