@@ -7,6 +7,7 @@ per-stage queues, and the viser panels (their own port) that share the manager.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -18,10 +19,11 @@ from backend.auth import install_auth
 from backend.errors import ERROR_RESPONSES, install_error_handlers
 from backend.limits import BodyLimit
 from backend.memory import trim_after_runs
-from backend.routes import batches, console, datasets, health, models, runs, signals, stages
+from backend.routes import batches, console, datasets, health, models, registry, runs, signals, stages
 from backend.panels.viser_app import start_panels
 from backend.runs.manager import RunManager
 from backend.runs.store import RunStore
+from piezolab import decimation
 from services.bus.config import open_session
 from services.settings import Settings
 
@@ -41,6 +43,8 @@ def create_app(settings: Settings) -> FastAPI:
         panels.signal_panel.add_stages(extra.stage_id for extra in settings.extra_stage_settings())
         app.state.panels_url = panels.url
         print(f"viser panels at {panels.url}", flush=True)
+        # The XY plots' decimation kernel, loaded off the event loop before a run page asks for it.
+        threading.Thread(target=decimation.warm_up, name="warm-decimation", daemon=True).start()
         try:
             yield
         finally:
@@ -58,7 +62,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.add_middleware(BodyLimit, settings=settings)
     install_error_handlers(app)
     install_auth(app, settings)
-    for module in (health, stages, signals, datasets, models, runs, batches):
+    for module in (health, stages, signals, datasets, models, runs, batches, registry):
         app.include_router(module.router, prefix="/api")
     console.mount(app)  # the browser console at / (after the API routes, which it must not shadow)
     _add_batch_body_schemas(app)

@@ -69,6 +69,8 @@ class TrackingRunCreate(RunCommon):
     placement: Placement = "colocated"
     axes: dict[str, AxisTracking] = Field(min_length=1)
     watchdog_ms: float | None = Field(None, gt=0, description="Remote placement: the stage's watchdog for this run.")
+    allow_foreign_model: bool = Field(False, description="Use a model identified on another stage or axis "
+                                                         "(refused otherwise: backend/runs/provenance.py).")
 
 
 RunCreate = Annotated[Union[IdentificationRunCreate, TrackingRunCreate], Field(discriminator="kind")]
@@ -101,6 +103,9 @@ class RunPublic(BaseModel):
     samples: int = Field(0, description="Samples recorded in the run's log so far.")
     log: str | None = Field(None, description="URL of the MCAP log once it exists.")
     summary: dict[str, Any] | None = Field(None, description="The stage's summary of each recorded operation.")
+    records: dict[str, dict[str, list[int]]] | None = Field(
+        None, description="Identification runs: per axis, role -> [first, end) sample of that record in the log "
+                          "(GET /api/runs/{id}/data?start=&end= reads one).")
 
 
 class RunsPublic(BaseModel):

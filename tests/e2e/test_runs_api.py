@@ -128,10 +128,72 @@ def test_tracking_run_with_the_identified_sandwich_model(stack, identified):
     log = _read_bytes(data)
     assert log.complete and len(log.columns["x.reference"]) == run["samples"] == run["summary"]["n_samples"]
     assert "x.sandwich" in log.models()
+    provenance = log.models()["x.sandwich"]["provenance"]  # the model's origin travels with the log
+    assert provenance["id"] == model_id and provenance["stage"] == "xt1" and provenance["axis"] == "x"
+    assert provenance["source_run"] == identified["id"] and provenance["method"] == "sandwich"
     status, shown, _ = call(base, "GET", f"/api/runs/{run['id']}/data?max_points=500")
     assert status == 200 and shown["n_samples"] == run["samples"] and len(shown["columns"]["x.measured"]) <= 500
     status, listed, _ = call(base, "GET", "/api/runs?kind=tracking&status=succeeded")
     assert run["id"] in [r["id"] for r in listed["data"]]
+
+
+def test_models_carry_their_origin_and_filter_by_stage_and_axis(stack, identified):
+    _, base = stack
+    model_id = identified["models"]["x"]["sandwich"]
+    status, model, _ = call(base, "GET", f"/api/models/{model_id}")
+    assert status == 200
+    assert (model["stage"], model["axis"], model["plant"], model["source_run"]) == ("xt1", "x", "xt-stage", identified["id"])
+    assert model["method"] == "sandwich" and model["family"] in ("nn", "gpi", "bw")
+    assert model["family"] == model["procedure"]["family"]  # the family auto chose, from the model's provenance
+    heldout = {name: figures["heldout_max_err_um"] for name, figures in model["families"].items()}
+    assert set(heldout) == {"nn", "gpi", "bw"} and model["family"] == min(heldout, key=heldout.get)
+    assert {r["role"] for r in model["records"]} >= {"degenerate", "sweep", "heldout", "validation"}
+    assert model["records"][0]["dataset"] == identified["datasets"]["x"]["degenerate"]
+    assert model["created"] and identified["created"] <= model["created"] and model["name"].endswith("x sandwich")
+    status, arx, _ = call(base, "GET", f"/api/models/{identified['models']['x']['arx']}")
+    assert arx["axis"] == "x" and arx["family"] is None
+    on_x = call(base, "GET", "/api/models?stage=xt1&axis=x")[1]
+    assert model_id in [m["id"] for m in on_x["data"]] and all(m["axis"] == "x" for m in on_x["data"])
+    assert on_x["count"] == len(on_x["data"])
+    assert model_id not in [m["id"] for m in call(base, "GET", "/api/models?axis=y")[1]["data"]]
+    assert call(base, "GET", "/api/models?stage=cc1")[1]["count"] == 0
+
+
+def test_a_model_of_another_axis_is_refused_unless_the_spec_allows_it(stack, identified):
+    _, base = stack
+    model_id = identified["models"]["x"]["sandwich"]
+    spec = tracking_spec(model_id, n_samples=1500)
+    spec["axes"] = {"y": spec["axes"]["x"]}
+    status, body, _ = call(base, "POST", "/api/runs", spec)
+    assert status == 422
+    assert_error(body, "validation_error", "axes.y.controller.model")
+    message = body["error"]["fields"][0]["message"]
+    assert "axis 'x'" in message and "allow_foreign_model" in message
+    status, body, _ = call(base, "POST", "/api/runs", {**spec, "allow_foreign_model": True})
+    assert status == 201, body
+    run = wait_for(base, body["id"])
+    assert run["status"] == "succeeded", run["reason"]
+    assert run["spec"]["allow_foreign_model"] is True and run["models"] == {"y": {"sandwich": model_id}}
+
+
+def test_a_controller_given_the_wrong_kind_of_model_is_refused_before_it_is_queued(stack, identified):
+    _, base = stack
+    spec = tracking_spec(identified["models"]["x"]["sandwich"], n_samples=1500)
+    spec["axes"]["x"]["controller"] = {"type": "compound", "model": identified["models"]["x"]["sandwich"],
+                                       "reference": "auto"}
+    status, body, _ = call(base, "POST", "/api/runs", spec)
+    assert status == 422
+    assert_error(body, "validation_error", "axes.x.controller.model")
+    assert "second_order" in body["error"]["message"] and "Error:" not in body["error"]["message"]
+    # The same answer from the check the console's forms ask while they are edited.
+    status, checked, _ = call(base, "POST", "/api/runs/check", spec)
+    assert status == 422 and checked == body
+    # A failure found while running reads as a sentence; the Python type stays in the server log.
+    untuned = pid_spec()
+    untuned["axes"]["x"]["controller"] = {"type": "pid", "tuning": "ziegler_nichols"}
+    run = wait_for(base, call(base, "POST", "/api/runs", untuned)[1]["id"])
+    assert run["status"] == "failed" and "needs a model" in run["reason"]
+    assert "Error" not in run["reason"], run["reason"]
 
 
 def test_live_socket_sends_state_samples_and_the_end(stack):
@@ -291,6 +353,12 @@ controller = { type = "imc", model = "run:ident/x/sandwich", a_f = 0.355, refere
     status, error, _ = call(base, "POST", "/api/batches", bad.encode(), headers={"Content-Type": "application/toml"})
     assert status == 422
     assert_error(error, "validation_error", "runs.1.axes.x.controller.model")
+    # The x model of the batch's identification named for axis y: refused, naming the way out.
+    foreign = toml.replace("[runs.axes.x]\ninitial", "[runs.axes.y]\ninitial")
+    status, error, _ = call(base, "POST", "/api/batches", foreign.encode(), headers={"Content-Type": "application/toml"})
+    assert status == 422
+    assert_error(error, "validation_error", "runs.1.axes.y.controller.model")
+    assert "allow_foreign_model" in error["error"]["message"]
 
 
 @pytest.mark.parametrize("how", ["terminate", "kill"])
@@ -360,3 +428,61 @@ def _read_bytes(data: bytes):
 
 def _nan(value) -> bool:
     return value != value
+
+
+REST_MD = Path(__file__).resolve().parents[2] / "docs" / "rest.md"
+
+
+def documented(anchor: str) -> set[str]:
+    """The field names of the first ``{…}`` after ``anchor`` in docs/rest.md (its top level only)."""
+    text = REST_MD.read_text()
+    start = text.index("{", text.index(anchor) + len(anchor) - 1)
+    depth, names, i = 0, set(), start
+    while True:
+        char = text[i]
+        if char in "{[":
+            depth += 1
+        elif char in "}]":
+            depth -= 1
+            if depth == 0:
+                return names
+        elif char == '"' and depth == 1:
+            end = text.index('"', i + 1)
+            after = text[end + 1:end + 3].lstrip()
+            if not after.startswith(":") or text[end + 1:end + 2] == ":":  # a key, not a value ("ok")
+                names.add(text[i + 1:end])
+            i = end
+        i += 1
+
+
+def test_rest_md_names_every_field_that_runs_models_stages_and_data_return(stack, identified):
+    """docs/rest.md is what outside tools read: each reply's fields, checked against real replies."""
+    _, base = stack
+    run = call(base, "GET", f"/api/runs/{identified['id']}")[1]
+    assert set(run) == documented("run = `")
+    model = call(base, "GET", f"/api/models/{identified['models']['x']['sandwich']}")[1]
+    assert set(model) == documented("model = `")
+    assert set(identified["metrics"]["x"]["sandwich"]) == documented('`metrics: {"x": {"sandwich": ')
+    assert set(identified["records"]["x"]) >= {"degenerate", "sweep", "heldout", "validation"}
+    data = call(base, "GET", f"/api/runs/{identified['id']}/data?max_points=100&decimate=envelope")[1]
+    assert set(data) == documented("`GET /api/runs/{id}/data?max_points=2000&start=&end=&decimate=stride&columns=` | `")
+    assert data["mode"] == "envelope"
+    some = call(base, "GET", f"/api/runs/{identified['id']}/data?max_points=100&columns=x.measured,x.command")[1]
+    assert set(some["columns"]) == {"x.measured", "x.command"}
+    status, body, _ = call(base, "GET", f"/api/runs/{identified['id']}/data?columns=x.nothing")
+    assert status == 422
+    assert_error(body, "validation_error", "columns")
+    stage = call(base, "GET", "/api/stages/xt1")[1]
+    assert set(stage) == documented("stage = `")
+    assert set(call(base, "GET", "/api/registry")[1]) == documented("`GET /api/registry` | `")
+    checked = call(base, "POST", "/api/runs/check", pid_spec())[1]
+    assert set(checked) == documented("`POST /api/runs/check` with the same body → 200 `") and checked["ok"] is True
+    # Tracking metrics: the three figures; the pass figures only when the reference is repeated.
+    once = wait_for(base, call(base, "POST", "/api/runs", pid_spec(n_samples=1500))[1]["id"])
+    twice_spec = pid_spec(n_samples=1500)
+    twice_spec["axes"]["x"]["repeat"] = 2
+    twice = wait_for(base, call(base, "POST", "/api/runs", twice_spec)[1]["id"])
+    base_figures = documented('The result carries\n`metrics: {"x": ')
+    assert set(once["metrics"]["x"]) == base_figures
+    assert set(twice["metrics"]["x"]) == base_figures | documented("with `\"repeat\"` above 1 also\n`")
+    assert twice["metrics"]["x"]["passes"] == 2 and len(twice["metrics"]["x"]["per_pass_max_err_um"]) == 2
