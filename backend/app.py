@@ -16,7 +16,7 @@ from fastapi import FastAPI
 from backend import __version__
 from backend.auth import install_auth
 from backend.errors import ERROR_RESPONSES, install_error_handlers
-from backend.routes import batches, console, datasets, health, models, runs, signals, stages
+from backend.routes import batches, console, datasets, halt, health, models, runs, signals, stages
 from backend.panels.viser_app import start_panels
 from backend.runs.manager import RunManager
 from backend.runs.store import RunStore
@@ -52,7 +52,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.panels_url = None
     install_error_handlers(app)
     install_auth(app, settings)
-    for module in (health, stages, signals, datasets, models, runs, batches):
+    for module in (health, stages, halt, signals, datasets, models, runs, batches):
         app.include_router(module.router, prefix="/api")
     _add_run_spec_schemas(app)
     console.mount(app)  # the browser console at / (after the API routes, which it must not shadow)

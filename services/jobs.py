@@ -22,6 +22,14 @@ class Cancelled(Exception):
     """Raised inside a job's progress callback once the job was cancelled."""
 
 
+class JobFailed(Exception):
+    """A job that failed but has a result to keep (e.g. a tracking run whose stage faulted: its record)."""
+
+    def __init__(self, message: str, result: dict[str, Any]) -> None:
+        super().__init__(message)
+        self.result = result
+
+
 @dataclass
 class Job:
     id: str
@@ -120,9 +128,14 @@ class JobQueue:
 
             try:
                 job.result = self._run(job, progress)
-                job.status, job.progress = "succeeded", 1.0
+                # A job cancelled while it ran and that returned (a tracking run that was
+                # aborted keeps its record and partial metrics) is cancelled, with its result.
+                job.status = "cancelled" if job.cancel.is_set() else "succeeded"
+                job.progress = job.progress if job.cancel.is_set() else 1.0
             except Cancelled:
                 job.status = "cancelled"
+            except JobFailed as error:
+                job.status, job.error, job.result = "failed", str(error), error.result
             except Exception as error:  # a failed fit is a failed job, not a dead service
                 job.status, job.error = "failed", f"{type(error).__name__}: {error}"
                 job.message = traceback.format_exc(limit=3)

@@ -27,8 +27,16 @@ PER_SAMPLE_LIMIT = 200_000
 STATE_INTERVAL_S = 1.0
 
 
-class RunAborted(Exception):
-    """Raised inside an executor once the run was asked to stop."""
+class RunEnded(Exception):
+    """A run that ended without success but keeps a result (its partial metrics, its summary)."""
+
+    def __init__(self, reason: str, result: dict[str, Any] | None = None) -> None:
+        super().__init__(reason)
+        self.result = result or {}
+
+
+class RunAborted(RunEnded):
+    """Raised inside an executor once the run was asked to stop (with what it recorded, if anything)."""
 
 
 class RunActivity:
@@ -39,7 +47,9 @@ class RunActivity:
         self.batch: str | None = run.get("batch")
         self.session, self.settings, self.store, self.hub = session, settings, store, hub
         self.abort_requested = threading.Event()
+        self.abort_reason = "aborted by request"
         self._on_abort: list[Callable[[], None]] = []
+        self._rows: dict[str, int] = {}  # per column: rows logged from 0 (what a fill-in must add)
         self.log: RunLog | None = None
         self.log_path: Path | None = None
         self._live: LiveDecimator | None = None
@@ -48,7 +58,9 @@ class RunActivity:
         self._last_state = time.monotonic()
 
     # -- abort --------------------------------------------------------------------------
-    def request_abort(self) -> None:
+    def request_abort(self, reason: str = "aborted by request") -> None:
+        if not self.abort_requested.is_set():
+            self.abort_reason = reason
         self.abort_requested.set()
         for stop in list(self._on_abort):
             try:
@@ -83,6 +95,10 @@ class RunActivity:
         if not columns:
             return
         self.log.write_columns(columns, start)
+        n = len(next(iter(columns.values())))
+        for name in columns:
+            if self._rows.get(name, 0) >= start:  # contiguous from 0: the fill-in adds what follows
+                self._rows[name] = max(self._rows.get(name, 0), start + n)
         self.store.update_run(self.run_id, samples=self.log.samples_written)
         event = self._live.event(columns, start)
         if event is not None:
@@ -91,6 +107,15 @@ class RunActivity:
         if now - self._last_state >= STATE_INTERVAL_S:  # watchers see the sample count grow, once a second
             self._last_state = now
             self._publish_state()
+
+    def missing_rows(self, lengths: dict[str, int]) -> dict[int, list[str]]:
+        """Columns of a record of ``lengths`` that the log lacks rows of, grouped by the first missing row."""
+        missing: dict[int, list[str]] = {}
+        for name, length in lengths.items():
+            have = self._rows.get(name, 0)
+            if have < length:
+                missing.setdefault(have, []).append(name)
+        return missing
 
     def progress(self, fraction: float, message: str) -> None:
         fraction = float(min(1.0, max(0.0, fraction)))

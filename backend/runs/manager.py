@@ -22,7 +22,7 @@ from pydantic import TypeAdapter, ValidationError
 
 from backend.errors import ApiError, Busy, FieldErrorBody, NotFound, remote_error
 from backend.runs import identification, tracking
-from backend.runs.activity import RunAborted, RunActivity
+from backend.runs.activity import RunAborted, RunActivity, RunEnded
 from backend.runs.events import EventHub
 from backend.runs.plan import identification_records, invalid, tracking_references
 from backend.runs.schemas import (TERMINAL_STATUSES, BatchCreate, IdentificationRunCreate, RunCreate, RunPublic,
@@ -130,6 +130,22 @@ class RunManager:
             activity.request_abort()
             self.store.update_run(run_id, message="abort requested")
         return self.get(run_id)
+
+    def halt(self, stage: str) -> str | None:
+        """STOP (Bluesky's halt): the stage goes to its safe state now; the run on it ends ``aborted``.
+
+        The stage is told directly (it stops whatever runs on it, also an operation of
+        another client, and ramps to its safe state); the run of this backend running on it,
+        if any, is aborted with the reason ``halted``. Returns that run's id.
+        """
+        run_id = self.running_on(stage)
+        with self._lock:
+            activity = self._active.get(run_id) if run_id else None
+        StageClient(self.session, stage, timeout_s=2.0).abort()  # first: the stage's safety does not wait for us
+        if activity is not None:
+            activity.request_abort("halted: STOP pressed; the stage went to its safe state")
+            self.store.update_run(run_id, message="halted")
+        return run_id
 
     def subscribe(self, callback: Callable[[dict[str, Any]], None]) -> Callable[[], None]:
         return self.hub.subscribe(callback)
@@ -250,7 +266,9 @@ class RunManager:
             result = EXECUTORS[run["kind"]](activity)
             status, reason = "succeeded", None
         except RunAborted as error:
-            status, reason = "aborted", str(error)
+            status, reason, result = "aborted", str(error), error.result
+        except RunEnded as error:
+            status, reason, result = "failed", str(error), error.result
         except ApiError as error:
             status, reason = "failed", error.message
         except RemoteError as error:

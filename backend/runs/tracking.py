@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.runs.activity import RunAborted, RunActivity
+from backend.runs.activity import RunAborted, RunActivity, RunEnded
 from backend.runs.plan import invalid, tracking_references
 from backend.runs.schemas import TrackingRunCreate
 from services.bus import frames
@@ -133,20 +133,27 @@ def execute(activity: RunActivity) -> dict[str, Any]:
     try:
         job = control.submit(request)["job"]
         relay.start(job)
+        # Cancel first, then the stage's abort: the stage marks the job's lease aborted, so a
+        # loop that has not begun yet begins aborted (services/stage/leases.py).
         activity.on_abort(lambda: (control.cancel(job), stage.abort()))
         status = _wait(activity, control, job)
         relay.final.wait(FINAL_FRAME_WAIT_S)
     finally:
         relay.close()
+    result = status.get("result")
+    if result and result.get("summary"):
+        # Whatever the end: the log gets every sample the stage recorded.
+        _complete_log(activity, control, job, result)
+    ended = {"metrics": (result or {}).get("metrics"), "summary": (result or {}).get("summary"),
+             "preview": (result or {}).get("preview"), "control_job": job} if result else {}
     if activity.abort_requested.is_set():
-        raise RunAborted("aborted by request")
+        raise RunAborted(activity.abort_reason, result=ended)
+    if result and result.get("ended") == "aborted":
+        raise RunAborted("the stage aborted the loop (an abort sent to the stage by another client)", result=ended)
     if status["status"] != "succeeded":
-        raise RuntimeError(status.get("error") or f"the control service's job ended {status['status']}")
-    result = status["result"]
-    _complete_log(activity, control, job, result)
+        raise RunEnded(status.get("error") or f"the control service's job ended {status['status']}", result=ended)
     models = _models_used(activity, spec_dict)
-    return {"metrics": result["metrics"], "summary": result["summary"], "models": models,
-            "preview": result.get("preview"), "control_job": job}
+    return {**ended, "models": models}
 
 
 def _default_watchdog_ms(spec: TrackingRunCreate, info) -> float | None:
@@ -157,6 +164,7 @@ def _default_watchdog_ms(spec: TrackingRunCreate, info) -> float | None:
 
 
 def _wait(activity: RunActivity, control: ControlClient, job: str) -> dict[str, Any]:
+    """Poll the job until it ends (an aborted job ends too, within the stage's stop: it keeps its record)."""
     while True:
         status = control.status(job)
         if status["status"] in TERMINAL:
@@ -164,18 +172,22 @@ def _wait(activity: RunActivity, control: ControlClient, job: str) -> dict[str, 
         activity.progress(float(status.get("progress") or 0.0), status.get("message") or "running")
         if activity.abort_requested.is_set():
             control.cancel(job)
-        time.sleep(0.1)
+        time.sleep(0.05)
 
 
 def _complete_log(activity: RunActivity, control: ControlClient, job: str, result: dict[str, Any]) -> None:
+    """Fill in, column by column, whatever of the stored record the log has not had (the relay is
+    live and best effort; a remote run's stage-side columns come after its loop)."""
     n_samples = int(result["summary"]["n_samples"])  # pre-positioning included: the record starts with it
-    if activity.log.samples_written >= n_samples:
+    if n_samples == 0:
         return
     stored = control.record(job)
-    missing_from = activity.log.samples_written
-    columns = {name: np.asarray(values)[missing_from:] for name, values in stored.columns.items()}
-    activity.event("log_filled", f"samples {missing_from}..{stored.n_samples} from the control service's record")
-    activity.record(columns, missing_from)
+    missing = activity.missing_rows({name: len(values) for name, values in stored.columns.items()})
+    for start, names in missing.items():
+        columns = {name: np.asarray(stored.columns[name])[start:] for name in names}
+        activity.event("log_filled", f"samples {start}..{stored.n_samples} of {sorted(names)} from the control "
+                                     "service's record")
+        activity.record(columns, start)
 
 
 def _models_used(activity: RunActivity, spec: dict[str, Any]) -> dict[str, dict[str, str]]:

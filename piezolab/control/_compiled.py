@@ -69,12 +69,16 @@ ICFG_PREVIEW, ICFG_TWO_DOF, ICFG_H_KIND, ICFG_H_INV_KIND = 0, 1, 2, 3
 # I_ST entries: IST_FLAG is the IMC's "first step" and the PIDs' "has a previous error"
 IST_FLAG, IST_TRACKING, IST_K, IST_SATURATED, IST_HAS_REF = 0, 1, 2, 3, 4
 N_INT_STATE = 5
-# the loop's progress array (kept between blocks); LOOP_ROWS and LOOP_FAULT_AXIS: the remote client's
-LOOP_K, LOOP_HOLDING, LOOP_PRE_SAMPLES, LOOP_PRE_STATE, LOOP_ROWS, LOOP_FAULT_AXIS = 0, 1, 2, 3, 4, 5
-N_PROGRESS = 6
+# the loop's progress array (kept between blocks); LOOP_ROWS and LOOP_FAULT_AXIS: the remote client's;
+# LOOP_STOP: set (to 1) by another thread to stop the co-located loop at its next stop check;
+# LOOP_CHECKED: the rows done at the co-located loop's last stop check (written by the kernel)
+LOOP_K, LOOP_HOLDING, LOOP_PRE_SAMPLES, LOOP_PRE_STATE, LOOP_ROWS, LOOP_FAULT_AXIS, LOOP_STOP, LOOP_CHECKED = range(8)
+N_PROGRESS = 8
+# the co-located loop checks LOOP_STOP every this many samples: 1 ms of stage time at 30 kHz
+STOP_CHECK_SAMPLES = 30
 PRE_MOVING, PRE_SETTLED, PRE_TIMEOUT = 0, 1, 2
 # closed_loop's status
-OK, COMMAND_FAULT, CONTROLLER_FAULT = 0, 1, 2
+OK, COMMAND_FAULT, CONTROLLER_FAULT, STOPPED = 0, 1, 2, 3
 # a remote loop's control array (the stage's step counters, shared by the kernels and the executor)
 CTL_OPEN, CTL_GENERATION, CTL_COLUMN, CTL_NOISE_POS, CTL_STEPS = 0, 1, 2, 3, 4
 N_CONTROL = 5
@@ -656,8 +660,12 @@ def closed_loop(plant_kind, params, state, noise, noise_pos, sat_call, sat_total
     per stage axis); the plant kernel applies it (``u1``/``out1``: one-row buffers); the
     record row goes to column ``row0 + rows`` of ``record`` (row m: the plant's output row
     ``sources[m]``, or the reference / requested command of loop axis ``source_axes[m]``).
-    Stops at the end of the reference, after ``max_rows`` samples or at a fault
-    (``CONTROLLER_FAULT``: loop axis c's controller returned NaN).
+    Stops at the end of the reference, after ``max_rows`` samples, at a fault
+    (``CONTROLLER_FAULT``: loop axis c's controller returned NaN) or, status ``STOPPED``,
+    when another thread has set ``progress[LOOP_STOP]``: the kernel runs without the GIL,
+    so it looks at that flag itself, on entry and every :data:`STOP_CHECK_SAMPLES` rows (1 ms
+    of stage time at 30 kHz, whatever the block), first writing the rows done so far into
+    ``progress[LOOP_CHECKED]`` (a stop set after that is seen at the next check).
     """
     n_loop = loop_axes.shape[0]
     total = reference.shape[0]
@@ -666,7 +674,13 @@ def closed_loop(plant_kind, params, state, noise, noise_pos, sat_call, sat_total
     rows = 0
     status, fault_axis, fault_value = OK, -1, 0.0
     ys = np.empty(n_loop)
+    checked = progress[LOOP_CHECKED]
     while rows < max_rows and k < total:
+        if rows == 0 or (checked + rows) % STOP_CHECK_SAMPLES == 0:  # and on entering each block
+            progress[LOOP_CHECKED] = checked + rows
+            if progress[LOOP_STOP] != 0:
+                status = STOPPED
+                break
         for c in range(n_loop):
             ys[c] = state[loop_axes[c], meas_index]
         status, fault_axis, fault_value, holding = _row_commands(
@@ -684,4 +698,5 @@ def closed_loop(plant_kind, params, state, noise, noise_pos, sat_call, sat_total
             k += 1
     progress[LOOP_K] = k
     progress[LOOP_HOLDING] = 1 if holding else 0
+    progress[LOOP_CHECKED] = checked + rows
     return rows, status, fault_axis, fault_value

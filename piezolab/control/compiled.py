@@ -35,7 +35,8 @@ from piezolab.control.tracking import PrePositioner
 from piezolab.plants import _kernels as plant_kernels
 from piezolab.plants.base import Plant
 
-__all__ = ["CLIENT_DONE", "CLIENT_FAULT", "CLIENT_LAYOUT", "STEP_CLAMPED", "STEP_DECLINED", "STEP_OK",
+__all__ = ["CLIENT_DONE", "CLIENT_FAULT", "CLIENT_LAYOUT", "LOOP_STOPPED", "STEP_CLAMPED", "STEP_DECLINED", "STEP_OK",
+           "STOP_CHECK_SAMPLES",
            "CompiledController", "CompiledLoop", "CompiledRemoteClient", "CompiledRow", "CompiledStepper",
            "compiled_form", "plant_kind", "warm_up", "warm_up_client"]
 
@@ -43,6 +44,8 @@ __all__ = ["CLIENT_DONE", "CLIENT_FAULT", "CLIENT_LAYOUT", "STEP_CLAMPED", "STEP
 STEP_OK, STEP_CLAMPED, STEP_DECLINED = K.STEP_OK, K.STEP_CLAMPED, K.STEP_DECLINED
 # CompiledRemoteClient.step's status when it sends nothing (otherwise: the rows recorded, >= 1)
 CLIENT_DONE, CLIENT_LAYOUT, CLIENT_FAULT = K.CLIENT_DONE, K.CLIENT_LAYOUT, K.CLIENT_FAULT
+# CompiledLoop.run's status when a stop was requested (request_stop); it looks every STOP_CHECK_SAMPLES rows
+LOOP_STOPPED, STOP_CHECK_SAMPLES = K.STOPPED, K.STOP_CHECK_SAMPLES
 
 _EMPTY_F = np.zeros(0)
 _PRE_STATES = {K.PRE_MOVING: "moving", K.PRE_SETTLED: "settled", K.PRE_TIMEOUT: "timeout"}
@@ -475,11 +478,27 @@ class CompiledLoop(_PlantRow):
     def done(self) -> bool:
         return self.k >= len(self.plan.reference)
 
+    def request_stop(self) -> int:
+        """Stop the loop at its next stop check, also while :meth:`run` is in a block (from any thread).
+
+        Returns the rows done at the kernel's last check before the request: the loop
+        stops within :data:`STOP_CHECK_SAMPLES` rows of it (the kernel runs without the GIL
+        and reads the flag itself; the flag is set before the count is read).
+        """
+        self.plan.progress[K.LOOP_STOP] = 1
+        return int(self.plan.progress[K.LOOP_CHECKED])
+
+    @property
+    def stop_requested(self) -> bool:
+        return bool(self.plan.progress[K.LOOP_STOP])
+
     def run(self, record: np.ndarray, row0: int, max_rows: int) -> tuple[int, int, int, float]:
         """Up to ``max_rows`` samples into columns ``row0…`` of ``record``: (rows, status, axis, value).
 
         status ``OK``; ``COMMAND_FAULT``: stage axis ``axis``'s command ``value`` is not
-        finite (not applied); ``CONTROLLER_FAULT``: loop axis ``axis``'s controller failed.
+        finite (not applied); ``CONTROLLER_FAULT``: loop axis ``axis``'s controller failed;
+        :data:`LOOP_STOPPED`: :meth:`request_stop` was called (at most
+        :data:`STOP_CHECK_SAMPLES` rows after it).
         """
         a, p = self.arrays, self.plan
         noise, position = self.plant.noise_ahead(max_rows)

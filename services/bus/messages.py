@@ -53,7 +53,7 @@ class StageInfo(Message):
     controllers: list[str] = Field(default_factory=list, description="Controller types the co-located executor runs.")
 
 
-StageState = Literal["idle", "running", "fault"]
+StageState = Literal["idle", "running", "aborting", "fault"]
 
 
 class StageStatus(Message):
@@ -141,6 +141,9 @@ class LoopSummary(Message):
     preposition_samples: int = Field(0, description="Rows before the run proper (pre-positioning, not scored).")
     preposition_state: Literal["none", "settled", "timeout", "moving"] = Field(
         "none", description="How pre-positioning ended: settled, or timeout (the reference started anyway).")
+    stop_requested_at: int | None = Field(
+        None, description="Aborted: the rows recorded when the abort reached the loop (a co-located loop "
+                          "stops within 30 samples of it).")
 
 
 class Progress(Message):

@@ -20,7 +20,7 @@ from piezolab.metrics import per_pass_metrics, tracking_metrics
 from piezolab.signals import design
 from services.control.messages import TrackingRequest
 from services.ident.client import IdentClient
-from services.stage.client import ChunkSink, Recording, StageClient, run_remote_loop
+from services.stage.client import ChunkSink, Recording, StageClient, StageError, run_remote_loop
 
 
 def reference_passes(request: TrackingRequest, info) -> dict[str, np.ndarray]:
@@ -135,14 +135,34 @@ def score(request: TrackingRequest, specs: dict[str, dict[str, Any]], passes: di
     return metrics
 
 
+def partial_metrics(request: TrackingRequest, passes: dict[str, np.ndarray], columns: dict[str, np.ndarray],
+                    start: int, fs: float) -> dict[str, dict[str, Any]]:
+    """Per axis, :func:`tracking_metrics` over what an ended run recorded of its reference, flagged
+    ``partial`` with the samples scored and the samples the reference has (an aborted or faulted run)."""
+    metrics = {}
+    for axis, axis_request in request.axes.items():
+        reference, measured = columns[f"{axis}.reference"][start:], columns[f"{axis}.measured"][start:]
+        expected = axis_request.repeat * len(passes[axis])
+        figures: dict[str, Any] = {"partial": True, "samples": int(len(measured)), "of": int(expected)}
+        try:
+            figures.update(tracking_metrics(reference, measured, fs))
+        except ValueError as error:  # too short to score (e.g. stopped within the first 10 ms)
+            figures["note"] = str(error)
+        metrics[axis] = figures
+    return metrics
+
+
 def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Callable[[float, str], None],
                  owner: str, default_ident: str = "ident1",
                  on_chunk: ChunkSink | None = None) -> tuple[Recording, dict[str, Any]]:
     """Run ``request`` on its stage; ``on_chunk`` sees the recorded columns as they arrive.
 
-    In the co-located placement the chunks are the stage's reply frames (every column); in
-    the remote placement the record is whole only when the loop closes, so ``on_chunk`` is
-    called once at the end with it.
+    In the co-located placement the chunks are the stage's reply frames (every column). In
+    the remote placement they are the client's rows as the loop goes (u(k) sent, y(k)
+    received, r(k)), then, once the loop has closed, the stage-side columns (applied, the
+    internal signals) of every row. A run that ended early (aborted, or the stage faulted)
+    returns its record with ``result["ended"]`` saying how and metrics over what it
+    recorded, flagged ``partial``.
     """
     stage = StageClient(session, request.stage)
     info = stage.info()
@@ -153,21 +173,35 @@ def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Cal
     specs = {axis: resolve_controller(a.controller, refs[axis], ident, passes[axis]) for axis, a in request.axes.items()}
     preposition = {axis: float(refs[axis][0]) - a.initial_offset_um
                    for axis, a in request.axes.items()} if any(a.initial_offset_um for a in request.axes.values()) else None
-    progress(0.1, f"running on {request.stage} ({request.placement})")
     lease = stage.acquire(owner).lease
     try:
+        # After the lease: a cancel that came before this raises here (nothing ran); one that
+        # comes after it is an abort of this lease on the stage, which ends the loop even if
+        # it has not begun yet.
+        progress(0.1, f"running on {request.stage} ({request.placement})")
         if request.placement == "colocated":
             recording = stage.run_colocated(specs, refs, lease=lease, reset=info.simulated, preposition=preposition,
                                             chunk_samples=request.chunk_samples, on_chunk=on_chunk)
         else:
+            client_columns = ("command", "measured", "reference")
             recording = run_remote_loop(stage, specs, refs, lease=lease, reset=info.simulated,
-                                        preposition=preposition, watchdog_ms=request.watchdog_ms)
-            if on_chunk is not None:
-                on_chunk(recording.columns, 0)
+                                        preposition=preposition, watchdog_ms=request.watchdog_ms, on_chunk=on_chunk)
+            stage_side = {name: values for name, values in recording.columns.items()
+                          if name.split(".", 1)[1] not in client_columns}
+            if on_chunk is not None and stage_side and recording.summary.n_samples:
+                on_chunk(stage_side, 0)
     finally:
-        stage.release(lease)
-    if recording.summary.fault:
-        raise RuntimeError(f"the stage faulted: {recording.summary.fault}")
-    metrics = score(request, specs, passes, recording.columns, recording.summary.preposition_samples, info.sample_rate)
-    return recording, {"metrics": metrics, "summary": recording.summary.model_dump(), "fs": info.sample_rate,
-                       "preview": {axis: specs[axis].get("preview_samples", 0) for axis in specs}}
+        try:
+            stage.release(lease)
+        except StageError:  # released already (the stage restarted, or the lease expired): nothing to free
+            pass
+    summary = recording.summary
+    start, fs = summary.preposition_samples, info.sample_rate
+    result = {"summary": summary.model_dump(), "fs": fs,
+              "preview": {axis: specs[axis].get("preview_samples", 0) for axis in specs}}
+    if summary.fault or summary.aborted:
+        result.update(ended="fault" if summary.fault else "aborted",
+                      metrics=partial_metrics(request, passes, recording.columns, start, fs))
+        return recording, result
+    result.update(ended="succeeded", metrics=score(request, specs, passes, recording.columns, start, fs))
+    return recording, result

@@ -27,7 +27,7 @@ from services.control.messages import TrackingRequest
 from services.control.runner import run_tracking
 from services.files import atomic_write
 from services.job_service import JobService
-from services.jobs import Job
+from services.jobs import Job, JobFailed
 
 ROLE = "control"
 
@@ -84,10 +84,14 @@ class ControlService(JobService):
         finally:
             relay.put(frames.encode({}, header={"job": job_id, "final": True}))
             relay.undeclare()
+        # Stored whatever the run's end: an aborted or faulted run keeps what it recorded.
         buffer = io.BytesIO()
         np.savez(buffer, **{name.replace(".", "__"): values for name, values in recording.columns.items()})
         atomic_write(self.runs_dir / f"{job_id}.npz", buffer.getvalue())
         atomic_write(self.runs_dir / f"{job_id}.json", json.dumps({"request": spec, **result}).encode())
-        return {**result, "record": str(self.runs_dir / f"{job_id}.npz")}
+        result = {**result, "record": str(self.runs_dir / f"{job_id}.npz")}
+        if result["ended"] == "fault":
+            raise JobFailed(f"the stage faulted: {result['summary']['fault']}", result)
+        return result
 
 

@@ -29,6 +29,8 @@ ChunkSink = Callable[[dict[str, np.ndarray], int], None]
 ALL_REPLIES = zenoh.ConsolidationMode.NONE
 # run_remote_loop hands its rows to on_chunk in blocks of this many.
 REMOTE_CHUNK_SAMPLES = 1000
+# A step's error codes that mean the stage has ended the loop (its record is still there to close).
+LOOP_ENDED_BY_STAGE = ("aborted", "fault", "watchdog")
 
 
 class StageError(RemoteError):
@@ -323,6 +325,11 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
             _run_compiled_client(loop, forms, references, prepositioner, book)
         else:
             _run_python_client(loop, [loops[axis] for axis in axes], references, prepositioner, book)
+    except StageError as error:
+        # The stage ended the loop (an abort, its watchdog, a fault): not an error of this
+        # side. The loop's record and summary (aborted, or the fault) come with the close.
+        if error.code not in LOOP_ENDED_BY_STAGE:
+            raise
     finally:
         recording = loop.close()
         book.hand_out(min(book.rows, recording.summary.n_samples))
@@ -387,9 +394,9 @@ def _run_compiled_client(loop: RemoteLoop, forms: list, references: np.ndarray,
                     step = runner.step
                 payload = b""
                 continue
-            if rows - book.handed >= REMOTE_CHUNK_SAMPLES:
+            if rows - book.handed > REMOTE_CHUNK_SAMPLES:
                 book.rows = rows
-                book.hand_out(rows)
+                book.hand_out(rows - 1)  # the last row's u(k) is not sent yet: the stage may never apply it
             # RemoteLoop.wait_reply written out (one Python call less per step)
             try:
                 reply = get(payload=request, encoding=BINARY).recv()
@@ -423,8 +430,8 @@ def _run_python_client(loop: RemoteLoop, controllers: list, references: np.ndarr
         record[:, rows] = (*targets, *commands, *measured)  # while the step is on the wire
         rows += 1
         book.rows = rows
-        if rows - book.handed >= REMOTE_CHUNK_SAMPLES:
-            book.hand_out(rows)
+        if rows - book.handed > REMOTE_CHUNK_SAMPLES:
+            book.hand_out(rows - 1)  # the last row's u(k) may not reach the stage (hand out what it applied)
         return pending
 
     if prepositioner is not None and n_samples:  # pre-positioning: the controllers hold the targets

@@ -26,7 +26,8 @@ import numpy as np
 
 from piezolab.control import Controller
 from piezolab.control._compiled import COMMAND_FAULT, CONTROLLER_FAULT
-from piezolab.control.compiled import CompiledLoop, CompiledRow, compiled_form, plant_kind, warm_up
+from piezolab.control.compiled import (LOOP_STOPPED, STOP_CHECK_SAMPLES, CompiledLoop, CompiledRow, compiled_form,
+                                       plant_kind, warm_up)
 from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
 from services.stage.driver import StageDriver
 from services.stage.safety import CommandFault, CommandGuard
@@ -35,8 +36,9 @@ log = logging.getLogger("piezolab.stage")
 
 Columns = dict[str, np.ndarray]
 BlockSink = Callable[[Columns, int], None]
-# A compiled co-located loop checks for an abort between blocks of this many samples
-# (67 ms of stage time at 30 kHz; a few ms of wall time).
+# A compiled co-located loop hands out its record (telemetry, chunks) between blocks of this
+# many samples (67 ms of stage time at 30 kHz; a few ms of wall time). A stop does not wait
+# for the block's end: the kernel looks for one every STOP_CHECK_SAMPLES samples (1 ms).
 COMPILED_BLOCK_SAMPLES = 2000
 
 
@@ -63,6 +65,7 @@ class Outcome:
     safe_ramp_samples: int = 0
     preposition_samples: int = 0
     preposition_state: str = "none"
+    stop_requested_at: int | None = None  # rows recorded when the abort reached the loop (None: none came)
 
 
 @dataclass
@@ -211,17 +214,26 @@ class Executor:
         self._abort = threading.Event()
         self._lock = threading.RLock()
         self._loop: RemoteLoop | None = None
+        self._compiled_running: CompiledLoop | None = None  # the co-located loop in its kernel, for abort()
+        self._recording: Recorder | None = None  # the running loop's record (its length when an abort came)
+        self._stop_requested_at: int | None = None
         self._on_telemetry = on_telemetry or (lambda columns, start: None)
         self._on_progress = on_progress or (lambda operation, done, total: None)
         self._on_event = on_event or (lambda event, detail: None)
 
     # -- bookkeeping -------------------------------------------------------------
-    def _begin(self, operation: str, reset: bool) -> None:
+    def _begin(self, operation: str, reset: bool, cancelled: Callable[[], bool] = lambda: False) -> None:
+        """Start ``operation``; with ``cancelled()`` true (an abort of its lease came before it began)
+        it begins aborted: it records nothing and goes to the safe state at once."""
         with self._lock:
-            if self.state == "running":
+            if self.state in ("running", "aborting"):
                 raise Busy(f"stage is running {self.operation}")
             self.state, self.operation, self.fault = "running", operation, None
             self._abort.clear()
+            self._stop_requested_at = None
+            if cancelled():  # checked after the clear: an abort() from here on sets the event again
+                self._abort.set()
+                self._stop_requested_at = 0
             if reset:
                 self.driver.reset()
                 self.last_applied[:] = 0.0
@@ -238,16 +250,35 @@ class Executor:
         self._on_event("operation_finished", f"{finished}: {fault or 'ok'}")
 
     def abort(self, reason: str = "abort requested") -> bool:
-        """Ask the running operation to stop; a remote loop stops at once. True if something was running."""
+        """Stop the running operation now and send the stage to its safe state. True if something was running.
+
+        A remote loop stops at once; a co-located loop within :data:`STOP_CHECK_SAMPLES`
+        samples (1 ms of stage time), also in the middle of a compiled block; a playback
+        at the end of its chunk. The state is ``aborting`` until the safe ramp is done.
+        """
         with self._lock:
             running = self.state == "running"
             self._abort.set()
             loop = self._loop
+            compiled = self._compiled_running
+            if running:
+                self.state = "aborting"
+                if self._stop_requested_at is None:
+                    if compiled is not None:
+                        self._stop_requested_at = compiled.request_stop()
+                    elif self._recording is not None:
+                        self._stop_requested_at = self._recording.length
+                    elif loop is not None and not loop.closed:
+                        self._stop_requested_at = loop.compiled.rows if loop.compiled is not None else loop.recorder.length
         if loop is not None and not loop.closed:
             self._finish_remote(loop, fault=None, aborted=True)
         if running:
             self._on_event("aborted", reason)
         return running
+
+    @property
+    def stop_requested_at(self) -> int | None:
+        return self._stop_requested_at
 
     def clear_fault(self) -> None:
         with self._lock:
@@ -285,10 +316,11 @@ class Executor:
         include_internal: bool = True,
         reset: bool = False,
         on_chunk: BlockSink,
+        cancelled: Callable[[], bool] = lambda: False,
     ) -> Outcome:
         """Play an (n, n_axes) waveform; hand each recorded chunk to ``on_chunk``."""
         commands = np.asarray(commands, dtype=np.float64)
-        self._begin("playback", reset)
+        self._begin("playback", reset, cancelled)
         saturated = {axis: 0 for axis in self.axes}
         done = 0
         try:
@@ -320,7 +352,8 @@ class Executor:
             self._on_progress("playback", done, total)
         ramp = self._safe_state("playback aborted") if aborted else 0
         self._end(None)
-        return Outcome(done, saturated, aborted=aborted, safe_ramp_samples=ramp)
+        return Outcome(done, saturated, aborted=aborted, safe_ramp_samples=ramp,
+                       stop_requested_at=self._stop_requested_at if aborted else None)
 
     # -- co-located closed loop ----------------------------------------------------
     def run_colocated(
@@ -334,6 +367,7 @@ class Executor:
         reset: bool = False,
         preposition: PrePositioner | None = None,
         on_chunk: BlockSink,
+        cancelled: Callable[[], bool] = lambda: False,
     ) -> Outcome:
         """Run controller(s) and driver in this process, sample by sample.
 
@@ -345,14 +379,16 @@ class Executor:
 
         On a simulated stage, with controllers that have a compiled form
         (:mod:`piezolab.control.compiled`), the loop runs compiled, block by block
-        (abort checked between blocks of :data:`COMPILED_BLOCK_SAMPLES`); otherwise it
-        steps the controllers from Python through :meth:`_apply_row`. Both give the same
-        record bit for bit.
+        (the record handed out between blocks of :data:`COMPILED_BLOCK_SAMPLES`, an abort
+        seen within :data:`STOP_CHECK_SAMPLES`); otherwise it steps the controllers from
+        Python through :meth:`_apply_row` (an abort seen at the next sample). Both give the
+        same record bit for bit. An aborted loop keeps every row it recorded.
         """
         loop_axes = [self.axes.index(axis) for axis in controllers]
         reference = np.asarray(reference, dtype=np.float64)
-        self._begin("loop/run", reset)
+        self._begin("loop/run", reset, cancelled)
         recorder = Recorder(self._loop_column_names(loop_axes, include_internal, True), capacity=len(reference))
+        self._recording = recorder
         saturated = {self.axes[i]: 0 for i in loop_axes}  # as the remote loop reports: its axes only
         total = len(reference)
         stream = _RecordStream(recorder, telemetry_block, chunk_samples, on_chunk, self._on_telemetry,
@@ -361,18 +397,30 @@ class Executor:
             for controller in controllers.values():
                 begin_hold(controller)
         compiled = self._compiled_loop(controllers, loop_axes, reference, recorder.names, preposition)
-        if compiled is not None:
-            stream.publish_in_background()
-            fault, aborted, k = self._run_compiled(compiled, list(controllers), recorder, saturated, stream, preposition)
-        else:
-            fault, aborted, k = self._run_stepped(controllers, loop_axes, reference, include_internal, preposition,
-                                                  recorder, saturated, stream)
-        stream.finish(k)
+        try:
+            if compiled is not None:
+                with self._lock:
+                    self._compiled_running = compiled
+                    if self._abort.is_set():  # an abort came between _begin and here
+                        compiled.request_stop()
+                stream.publish_in_background()
+                fault, aborted, k = self._run_compiled(compiled, list(controllers), recorder, saturated, stream,
+                                                       preposition)
+            else:
+                fault, aborted, k = self._run_stepped(controllers, loop_axes, reference, include_internal, preposition,
+                                                      recorder, saturated, stream)
+        finally:
+            with self._lock:
+                self._compiled_running = None
+                self._recording = None
+        # Safe first, the record after: a stop must not wait for the rest of the record to be sent.
         ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
+        stream.finish(k)
         self._end(fault)
         return Outcome(recorder.length, saturated, fault=fault, aborted=aborted, safe_ramp_samples=ramp,
                        preposition_samples=preposition.samples if preposition else 0,
-                       preposition_state=preposition.state if preposition else "none")
+                       preposition_state=preposition.state if preposition else "none",
+                       stop_requested_at=self._stop_requested_at if aborted else None)
 
     def _run_stepped(self, controllers, loop_axes, reference, include_internal, preposition, recorder, saturated,
                      stream) -> tuple[str | None, bool, int]:
@@ -419,7 +467,11 @@ class Executor:
                             command=self.last_applied, record_names=names, preposition=preposition)
 
     def _run_compiled(self, loop: CompiledLoop, names, recorder, saturated, stream, preposition) -> tuple[str | None, bool, int]:
-        """The co-located loop compiled, :data:`COMPILED_BLOCK_SAMPLES` at a time: (fault, aborted, k)."""
+        """The co-located loop compiled, :data:`COMPILED_BLOCK_SAMPLES` at a time: (fault, aborted, k).
+
+        The kernel itself stops when :meth:`abort` sets its stop flag (every
+        :data:`STOP_CHECK_SAMPLES` rows), so a stop does not wait for the block's end.
+        """
         fault = None
         counted = loop.guard_counts.copy()
 
@@ -427,8 +479,8 @@ class Executor:
             return rows - min(rows, preposition.samples) if preposition is not None else rows
 
         while not loop.done:
-            if self._abort.is_set():
-                return None, True, loop.k
+            if self._abort.is_set() and not loop.stop_requested:
+                loop.request_stop()  # an abort the flag missed: the kernel stops at its first check
             recorder.reserve(COMPILED_BLOCK_SAMPLES)
             rows, status, axis, value = loop.run(recorder.buffer, recorder.length, COMPILED_BLOCK_SAMPLES)
             recorder.length += rows
@@ -439,6 +491,8 @@ class Executor:
             self.guard.count({a: int(n) for a, n in zip(self.axes, counts)})
             for axis_name in saturated:
                 saturated[axis_name] += int(counts[self.axes.index(axis_name)])
+            if status == LOOP_STOPPED:
+                return None, True, loop.k
             if status == COMMAND_FAULT:
                 fault = str(CommandFault(self.axes[axis], 0, value))
             elif status == CONTROLLER_FAULT:
@@ -619,6 +673,7 @@ class Executor:
                 self._count_clamped(loop)  # a clamp the hot path has not reported yet
                 self.last_applied = loop.compiled.last_applied.copy()  # detached from the kernel's row
             ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
-            loop.outcome = Outcome(loop.recorder.length, dict(loop.saturated), fault=fault, aborted=aborted, safe_ramp_samples=ramp)
+            loop.outcome = Outcome(loop.recorder.length, dict(loop.saturated), fault=fault, aborted=aborted,
+                                   safe_ramp_samples=ramp, stop_requested_at=self._stop_requested_at if aborted else None)
             self._end(fault)
             return loop.outcome

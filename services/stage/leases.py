@@ -31,6 +31,7 @@ class Lease:
     owner: str
     ttl_s: float
     expires_at: float
+    aborted: bool = False  # an abort came while this lease was held: its operations end (or begin) aborted
 
     def remaining(self, now: float) -> float:
         return max(0.0, self.expires_at - now)
@@ -88,6 +89,14 @@ class LeaseManager:
         with self._lock:
             if self._lease is lease and lease.owner.startswith("implicit:"):
                 self._lease = None
+
+    def abort_current(self) -> Lease | None:
+        """Mark the current lease aborted (an abort ends its holder's run, also one not begun yet)."""
+        with self._lock:
+            lease = self._current()
+            if lease is not None:
+                lease.aborted = True
+            return lease
 
     def renew(self, lease: Lease) -> None:
         with self._lock:

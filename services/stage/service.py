@@ -332,7 +332,7 @@ class StageService:
                 commands[:, self.driver.info.axes.index(axis)] = data[:, column]
             self._stream_result(query, keys.STAGE_PLAYBACK, lease, lambda on_chunk: self.executor.playback(
                 commands, chunk_samples=request.chunk_samples, include_internal=request.include_internal,
-                reset=request.reset, on_chunk=on_chunk))
+                reset=request.reset, on_chunk=on_chunk, cancelled=lambda: lease.aborted))
         finally:
             self.leases.leave(lease)
 
@@ -362,13 +362,16 @@ class StageService:
             self._stream_result(query, keys.STAGE_LOOP_RUN, lease, lambda on_chunk: self.executor.run_colocated(
                 controllers, reference, telemetry_block=request.telemetry_block, chunk_samples=request.chunk_samples,
                 include_internal=request.include_internal, reset=request.reset, preposition=preposition,
-                on_chunk=on_chunk))
+                on_chunk=on_chunk, cancelled=lambda: lease.aborted))
         finally:
             self.leases.leave(lease)
 
     def _on_loop_open(self, query: zenoh.Query) -> None:
         request = self._json_request(query, LoopOpenRequest)
         lease = self._enter(request.lease, "loop/remote")
+        if lease.aborted:
+            self.leases.leave(lease)
+            raise RequestError("aborted", "loop/open: the run holding this lease was aborted")
         try:
             loop, measured = self.executor.open_remote(request.axes, watchdog_ms=request.watchdog_ms, reset=request.reset)
         except Busy as error:
@@ -481,6 +484,8 @@ class StageService:
                     frames.encode(columns, header={"final": True, "summary": summary}), encoding=BINARY)
 
     def _on_abort(self, query: zenoh.Query) -> None:
+        # The lease first: an operation of its holder that has not begun yet begins aborted.
+        self.leases.abort_current()
         was_running = self.executor.abort("abort requested over the bus")
         self.executor.clear_fault()
         query.reply(keys.stage(self.stage_id, keys.STAGE_ABORT), json.dumps({"aborted": was_running}), encoding=JSON)
