@@ -184,8 +184,15 @@ def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Cal
                                             chunk_samples=request.chunk_samples, on_chunk=on_chunk)
         else:
             client_columns = ("command", "measured", "reference")
-            recording = run_remote_loop(stage, specs, refs, lease=lease, reset=info.simulated,
-                                        preposition=preposition, watchdog_ms=request.watchdog_ms, on_chunk=on_chunk)
+            try:
+                recording = run_remote_loop(stage, specs, refs, lease=lease, reset=info.simulated,
+                                            preposition=preposition, watchdog_ms=request.watchdog_ms,
+                                            on_chunk=on_chunk)
+            except StageError as error:
+                recording = getattr(error, "recording", None)
+                if recording is None:
+                    raise
+                # the stage faulted the loop (or its watchdog fired): its record is kept
             stage_side = {name: values for name, values in recording.columns.items()
                           if name.split(".", 1)[1] not in client_columns}
             if on_chunk is not None and stage_side and recording.summary.n_samples:

@@ -7,8 +7,12 @@ metadata record and model attachments. Every signal is written twice:
 * ``/<axis>/<topic>/block``: ``{"k0", "dt", "values": [...]}``, at most ``block_samples``
   samples per message. Cheap to write and to read; the reader rebuilds columns from these.
 * ``/<axis>/<topic>``: ``{"k", "value"}``, one message per sample, what Foxglove's Plot
-  panel draws against its timeline. About 7x the writing time of the blocks alone; turn it
-  off with ``per_sample=False`` for long or fast runs.
+  panel draws against its timeline (numbers space-padded to a fixed width, which JSON
+  allows); turn it off with ``per_sample=False``.
+
+The records are encoded many at a time (services/logs/encode.py: no Python call per
+sample or per value) and written by services/logs/mcap_file.py, since mcap's own writer
+takes one message per Python call (~4.5 µs each: 12 messages a sample of a two-axis run).
 
 A message's log and publish times are the sample time ``t0_ns + round(k * 1e9 / fs)``.
 The current chunk is closed and flushed (and fsynced) at least every ``flush_interval_s``
@@ -29,7 +33,9 @@ from typing import Any, Mapping
 
 import mcap
 import numpy as np
-from mcap.writer import CompressionType, IndexType, Writer
+
+from services.logs.encode import Topic, encode_rows
+from services.logs.mcap_file import McapFile
 
 LAYOUT = "piezolab.mcap/1"
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
@@ -111,12 +117,6 @@ def number_literal(x: float) -> str:
     return "null" if math.isnan(x) else ("1e999" if x > 0 else "-1e999")
 
 
-def _array_literal(values: np.ndarray) -> str:
-    if np.isfinite(values).all():
-        return json.dumps(values.tolist())
-    return "[" + ",".join(map(number_literal, values.tolist())) + "]"
-
-
 def _json_bytes(data: Any) -> bytes:
     return json.dumps(data, separators=(",", ":"), allow_nan=False, default=_plain).encode()
 
@@ -179,10 +179,9 @@ class RunLog:
         self._dirty = False
         self._file = open(self.path, "xb")
         try:
-            self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
-                                  index_types=IndexType.ALL)
-            self._writer.start(profile="", library=f"piezolab {software_version()} (python mcap {mcap.__version__})")
-            self._writer.add_metadata("run", {
+            self._writer = McapFile(self._file, chunk_size=chunk_size,
+                                    library=f"piezolab {software_version()} (python mcap {mcap.__version__} records)")
+            self._writer.metadata("run", {
                 "layout": LAYOUT, "run_id": self.run_id, "spec": spec_json, "piezolab_version": software_version(),
                 "fs": repr(self.fs), "t0_ns": str(self.t0_ns)})
             self._flush()  # header and run metadata on disk before the first sample
@@ -208,14 +207,26 @@ class RunLog:
         scalars, internals, n = self._prepare(columns)
         if n == 0:
             return
-        for i0 in range(0, n, self.block_samples):
-            i1 = min(n, i0 + self.block_samples)
+        with self._lock:
+            self._check_open()
+            topics = [Topic(self._channel(f"{topic}/{BLOCK}", BLOCK_SCHEMA),
+                            self._channel(topic, SAMPLE_SCHEMA) if self.per_sample else None, [values])
+                      for topic, values in scalars]
+            topics += [Topic(self._channel(f"{topic}/{BLOCK}", internal_block_schema(fields)),
+                             self._channel(topic, internal_schema(fields)) if self.per_sample else None, arrays, fields)
+                       for topic, fields, arrays in internals]
+        times = sample_time_ns(self.t0_ns, np.arange(start_index, start_index + n), self.fs)
+        rows_done = iter(range(start_index + self.block_samples, start_index + n + self.block_samples, self.block_samples))
+
+        def on_block(records: bytes, index) -> None:
             with self._lock:
                 self._check_open()
-                self._write_block(scalars, internals, start_index, i0, i1)
-                self.samples_written = max(self.samples_written, start_index + i1)
+                self._writer.add_records(records, index)
+                self.samples_written = max(self.samples_written, min(next(rows_done), start_index + n))
                 self._dirty = True
                 self._maybe_flush()
+
+        encode_rows(topics, start_index, times, repr(1.0 / self.fs), self.block_samples, on_block)
 
     def write_prediction(self, axis: str, model: str, values: np.ndarray, start_index: int = 0) -> None:
         """Log a model's predicted output of ``axis`` on /<axis>/prediction/<model>."""
@@ -253,8 +264,8 @@ class RunLog:
             data = _json_bytes(dict(model_json))
         with self._lock:
             self._check_open()
-            self._writer.add_attachment(create_time=time.time_ns(), log_time=self._time(self.samples_written),
-                                        name=f"model/{name}.json", media_type=MODEL_MEDIA_TYPE, data=data)
+            self._writer.attachment(create_time=time.time_ns(), log_time=self._time(self.samples_written),
+                                    name=f"model/{name}.json", media_type=MODEL_MEDIA_TYPE, data=data)
             self._flush()
 
     def flush(self) -> None:
@@ -314,39 +325,8 @@ class RunLog:
                 internals.append((f"/{axis}/{INTERNAL}", inner, [signals[s] for s in inner]))
         return scalars, internals, n or 0
 
-    def _write_block(self, scalars, internals, start_index: int, i0: int, i1: int) -> None:
-        k0 = start_index + i0
-        t_block = self._time(k0)
-        dt = repr(1.0 / self.fs)
-        # Blocks first: a chunk boundary then never leaves a per-sample message without its block.
-        for topic, values in scalars:
-            channel = self._channel(f"{topic}/{BLOCK}", BLOCK_SCHEMA)
-            body = '{"k0":%d,"dt":%s,"values":%s}' % (k0, dt, _array_literal(values[i0:i1]))
-            self._writer.add_message(channel, t_block, body.encode(), t_block, k0 & 0xFFFFFFFF)
-        for topic, fields, arrays in internals:
-            channel = self._channel(f"{topic}/{BLOCK}", internal_block_schema(fields))
-            inner = ",".join('"%s":%s' % (f, _array_literal(a[i0:i1])) for f, a in zip(fields, arrays))
-            body = '{"k0":%d,"dt":%s,"values":{%s}}' % (k0, dt, inner)
-            self._writer.add_message(channel, t_block, body.encode(), t_block, k0 & 0xFFFFFFFF)
-        if not self.per_sample:
-            return
-        rows = []  # (channel, template, list of per-sample value lists)
-        for topic, values in scalars:
-            rows.append((self._channel(topic, SAMPLE_SCHEMA), b'{"k":%d,"value":%s}', [_literals(values[i0:i1])]))
-        for topic, fields, arrays in internals:
-            template = b'{"k":%d' + b"".join(b',"%s":%%s' % f.encode() for f in fields) + b"}"
-            rows.append((self._channel(topic, internal_schema(fields)), template, [_literals(a[i0:i1]) for a in arrays]))
-        times = sample_time_ns(self.t0_ns, np.arange(k0, k0 + i1 - i0), self.fs).tolist()
-        add = self._writer.add_message
-        prepared = [(channel, template, list(zip(*lists))) for channel, template, lists in rows]
-        for i, t in enumerate(times):
-            k = k0 + i
-            for channel, template, values in prepared:
-                add(channel, t, template % (k, *values[i]), t, k & 0xFFFFFFFF)
-
     def _message(self, topic: str, schema: dict[str, Any], k: int, data: bytes) -> None:
-        t = self._time(k)
-        self._writer.add_message(self._channel(topic, schema), t, data, t, k & 0xFFFFFFFF)
+        self._writer.add_message(self._channel(topic, schema), self._time(k), data, k)
 
     def _channel(self, topic: str, schema: dict[str, Any]) -> int:
         channel = self._channels.get(topic)
@@ -354,9 +334,8 @@ class RunLog:
             data = json.dumps(schema, separators=(",", ":")).encode()
             schema_id = self._schemas.get(data)
             if schema_id is None:
-                schema_id = self._schemas[data] = self._writer.register_schema(schema["title"], "jsonschema", data)
-            channel = self._channels[topic] = self._writer.register_channel(
-                topic, "json", schema_id, _channel_metadata(topic))
+                schema_id = self._schemas[data] = self._writer.schema(schema["title"], "jsonschema", data)
+            channel = self._channels[topic] = self._writer.channel(topic, "json", schema_id, _channel_metadata(topic))
         return channel
 
     def _time(self, k: int) -> int:
@@ -383,12 +362,6 @@ class RunLog:
             with self._lock:
                 if not self.closed:
                     self._maybe_flush()
-
-
-def _literals(values: np.ndarray) -> list[bytes]:
-    if np.isfinite(values).all():
-        return [repr(x).encode() for x in values.tolist()]
-    return [number_literal(x).encode() for x in values.tolist()]
 
 
 def _channel_metadata(topic: str) -> dict[str, str]:

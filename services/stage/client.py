@@ -320,19 +320,31 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
         warm_up_client()  # compiled before the loop opens (~25 s on a cold cache: the stage's watchdog would fire)
     loop = client.open_loop(axes, lease=lease, watchdog_ms=watchdog_ms, reset=reset)
     book = _RemoteRows(axes, on_chunk)
+    ended: StageError | None = None
     try:
         if compiled:
             _run_compiled_client(loop, forms, references, prepositioner, book)
         else:
             _run_python_client(loop, [loops[axis] for axis in axes], references, prepositioner, book)
     except StageError as error:
-        # The stage ended the loop (an abort, its watchdog, a fault): not an error of this
-        # side. The loop's record and summary (aborted, or the fault) come with the close.
+        # The stage ended the loop (an abort, its watchdog, a fault). Its record and summary
+        # come with the close: an abort returns them; a fault is raised with them attached.
         if error.code not in LOOP_ENDED_BY_STAGE:
             raise
+        ended = error if error.code != "aborted" else None
     finally:
         recording = loop.close()
         book.hand_out(min(book.rows, recording.summary.n_samples))
+    recording = _with_client_rows(recording, axes, book, prepositioner)
+    if ended is not None:
+        ended.recording = recording  # what the loop recorded before the fault: kept by the caller
+        raise ended
+    return recording
+
+
+def _with_client_rows(recording: Recording, axes: list[str], book: "_RemoteRows",
+                      prepositioner: PrePositioner | None) -> Recording:
+    """The stage's record with the reference the client used, and the client's pre-positioning."""
     columns = dict(recording.columns)
     for i, axis in enumerate(axes):
         columns[f"{axis}.reference"] = book.column(i, 0, recording.summary.n_samples)
