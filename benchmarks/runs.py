@@ -7,6 +7,14 @@ must succeed and every log must read back complete, with every sample of the run
 
 Fields (a contract): ``runs``, ``clients``, ``succeeded``, ``logs_complete``, ``wall_s``
 (first submission to last run finished), ``runs_per_min``, ``max_err_um`` (worst run).
+
+``pipeline`` (issue 12): one 300,000-sample XY co-located tracking run with every column
+(the stage's internal signals too) and per-sample messages in its log, alone on the
+stack: ``samples``, ``stage_loop_s`` (the same loop played on the stage directly with a
+``StageClient``, its record received but not logged), ``run_wall_s``
+(the run's start to its end, the log closed) and ``log_samples_per_s`` = samples /
+run_wall_s, the rate the whole path (stage → control service → backend → MCAP) keeps up
+with; target ≥ 90,000 (3× real time for two axes at 30 kHz).
 """
 
 from __future__ import annotations
@@ -19,13 +27,18 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+from piezolab.signals import design
+from services.bus.config import open_session
 from services.launch import free_port, start_service, stop_process
 from services.logs.read import read_run
 from services.settings import Settings
+from services.stage.client import StageClient, list_stages
 
 CLIENTS = 4
 RUNS_PER_CLIENT = 5
-TARGETS = {"succeeded": CLIENTS * RUNS_PER_CLIENT, "logs_complete": CLIENTS * RUNS_PER_CLIENT}
+TARGETS = {"succeeded": CLIENTS * RUNS_PER_CLIENT, "logs_complete": CLIENTS * RUNS_PER_CLIENT,
+           "log_samples_per_s": 90_000}
+PIPELINE_SAMPLES = 300_000
 IDENTIFICATION = {"kind": "identification", "stage": "xt1", "methods": ["sandwich"], "axes": {"x": {}}}
 
 
@@ -67,6 +80,43 @@ def _log_complete(base: str, run: dict) -> bool:
             and [event["state"] for event in log.events][-1] == "succeeded")
 
 
+def _pipeline_run() -> dict:
+    axis = {"controller": {"type": "pid", "kp": 0.39, "ki": 0.12, "kd": 0.31},
+            "reference": {"type": "xt_reference", "params": {"n_samples": PIPELINE_SAMPLES}}}
+    return {"kind": "tracking", "stage": "xt1", "name": "bench runs pipeline", "placement": "colocated",
+            "axes": {"x": axis, "y": axis}}
+
+
+def _stage_loop_s(stack_settings: Settings) -> float:
+    """The pipeline run's loop played on the stack's stage directly (no control service, no log)."""
+    spec = _pipeline_run()["axes"]
+    reference = design("xt_reference", {"n_samples": PIPELINE_SAMPLES}, 30_000.0).samples
+    session = open_session(stack_settings, listen=False)
+    try:
+        deadline = time.monotonic() + 20
+        while "xt1" not in list_stages(session, timeout_s=0.5) and time.monotonic() < deadline:
+            pass
+        stage = StageClient(session, "xt1")
+        start = time.perf_counter()
+        stage.run_colocated({axis: spec[axis]["controller"] for axis in spec}, {axis: reference for axis in spec},
+                            reset=True)
+        return time.perf_counter() - start
+    finally:
+        session.close()
+
+
+def _pipeline(base: str, stack_settings: Settings) -> dict:
+    """One long XY run alone on the stack: how fast its record gets from the stage into the log."""
+    run = _wait(base, _request(base, "POST", "/api/runs", _pipeline_run())["id"])
+    if run["status"] != "succeeded":
+        return {"samples": 0, "failure": f"{run['status']}: {run['reason']}"}
+    wall_s = run["finished"] - run["started"]
+    samples = run["summary"]["n_samples"]
+    return {"samples": samples, "stage_loop_s": round(_stage_loop_s(stack_settings), 3),
+            "run_wall_s": round(wall_s, 3), "log_samples_per_s": round(samples / wall_s),
+            "logged_samples": run["samples"], "log_complete": _log_complete(base, run)}
+
+
 def run(settings: Settings) -> dict:
     stack_settings = Settings(data_dir=Path(tempfile.mkdtemp(prefix="piezolab-bench-runs-")), zenoh_port=free_port(),
                               http_port=free_port(), viser_port=free_port(), extra_stages=[], seed=settings.seed)
@@ -99,6 +149,7 @@ def run(settings: Settings) -> dict:
         wall_s = time.perf_counter() - start
         succeeded = [r for r in runs if r["status"] == "succeeded"]
         complete = sum(_log_complete(base, r) for r in succeeded)
+        pipeline = _pipeline(base, stack_settings)
     finally:
         stop_process(stack, timeout_s=30)
     return {
@@ -106,6 +157,7 @@ def run(settings: Settings) -> dict:
         "wall_s": round(wall_s, 2), "runs_per_min": round(60 * len(runs) / wall_s, 1) if runs else 0.0,
         "max_err_um": max((r["metrics"]["x"]["max_err_um"] for r in succeeded), default=None),
         "failures": [f"{r['id']}: {r['status']} {r['reason']}" for r in runs if r["status"] != "succeeded"] + errors,
+        "pipeline": pipeline,
         "targets": TARGETS,
     }
 
@@ -117,4 +169,7 @@ def table(result: dict) -> str:
         f"logs complete       {result['logs_complete']:>4}   target {TARGETS['logs_complete']}",
         f"wall time           {result['wall_s']:>7.1f} s   ({result['runs_per_min']} runs/min)",
         f"worst max error     {result['max_err_um']} µm",
+        f"pipeline            {result['pipeline'].get('samples')} samples XY: stage loop "
+        f"{result['pipeline'].get('stage_loop_s')} s, run {result['pipeline'].get('run_wall_s')} s, "
+        f"{result['pipeline'].get('log_samples_per_s')} samples/s logged   target {TARGETS['log_samples_per_s']}",
     ] + [f"  failed: {failure}" for failure in result["failures"]])

@@ -181,6 +181,9 @@ def _complete_log(activity: RunActivity, control: ControlClient, job: str, resul
     n_samples = int(result["summary"]["n_samples"])  # pre-positioning included: the record starts with it
     if n_samples == 0:
         return
+    expected = {f"{axis}.{signal}" for axis in activity.spec["axes"] for signal in ("command", "applied", "measured")}
+    if not activity.missing_rows({name: n_samples for name in expected}) and activity.log.samples_written >= n_samples:
+        return  # every row of the stage's columns came live: no need to fetch the stored record
     stored = control.record(job)
     missing = activity.missing_rows({name: len(values) for name, values in stored.columns.items()})
     for start, names in missing.items():

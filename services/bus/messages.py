@@ -69,6 +69,10 @@ class StageStatus(Message):
 class AcquireRequest(Message):
     owner: str = Field(min_length=1, max_length=200)
     ttl_s: float = Field(30.0, gt=0, le=3600, description="Lease lifetime; every operation under the lease renews it.")
+    owner_alive: str | None = Field(
+        None, max_length=300, pattern=r"^piezolab/[A-Za-z0-9_/-]+/alive$",
+        description="The holder's liveliness key (e.g. piezolab/control/control1/alive): when its token goes, "
+                    "the stage stops what runs under the lease, goes to its safe state and frees the lease.")
 
 
 class LeaseReply(Message):

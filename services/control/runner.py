@@ -154,7 +154,7 @@ def partial_metrics(request: TrackingRequest, passes: dict[str, np.ndarray], col
 
 def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Callable[[float, str], None],
                  owner: str, default_ident: str = "ident1",
-                 on_chunk: ChunkSink | None = None) -> tuple[Recording, dict[str, Any]]:
+                 on_chunk: ChunkSink | None = None, owner_alive: str | None = None) -> tuple[Recording, dict[str, Any]]:
     """Run ``request`` on its stage; ``on_chunk`` sees the recorded columns as they arrive.
 
     In the co-located placement the chunks are the stage's reply frames (every column). In
@@ -173,7 +173,7 @@ def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Cal
     specs = {axis: resolve_controller(a.controller, refs[axis], ident, passes[axis]) for axis, a in request.axes.items()}
     preposition = {axis: float(refs[axis][0]) - a.initial_offset_um
                    for axis, a in request.axes.items()} if any(a.initial_offset_um for a in request.axes.values()) else None
-    lease = stage.acquire(owner).lease
+    lease = stage.acquire(owner, owner_alive=owner_alive).lease  # the stage goes safe if this service dies
     try:
         # After the lease: a cancel that came before this raises here (nothing ran); one that
         # comes after it is an abort of this lease on the stage, which ends the loop even if

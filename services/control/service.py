@@ -80,7 +80,8 @@ class ControlService(JobService):
 
         try:
             recording, result = run_tracking(self.session, request, progress, owner=f"control:{self.service_id}:{job_id}",
-                                             default_ident=self.ident_id, on_chunk=on_chunk)
+                                             default_ident=self.ident_id, on_chunk=on_chunk,
+                                             owner_alive=self.key("alive"))
         finally:
             relay.put(frames.encode({}, header={"job": job_id, "final": True}))
             relay.undeclare()

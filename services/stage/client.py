@@ -86,8 +86,11 @@ class StageClient:
     def status(self) -> StageStatus:
         return self._json(keys.STAGE_STATUS, None, StageStatus)
 
-    def acquire(self, owner: str, ttl_s: float = 30.0) -> LeaseReply:
-        return self._json(keys.STAGE_ACQUIRE, AcquireRequest(owner=owner, ttl_s=ttl_s), LeaseReply)
+    def acquire(self, owner: str, ttl_s: float = 30.0, owner_alive: str | None = None) -> LeaseReply:
+        """Lease the stage; with ``owner_alive`` (the caller's liveliness key) the lease ends, and what runs
+        under it stops safely, as soon as that token goes."""
+        return self._json(keys.STAGE_ACQUIRE, AcquireRequest(owner=owner, ttl_s=ttl_s, owner_alive=owner_alive),
+                          LeaseReply)
 
     def release(self, lease: str) -> None:
         self._json(keys.STAGE_RELEASE, ReleaseRequest(lease=lease))

@@ -98,6 +98,12 @@ class LeaseManager:
                 lease.aborted = True
             return lease
 
+    def drop(self, lease: Lease) -> None:
+        """End ``lease`` whoever holds it (its holder is gone)."""
+        with self._lock:
+            if self._lease is lease:
+                self._lease = None
+
     def renew(self, lease: Lease) -> None:
         with self._lock:
             if self._lease is lease:

@@ -110,6 +110,7 @@ class StageService:
         self.max_samples = max_samples
         self.watchdog_ms = watchdog_ms
         self.leases = LeaseManager()
+        self._owner_watch: tuple[Lease, Any] | None = None  # the lease whose holder's liveliness we follow
         self._loop_lease = None  # the lease a remote loop runs under, until loop/close
         self._step_frames: _StepFrames | None = None  # the open remote loop's step-frame layout
         # The hot path of loop/step (_on_step_query): the open loop's compiled row and its reply frame.
@@ -308,11 +309,44 @@ class StageService:
 
     def _on_acquire(self, query: zenoh.Query) -> None:
         request = self._json_request(query, AcquireRequest)
+        if request.owner_alive is not None and not any(
+                reply.ok is not None for reply in self.session.liveliness().get(request.owner_alive, timeout=1.0)):
+            raise RequestError("invalid", f"owner_alive: no liveliness token {request.owner_alive!r} on the bus",
+                               field="owner_alive")
         try:
             lease = self.leases.acquire(request.owner, request.ttl_s)
         except StageBusy as error:
             raise RequestError("busy", str(error)) from None
+        self._watch_owner(lease, request.owner_alive)
         self._reply_json(query, keys.STAGE_ACQUIRE, LeaseReply(lease=lease.token, owner=lease.owner, expires_in_s=lease.ttl_s))
+
+    def _watch_owner(self, lease: Lease, alive_key: str | None) -> None:
+        """Follow the holder's liveliness token: when it goes (the holder died or left), the lease ends."""
+        previous, self._owner_watch = self._owner_watch, None
+        if previous is not None:
+            previous[1].undeclare()
+        if alive_key is None:
+            return
+
+        def on_liveliness(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                # Zenoh's thread: the stop itself is quick (a flag, or a remote loop's ramp).
+                threading.Thread(target=self._owner_gone, args=(lease, alive_key), name="stage-owner-gone",
+                                 daemon=True).start()
+
+        self._owner_watch = (lease, self.session.liveliness().declare_subscriber(alive_key, on_liveliness))
+
+    def _owner_gone(self, lease: Lease, alive_key: str) -> None:
+        """The lease holder's token went: stop what runs under its lease (safe state) and free the stage."""
+        if self.leases.abort_current() is not lease:
+            return  # released or replaced meanwhile
+        reason = f"the lease holder {lease.owner!r} went away (liveliness {alive_key} withdrawn)"
+        self.executor.abort(reason)  # announces the abort (event `aborted`) when something ran
+        self.leases.drop(lease)
+        watch = self._owner_watch
+        if watch is not None and watch[0] is lease:
+            self._owner_watch = None
+            watch[1].undeclare()
 
     def _on_release(self, query: zenoh.Query) -> None:
         request = self._json_request(query, ReleaseRequest)
@@ -320,6 +354,10 @@ class StageService:
             self.leases.release(request.lease)
         except BadLease as error:
             raise RequestError("lease", str(error), field="lease") from None
+        watch = self._owner_watch
+        if watch is not None and watch[0].token == request.lease:
+            self._owner_watch = None
+            watch[1].undeclare()
         self._reply_json(query, keys.STAGE_RELEASE, LeaseReply(lease=request.lease, owner="", expires_in_s=0.0))
 
     def _on_playback(self, query: zenoh.Query) -> None:
