@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict
 
 from services.bus import keys, rpc
 from services.jobs import Job, JobQueue
+from services.presence import refuse_if_present
 
 
 class JobRef(BaseModel):
@@ -32,6 +33,7 @@ class JobService:
     def __init__(self, session: zenoh.Session, service_id: str) -> None:
         self.session = session
         self.service_id = keys.check_id(service_id)
+        refuse_if_present(session, self.key("alive"), f"{self.role} service {service_id!r}")
         self._events = session.declare_publisher(self.key(f"{self.jobs_topic}/events"))
         self.queue = JobQueue(self.run_job, on_change=self._publish, lane=self.lane)
         self._served: list = []

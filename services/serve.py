@@ -11,6 +11,7 @@ from typing import Any, Callable
 import zenoh
 
 from services.bus.config import open_session
+from services.presence import AlreadyOnTheBus
 from services.settings import Settings
 
 
@@ -18,7 +19,12 @@ def serve_until_stopped(settings: Settings, make_service: Callable[[zenoh.Sessio
     """Open the session, build the service, print ``ready_line`` (what launchers wait for), block, close."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     session = open_session(settings)
-    service = make_service(session)
+    try:
+        service = make_service(session)
+    except AlreadyOnTheBus as error:
+        print(f"piezolab: {error}", flush=True)
+        session.close()
+        return 2
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -32,6 +32,7 @@ from services.bus.messages import (
 )
 from services.stage.driver import StageDriver
 from services.stage.executor import Aborted, Busy, Executor, Faulted, Outcome
+from services.presence import refuse_if_present
 from services.stage.leases import BadLease, Lease, LeaseManager, StageBusy
 
 log = logging.getLogger("piezolab.stage")
@@ -106,6 +107,7 @@ class StageService:
                  watchdog_ms: float = 50.0, max_samples: int = 10_000_000) -> None:
         self.session = session
         self.stage_id = keys.check_id(stage_id)
+        refuse_if_present(session, keys.stage(stage_id, keys.STAGE_ALIVE), f"stage {stage_id!r}")
         self.driver = driver
         self.max_samples = max_samples
         self.watchdog_ms = watchdog_ms
