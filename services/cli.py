@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -142,7 +141,7 @@ def _wait_until_backend_sees(settings: Settings, stage_ids: list[str], timeout_s
 def cmd_up(args: argparse.Namespace) -> int:
     """Start the stack's processes, print where to find them, stop them on Ctrl-C or SIGTERM."""
     from services.bus.config import open_session
-    from services.launch import start_service, stop_process
+    from services.supervise import Child, Supervisor
 
     settings = _settings(args)
     settings.data_dir.mkdir(parents=True, exist_ok=True)
@@ -151,19 +150,16 @@ def cmd_up(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     # This process holds the bus's rendezvous port for as long as the stack runs.
     session = open_session(settings)
-    children: dict[str, subprocess.Popen] = {}
+    children = [Child("stage", settings, f"stage {settings.stage_id} ready")]
+    children += [Child(f"stage {extra.stage_id}", extra, f"stage {extra.stage_id} ready")
+                 for extra in settings.extra_stage_settings()]
+    children += [Child("ident", settings, f"ident {settings.ident_id} ready"),
+                 Child("control", settings, f"control {settings.control_id} ready"),
+                 Child("backend", settings, "backend ready at")]
+    supervisor = Supervisor(children)
     try:
-        processes = [("stage", settings, f"stage {settings.stage_id} ready")]
-        processes += [(f"stage {extra.stage_id}", extra, f"stage {extra.stage_id} ready")
-                      for extra in settings.extra_stage_settings()]
-        processes += [("ident", settings, f"ident {settings.ident_id} ready"),
-                      ("control", settings, f"control {settings.control_id} ready"),
-                      ("backend", settings, "backend ready at")]
-        for name, process_settings, ready in processes:
-            role = name.split()[0]
-            children[name] = start_service(role, process_settings, ready_line=ready, echo=True)
-            if stop.is_set():
-                return 0
+        if not supervisor.start_all(stop.is_set):
+            return 0
         _wait_until_backend_sees(settings, [settings.stage_id, *(e.stage_id for e in settings.extra_stage_settings())])
         print(f"piezolab is up (data in {settings.data_dir.resolve()})")
         print(f"  bus:      Zenoh {settings.zenoh_mode} at {settings.zenoh_endpoint}")
@@ -175,16 +171,13 @@ def cmd_up(args: argparse.Namespace) -> int:
         print(f"  REST API: http://{settings.bind}:{settings.http_port}/api/docs   (OpenAPI at /api/openapi.json)")
         print(f"  console:  http://{settings.bind}:{settings.http_port}/")
         print(f"  viser:    http://{settings.bind}:{settings.viser_port}/   (signal design, 3D view of the XY stage)")
+        print("  a child that dies is restarted (services/supervise.py)")
         print("Ctrl-C stops the stack.", flush=True)
         while not stop.wait(0.2):
-            dead = [role for role, child in children.items() if child.poll() is not None]
-            if dead:
-                print(f"piezolab: {', '.join(dead)} stopped unexpectedly; stopping the stack", flush=True)
-                return 1
+            supervisor.check()
         return 0
     finally:
-        for child in reversed(list(children.values())):
-            stop_process(child)
+        supervisor.stop_all()
         session.close()
 
 

@@ -19,7 +19,9 @@ import numpy as np
 from backend.runs.activity import RunAborted, RunActivity, RunEnded
 from backend.runs.plan import invalid, tracking_references
 from backend.runs.schemas import TrackingRunCreate
-from services.bus import frames
+from backend.runs.presence import Presence, wait_for_token
+from services.bus import frames, keys
+from services.bus.rpc import RemoteError
 from services.control.client import ControlClient
 from services.control.messages import TrackingRequest
 from services.ident.client import IdentClient
@@ -29,6 +31,8 @@ from services.stage.client import StageClient
 RUN_REF = "run:"
 MODEL_KEYS = ("model", "tuning_model")  # controller fields that name a model (ff_pid tunes on a second one)  # "run:<ref>/<axis>/<method>": a model produced by an earlier run of the same batch
 FINAL_FRAME_WAIT_S = 5.0
+CONTROL_WAIT_S = 60.0  # a control service restarted by `piezolab up` is back within this (numba's cache loaded)
+STATUS_TIMEOUT_S = 5.0  # a job's status is a quick answer; a service that is gone is seen by its token first
 SIMULATED_REMOTE_WATCHDOG_MS = 2000.0
 
 
@@ -125,21 +129,30 @@ def execute(activity: RunActivity) -> dict[str, Any]:
     info = stage.info()
     refs = tracking_references(spec, info, settings.max_samples)
     activity.open_log(info.sample_rate, len(next(iter(refs.values()))))
-    control = ControlClient(activity.session, settings.control_id)
+    control = ControlClient(activity.session, settings.control_id, timeout_s=STATUS_TIMEOUT_S)
     request = TrackingRequest(stage=spec.stage, placement=spec.placement, axes=spec.axes, ident=settings.ident_id,
                               name=activity.run_id, watchdog_ms=spec.watchdog_ms or _default_watchdog_ms(spec, info))
 
+    control_key = keys.service("control", settings.control_id, "alive")
+    if not wait_for_token(activity.session, control_key, CONTROL_WAIT_S,
+                          lambda: activity.progress(0.0, f"waiting for the control service {settings.control_id!r}")):
+        raise RunEnded(f"the control service {settings.control_id!r} is not on the bus (no liveliness token "
+                       f"{control_key} within {CONTROL_WAIT_S:.0f} s)")
     relay = _Relay(activity, control.record_key("*"))
+    presence = Presence(activity.session, {
+        f"the control service {settings.control_id!r}": control_key,
+        f"the stage {spec.stage!r}": keys.stage(spec.stage, keys.STAGE_ALIVE)})
     try:
         job = control.submit(request)["job"]
         relay.start(job)
         # Cancel first, then the stage's abort: the stage marks the job's lease aborted, so a
         # loop that has not begun yet begins aborted (services/stage/leases.py).
         activity.on_abort(lambda: (control.cancel(job), stage.abort()))
-        status = _wait(activity, control, job)
+        status = _wait(activity, control, job, presence)
         relay.final.wait(FINAL_FRAME_WAIT_S)
     finally:
         relay.close()
+        presence.close()
     result = status.get("result")
     if result and result.get("summary"):
         # Whatever the end: the log gets every sample the stage recorded.
@@ -163,10 +176,22 @@ def _default_watchdog_ms(spec: TrackingRunCreate, info) -> float | None:
     return SIMULATED_REMOTE_WATCHDOG_MS if spec.placement == "remote" and info.simulated else None
 
 
-def _wait(activity: RunActivity, control: ControlClient, job: str) -> dict[str, Any]:
-    """Poll the job until it ends (an aborted job ends too, within the stage's stop: it keeps its record)."""
+def _wait(activity: RunActivity, control: ControlClient, job: str, presence: Presence) -> dict[str, Any]:
+    """Poll the job until it ends (an aborted job ends too, within the stage's stop: it keeps its record).
+
+    A service of the run that leaves the bus ends the run at once with that reason (the
+    stage, seeing its controller go, has stopped and gone safe by itself)."""
     while True:
-        status = control.status(job)
+        gone = presence.reason()
+        if gone is not None:
+            raise RunEnded(gone)
+        try:
+            status = control.status(job)
+        except RemoteError:
+            gone = presence.check()
+            if gone is not None:
+                raise RunEnded(gone) from None
+            raise
         if status["status"] in TERMINAL:
             return status
         activity.progress(float(status.get("progress") or 0.0), status.get("message") or "running")
@@ -184,7 +209,7 @@ def _complete_log(activity: RunActivity, control: ControlClient, job: str, resul
     expected = {f"{axis}.{signal}" for axis in activity.spec["axes"] for signal in ("command", "applied", "measured")}
     if not activity.missing_rows({name: n_samples for name in expected}) and activity.log.samples_written >= n_samples:
         return  # every row of the stage's columns came live: no need to fetch the stored record
-    stored = control.record(job)
+    stored = ControlClient(control.session, control.service_id).record(job)  # a whole record: the default timeout
     missing = activity.missing_rows({name: len(values) for name, values in stored.columns.items()})
     for start, names in missing.items():
         columns = {name: np.asarray(stored.columns[name])[start:] for name in names}
