@@ -215,6 +215,15 @@ class RunManager:
                     raise invalid(field, f"{model!r}: run references work inside a batch, to an earlier run's ref")
                 continue
             ident = ident or IdentClient(self.session, self.settings.ident_id, timeout_s=5.0)
+            known = self.store.model(model)
+            if known and known["model_ref"]:
+                # The ident service's stored model outlives its restarts (its jobs do not): check that one.
+                try:
+                    ident.model(known["model_ref"])
+                    continue
+                except RemoteError as error:
+                    if error.code != "not_found":
+                        raise remote_error(error) from None
             try:
                 status = ident.status(model)
             except RemoteError as error:

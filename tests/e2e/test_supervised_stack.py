@@ -100,3 +100,31 @@ def test_a_killed_control_service_is_restarted_and_its_run_ends_with_the_true_re
     if again["status"] != "succeeded":  # submitted while the new control service was still starting
         again = next_run_succeeds()
     assert again["status"] == "succeeded", again["reason"]
+
+
+def test_models_identified_before_the_ident_service_restarts_still_control_after_it(stack):
+    up, base = stack
+    status, run, _ = request(base, "POST", "/api/runs", {
+        "kind": "identification", "stage": "xt1", "methods": ["sandwich"],
+        "axes": {"x": {"signals": {"validation": {"type": "xt_validation", "params": {"n_samples": 3000}}}}}})
+    assert status == 201, run
+    identified = until(lambda: (r := get_run(base, run["id"]))["status"] in TERMINAL and r, "identification never ended",
+                       timeout_s=400)
+    assert identified["status"] == "succeeded", identified["reason"]
+    model_id = identified["models"]["x"]["sandwich"]
+    ident = child_pid(up.pid, "ident")
+    os.kill(ident, signal.SIGKILL)  # its jobs (the REST model ids) were in memory only
+    until(lambda: child_pid(up.pid, "ident") not in (None, ident), "up did not start the ident service again")
+    tracking = {"kind": "tracking", "stage": "xt1",
+                "axes": {"x": {"controller": {"type": "imc", "model": model_id, "a_f": 0.355, "reference": "auto"},
+                               "reference": {"type": "xt_reference", "params": {"n_samples": 1500}}}}}
+
+    def submitted():
+        status, body, _ = request(base, "POST", "/api/runs", tracking)
+        assert status in (201, 422, 503), body
+        return body if status == 201 else None  # 422/503 only while the new ident service is still starting
+
+    run = until(submitted, "the model was refused after the restart", timeout_s=120)
+    ended = until(lambda: (r := get_run(base, run["id"]))["status"] in TERMINAL and r, "the tracking run never ended")
+    assert ended["status"] == "succeeded", ended["reason"]
+    assert ended["models"]["x"]["sandwich"] == model_id  # one model id: the one REST showed before
