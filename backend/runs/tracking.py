@@ -32,7 +32,8 @@ RUN_REF = "run:"
 MODEL_KEYS = ("model", "tuning_model")  # controller fields that name a model (ff_pid tunes on a second one)  # "run:<ref>/<axis>/<method>": a model produced by an earlier run of the same batch
 FINAL_FRAME_WAIT_S = 5.0
 CONTROL_WAIT_S = 60.0  # a control service restarted by `piezolab up` is back within this (numba's cache loaded)
-STATUS_TIMEOUT_S = 5.0  # a job's status is a quick answer; a service that is gone is seen by its token first
+STATUS_TIMEOUT_S = 5.0
+SALVAGE_WAIT_S = 2.0  # a job's status is a quick answer; a service that is gone is seen by its token first
 SIMULATED_REMOTE_WATCHDOG_MS = 2000.0
 
 
@@ -148,7 +149,11 @@ def execute(activity: RunActivity) -> dict[str, Any]:
         # Cancel first, then the stage's abort: the stage marks the job's lease aborted, so a
         # loop that has not begun yet begins aborted (services/stage/leases.py).
         activity.on_abort(lambda: (control.cancel(job), stage.abort()))
-        status = _wait(activity, control, job, presence)
+        try:
+            status = _wait(activity, control, job, presence)
+        except RunEnded:
+            _salvage_from_stage(activity, stage, f"control:{settings.control_id}:{job}")
+            raise
         relay.final.wait(FINAL_FRAME_WAIT_S)
     finally:
         relay.close()
@@ -198,6 +203,24 @@ def _wait(activity: RunActivity, control: ControlClient, job: str, presence: Pre
         if activity.abort_requested.is_set():
             control.cancel(job)
         time.sleep(0.05)
+
+
+def _salvage_from_stage(activity: RunActivity, stage: StageClient, owner: str) -> None:
+    """The control service died mid-run: the stage stopped by itself and kept the loop's record; log what is missing."""
+    deadline = time.monotonic() + SALVAGE_WAIT_S
+    try:
+        while stage.status().state == "running" and time.monotonic() < deadline:
+            time.sleep(0.02)  # the stage stops within 1 ms of stage time once it sees the holder's token go
+        kept = stage.last_record()
+    except RemoteError:
+        return  # the stage is gone too: what was relayed is all there is
+    if kept.header.get("owner") != owner or not kept.n_samples:
+        return
+    missing = activity.missing_rows({name: len(values) for name, values in kept.columns.items()})
+    for start, names in missing.items():
+        activity.event("log_filled", f"samples {start}..{kept.n_samples} of {sorted(names)} from the stage's record "
+                                     "(its controller went away)")
+        activity.record({name: kept.columns[name][start:] for name in names}, start)
 
 
 def _complete_log(activity: RunActivity, control: ControlClient, job: str, result: dict[str, Any]) -> None:

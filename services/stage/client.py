@@ -98,6 +98,11 @@ class StageClient:
     def abort(self) -> bool:
         return bool(self._json(keys.STAGE_ABORT)["aborted"])
 
+    def last_record(self) -> frames.Frame:
+        """The last loop's record as the stage kept it (header: ``owner``, ``n_samples``, ``running``)."""
+        sample = next(iter(self._replies(keys.STAGE_LAST_RECORD, b"{}", JSON, self.timeout_s)))
+        return frames.decode(sample.payload.to_bytes())
+
     # -- streamed operations -----------------------------------------------------------
     def _recording(self, topic: str, payload: bytes, n_samples: int, on_chunk: ChunkSink | None = None) -> Recording:
         # Allow ~10 s plus 1 s per 10 000 samples: a real stage plays in real time (30 kHz:

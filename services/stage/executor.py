@@ -217,6 +217,7 @@ class Executor:
         self._compiled_running: CompiledLoop | None = None  # the co-located loop in its kernel, for abort()
         self._recording: Recorder | None = None  # the running loop's record (its length when an abort came)
         self._stop_requested_at: int | None = None
+        self.last_record: Recorder | None = None  # the last loop's record, whatever its end (until the next loop)
         self._on_telemetry = on_telemetry or (lambda columns, start: None)
         self._on_progress = on_progress or (lambda operation, done, total: None)
         self._on_event = on_event or (lambda event, detail: None)
@@ -275,6 +276,17 @@ class Executor:
         if running:
             self._on_event("aborted", reason)
         return running
+
+    def last_record_columns(self) -> Columns:
+        """What the last loop recorded (a remote loop's rows as of its last step): kept for a holder that died."""
+        with self._lock:
+            recorder, loop = self.last_record, self._loop
+            if recorder is None:
+                return {}
+            length = recorder.length
+            if loop is not None and loop.recorder is recorder and loop.compiled is not None and not loop.closed:
+                length = loop.compiled.rows
+            return {name: values.copy() for name, values in recorder.columns(0, length).items()}
 
     @property
     def stop_requested_at(self) -> int | None:
@@ -388,7 +400,7 @@ class Executor:
         reference = np.asarray(reference, dtype=np.float64)
         self._begin("loop/run", reset, cancelled)
         recorder = Recorder(self._loop_column_names(loop_axes, include_internal, True), capacity=len(reference))
-        self._recording = recorder
+        self._recording = self.last_record = recorder
         saturated = {self.axes[i]: 0 for i in loop_axes}  # as the remote loop reports: its axes only
         total = len(reference)
         stream = _RecordStream(recorder, telemetry_block, chunk_samples, on_chunk, self._on_telemetry,
@@ -542,6 +554,7 @@ class Executor:
         names = self._loop_column_names(loop_axes, True, False)
         watchdog_s = (watchdog_ms / 1000.0) if watchdog_ms else self.watchdog_s
         loop = RemoteLoop(secrets.token_hex(8), loop_axes, watchdog_s, Recorder(names), {axis: 0 for axis in axes})
+        self.last_record = loop.recorder
         plant = getattr(self.driver, "compiled_plant", None) if self.compiled_loops else None
         if plant_kind(plant) is not None:
             loop.compiled = CompiledRow(plant, loop_axes, input_range=(self.guard.low, self.guard.high),

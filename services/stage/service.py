@@ -114,6 +114,7 @@ class StageService:
         self.leases = LeaseManager()
         self._owner_watch: tuple[Lease, Any] | None = None  # the lease whose holder's liveliness we follow
         self._loop_lease = None  # the lease a remote loop runs under, until loop/close
+        self._last_owner = ""  # who ran the last loop (its lease holder)
         self._step_frames: _StepFrames | None = None  # the open remote loop's step-frame layout
         # The hot path of loop/step (_on_step_query): the open loop's compiled row and its reply frame.
         self._frame_row: CompiledRow | None = None
@@ -137,6 +138,7 @@ class StageService:
             keys.STAGE_LOOP_STEP: self._on_loop_step,
             keys.STAGE_LOOP_CLOSE: self._on_loop_close,
             keys.STAGE_ABORT: self._on_abort,
+            keys.STAGE_LAST_RECORD: self._on_last_record,
         }
         self._stopping = threading.Event()
         self._queryables = []
@@ -336,7 +338,7 @@ class StageService:
                 threading.Thread(target=self._owner_gone, args=(lease, alive_key), name="stage-owner-gone",
                                  daemon=True).start()
 
-        self._owner_watch = (lease, self.session.liveliness().declare_subscriber(alive_key, on_liveliness))
+        self._owner_watch = (lease, self.session.liveliness().declare_subscriber(alive_key, on_liveliness, history=True))
 
     def _owner_gone(self, lease: Lease, alive_key: str) -> None:
         """The lease holder's token went: stop what runs under its lease (safe state) and free the stage."""
@@ -398,6 +400,7 @@ class StageService:
                                         hold_samples=request.preposition_hold_samples,
                                         max_samples=request.preposition_max_samples)
         lease = self._enter(request.lease, "loop/run")
+        self._last_owner = lease.owner
         try:
             self._stream_result(query, keys.STAGE_LOOP_RUN, lease, lambda on_chunk: self.executor.run_colocated(
                 controllers, reference, telemetry_block=request.telemetry_block, chunk_samples=request.chunk_samples,
@@ -421,6 +424,7 @@ class StageService:
             self.leases.leave(lease)
             raise RequestError("invalid", str(error), field="axes") from None
         self._loop_lease = lease
+        self._last_owner = lease.owner
         self._frame_row = None
         self._step_frames = _StepFrames(loop.token, self.driver.info.axes, request.axes)
         reply = LoopOpenReply(
@@ -522,6 +526,14 @@ class StageService:
         summary = LoopSummary(**outcome.__dict__).model_dump()
         query.reply(keys.stage(self.stage_id, keys.STAGE_LOOP_CLOSE),
                     frames.encode(columns, header={"final": True, "summary": summary}), encoding=BINARY)
+
+    def _on_last_record(self, query: zenoh.Query) -> None:
+        """The last loop's record so far (docs/stage-protocol.md): what a dead holder never received."""
+        columns = self.executor.last_record_columns()
+        n_samples = len(next(iter(columns.values()))) if columns else 0
+        header = {"owner": self._last_owner, "n_samples": n_samples, "running": self.executor.state != "idle"}
+        query.reply(keys.stage(self.stage_id, keys.STAGE_LAST_RECORD), frames.encode(columns, header=header),
+                    encoding=BINARY)
 
     def _on_abort(self, query: zenoh.Query) -> None:
         # The lease first: an operation of its holder that has not begun yet begins aborted.

@@ -17,8 +17,11 @@ from pathlib import Path
 import pytest
 from rest_client import request
 
+from services.bus.config import open_session
 from services.launch import free_port, start_service, stop_process
+from services.logs.read import read_run
 from services.settings import Settings
+from services.stage.client import StageClient, list_stages
 
 pytestmark = pytest.mark.service
 
@@ -67,13 +70,13 @@ def stack(tmp_path):
                         viser_port=free_port(), extra_stages=[])
     process = start_service("up", settings, ready_line="piezolab is up", timeout_s=180)
     try:
-        yield process, f"http://127.0.0.1:{settings.http_port}"
+        yield process, f"http://127.0.0.1:{settings.http_port}", settings
     finally:
         stop_process(process, timeout_s=30)
 
 
 def test_a_killed_control_service_is_restarted_and_its_run_ends_with_the_true_reason(stack):
-    up, base = stack
+    up, base, settings = stack
     status, run, _ = request(base, "POST", "/api/runs", pid_run(3_000_000))
     assert status == 201, run
     until(lambda: get_run(base, run["id"])["samples"] > 0, "the run never recorded")
@@ -87,6 +90,18 @@ def test_a_killed_control_service_is_restarted_and_its_run_ends_with_the_true_re
     stage = until(lambda: (s := request(base, "GET", "/api/stages/xt1")[1])["state"] == "idle" and not s["owner"] and s,
                   "the stage was not freed")
     assert not stage["busy"]
+    # every sample the stage recorded is in the log, also those the dead control service never relayed
+    session = open_session(settings, listen=False)
+    try:
+        until(lambda: "xt1" in list_stages(session, timeout_s=0.5), "the stage never appeared to this session")
+        kept = StageClient(session, "xt1").last_record()
+    finally:
+        session.close()
+    assert kept.header["owner"].startswith("control:control1:") and 0 < kept.n_samples < 3_000_000
+    assert ended["samples"] == kept.n_samples
+    log = read_run(settings.data_dir / "runs" / f"{run['id']}.mcap")
+    for name in ("x.command", "x.applied", "x.measured", "x.position"):
+        assert log.columns[name].tobytes() == kept.columns[name].tobytes(), name
     restarted = until(lambda: (pid := child_pid(up.pid, "control")) not in (None, control) and pid,
                       "up did not start the control service again")
     assert restarted != control
@@ -103,7 +118,7 @@ def test_a_killed_control_service_is_restarted_and_its_run_ends_with_the_true_re
 
 
 def test_models_identified_before_the_ident_service_restarts_still_control_after_it(stack):
-    up, base = stack
+    up, base, _ = stack
     status, run, _ = request(base, "POST", "/api/runs", {
         "kind": "identification", "stage": "xt1", "methods": ["sandwich"],
         "axes": {"x": {"signals": {"validation": {"type": "xt_validation", "params": {"n_samples": 3000}}}}}})
