@@ -19,6 +19,7 @@ from backend.errors import ERROR_RESPONSES, install_error_handlers
 from backend.routes import batches, console, datasets, halt, health, models, runs, signals, stages
 from backend.panels.viser_app import start_panels
 from backend.runs.manager import RunManager
+from backend.runs.recovery import complete_interrupted_logs
 from backend.runs.store import RunStore
 from services.bus.config import open_session
 from services.settings import Settings
@@ -34,6 +35,7 @@ def create_app(settings: Settings) -> FastAPI:
         app.state.session = open_session(settings)
         app.state.store = RunStore(Path(settings.data_dir) / STORE_FILE)
         app.state.runs = RunManager(app.state.session, settings, app.state.store)
+        complete_interrupted_logs(app.state.session, settings, app.state.store)
         panels = start_panels(settings, app.state.runs)
         panels.signal_panel.add_stages(extra.stage_id for extra in settings.extra_stage_settings())
         app.state.panels_url = panels.url

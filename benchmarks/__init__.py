@@ -15,7 +15,7 @@ from pathlib import Path
 from services.settings import Settings
 
 BENCHMARKS = {"stage": "benchmarks.stage", "ident": "benchmarks.ident", "tracking": "benchmarks.tracking",
-              "loop": "benchmarks.loop", "runs": "benchmarks.runs"}
+              "loop": "benchmarks.loop", "runs": "benchmarks.runs", "faults": "benchmarks.faults"}
 
 
 def machine() -> str:

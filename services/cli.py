@@ -7,7 +7,7 @@
     piezolab backend   serve the REST API
     piezolab stages    list the stages on the bus
     piezolab router    a Zenoh router for a stack spread over several hosts
-    piezolab bench N   run benchmark N (ident, loop, runs, stage, tracking), write benchmarks/results/N.json
+    piezolab bench N   run benchmark N (faults, ident, loop, runs, stage, tracking), write benchmarks/results/N.json
     piezolab batch F   submit batch spec F (experiments/*.toml) over REST, wait, write its report
 
 Every subcommand takes the settings flags below; each flag has a ``PIEZOLAB_*``

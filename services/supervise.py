@@ -12,6 +12,7 @@ from __future__ import annotations
 import subprocess
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from services.launch import start_service, stop_process
 from services.settings import Settings
@@ -86,3 +87,15 @@ class Supervisor:
         for child in reversed(self.children):
             if child.process is not None:
                 stop_process(child.process)
+
+
+def children_of(pid: int) -> dict[int, str]:
+    """The processes ``pid`` started (Linux /proc), with their command lines (for tests and ``bench faults``)."""
+    found = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            try:
+                found[int(child)] = Path(f"/proc/{child}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except FileNotFoundError:  # gone meanwhile
+                pass
+    return found

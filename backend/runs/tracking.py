@@ -145,6 +145,7 @@ def execute(activity: RunActivity) -> dict[str, Any]:
         f"the stage {spec.stage!r}": keys.stage(spec.stage, keys.STAGE_ALIVE)})
     try:
         job = control.submit(request)["job"]
+        activity.store.update_run(activity.run_id, result={"control_job": job})  # for a restarted backend's recovery
         relay.start(job)
         # Cancel first, then the stage's abort: the stage marks the job's lease aborted, so a
         # loop that has not begun yet begins aborted (services/stage/leases.py).

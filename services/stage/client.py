@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import struct
+import threading
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Mapping
 
@@ -29,6 +31,8 @@ ChunkSink = Callable[[dict[str, np.ndarray], int], None]
 ALL_REPLIES = zenoh.ConsolidationMode.NONE
 # run_remote_loop hands its rows to on_chunk in blocks of this many.
 REMOTE_CHUNK_SAMPLES = 1000
+# How often a long operation's reply wait looks at whether the stage is still there.
+REPLY_POLL_S = 0.002
 # A step's error codes that mean the stage has ended the loop (its record is still there to close).
 LOOP_ENDED_BY_STAGE = ("aborted", "fault", "watchdog")
 
@@ -73,6 +77,38 @@ class StageClient:
         if not got_any:
             raise StageError(ErrorReply(code="not_found", message=f"stage {self.stage_id!r} did not answer {topic} within {timeout_s} s"))
 
+    def _watched_replies(self, topic: str, payload: bytes, encoding: zenoh.Encoding,
+                         timeout_s: float) -> Iterator[zenoh.Sample]:
+        """:meth:`_replies` of a long operation that ends at once if the stage leaves the bus (its liveliness
+        token goes), rather than at the timeout (minutes for a long record)."""
+        gone = threading.Event()
+        watch = self.session.liveliness().declare_subscriber(
+            self._key(keys.STAGE_ALIVE), lambda sample: gone.set() if sample.kind == zenoh.SampleKind.DELETE else None,
+            history=True)
+        handler = self.session.get(self._key(topic), payload=payload, encoding=encoding, timeout=timeout_s,
+                                   consolidation=ALL_REPLIES)
+        got_any = False
+        try:
+            while True:
+                try:
+                    reply = handler.try_recv()
+                except zenoh.ZError:  # the query is over
+                    break
+                if reply is None:
+                    if gone.is_set():
+                        raise StageError(ErrorReply(code="not_found", message=f"stage {self.stage_id!r} went away "
+                                                    f"during {topic} (its liveliness token was withdrawn)"))
+                    time.sleep(REPLY_POLL_S)
+                    continue
+                got_any = True
+                if reply.ok is None:
+                    raise StageError(error_from(reply.err.payload.to_bytes()))
+                yield reply.ok
+        finally:
+            watch.undeclare()
+        if not got_any:
+            raise StageError(ErrorReply(code="not_found", message=f"stage {self.stage_id!r} did not answer {topic} within {timeout_s} s"))
+
     def _json(self, topic: str, request: Any = None, model: type | None = None) -> Any:
         payload = request.model_dump_json(exclude_none=True).encode() if request is not None else b"{}"
         sample = next(iter(self._replies(topic, payload, JSON, self.timeout_s)))
@@ -109,7 +145,7 @@ class StageClient:
         # 3.3 s per 100 000 samples), so a long playback is not a dead stage.
         timeout_s = self.timeout_s + n_samples / 10_000
         received = []
-        for sample in self._replies(topic, payload, BINARY, timeout_s):
+        for sample in self._watched_replies(topic, payload, BINARY, timeout_s):
             frame = frames.decode(sample.payload.to_bytes())
             received.append(frame)
             if on_chunk is not None and frame.n_samples:

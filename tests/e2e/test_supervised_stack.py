@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 import signal
 import time
-from pathlib import Path
 
 import pytest
 from rest_client import request
@@ -22,22 +21,11 @@ from services.launch import free_port, start_service, stop_process
 from services.logs.read import read_run
 from services.settings import Settings
 from services.stage.client import StageClient, list_stages
+from services.supervise import children_of
 
 pytestmark = pytest.mark.service
 
 TERMINAL = ("succeeded", "failed", "aborted", "interrupted")
-
-
-def children_of(pid: int) -> dict[int, str]:
-    """The processes ``pid`` started (Linux /proc), with their command lines."""
-    found = {}
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        for child in (task / "children").read_text().split():
-            try:
-                found[int(child)] = Path(f"/proc/{child}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-            except FileNotFoundError:  # gone meanwhile
-                pass
-    return found
 
 
 def child_pid(up_pid: int, role: str) -> int | None:
@@ -143,3 +131,37 @@ def test_models_identified_before_the_ident_service_restarts_still_control_after
     ended = until(lambda: (r := get_run(base, run["id"]))["status"] in TERMINAL and r, "the tracking run never ended")
     assert ended["status"] == "succeeded", ended["reason"]
     assert ended["models"]["x"]["sandwich"] == model_id  # one model id: the one REST showed before
+
+
+def test_a_killed_backend_comes_back_and_completes_the_log_of_the_run_it_was_writing(stack):
+    up, base, settings = stack
+    status, run, _ = request(base, "POST", "/api/runs", pid_run(1_000_000))
+    assert status == 201, run
+    until(lambda: get_run(base, run["id"])["samples"] > 0, "the run never recorded")
+    backend = child_pid(up.pid, "backend")
+    os.kill(backend, signal.SIGKILL)  # its log is torn; its control job goes on
+
+    def after_restart():
+        try:
+            return request(base, "GET", f"/api/runs/{run['id']}")[1]
+        except OSError:
+            return None
+
+    until(lambda: (r := after_restart()) is not None and r["status"] == "interrupted", "not marked interrupted")
+    session = open_session(settings, listen=False)
+    try:
+        until(lambda: "xt1" in list_stages(session, timeout_s=0.5), "the stage never appeared to this session")
+        stage = StageClient(session, "xt1")
+        until(lambda: stage.status().state == "idle", "the control job never ended")
+        kept = stage.last_record()
+    finally:
+        session.close()
+    assert kept.n_samples == 1_000_000
+    completed = until(lambda: (r := get_run(base, run["id"]))["samples"] == kept.n_samples and r,
+                      "the log was not completed", timeout_s=180)
+    assert completed["status"] == "interrupted" and "completed" in completed["message"]
+    log = read_run(settings.data_dir / "runs" / f"{run['id']}.mcap")
+    assert log.complete
+    for name in ("x.command", "x.applied", "x.measured", "x.reference", "x.position"):
+        assert log.columns[name].tobytes() == kept.columns[name].tobytes(), name
+    assert [e["state"] for e in log.events][-2:] == ["log_completed", "interrupted"]

@@ -1,0 +1,92 @@
+"""After a backend restart: the logs of tracking runs it was writing, completed from the control service.
+
+A backend that dies mid-run leaves a torn MCAP (everything flushed up to about a second
+before) and the run marked ``interrupted`` at the next start-up; its control job goes on
+and stores the whole record. For each such run whose control job is known (the executor
+stores it in the run's result as soon as the job is accepted), a thread waits for the job
+to end, then writes the log anew: the run's metadata and events as they were recovered,
+every sample of the stored record, an event ``log_completed``; the new file replaces the
+torn one atomically. The run stays ``interrupted`` (it was), with its sample count true.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from backend.runs.activity import PER_SAMPLE_LIMIT
+from backend.runs.store import RunStore
+from services.control.client import ControlClient
+from services.jobs import TERMINAL
+from services.logs.mcap_log import RunLog
+from services.logs.read import RunLogError, read_run, recover
+from services.settings import Settings
+
+log = logging.getLogger("piezolab.backend")
+JOB_WAIT_S = 900.0  # a job still running at the restart plays to its end first
+
+
+def complete_interrupted_logs(session: zenoh.Session, settings: Settings, store: RunStore) -> list[threading.Thread]:
+    """Start one thread per interrupted tracking run with a known control job (returns them)."""
+    threads = []
+    for run_id in store.interrupted:
+        run = store.run(run_id)
+        job = (run.get("result") or {}).get("control_job") if run else None
+        if run is None or run["kind"] != "tracking" or not job or not run.get("log"):
+            continue
+        thread = threading.Thread(target=_complete, args=(session, settings, store, run, job),
+                                  name=f"recover-{run_id}", daemon=True)
+        thread.start()
+        threads.append(thread)
+    return threads
+
+
+def _complete(session: zenoh.Session, settings: Settings, store: RunStore, run: dict[str, Any], job: str) -> None:
+    control = ControlClient(session, settings.control_id, timeout_s=5.0)
+    deadline = time.monotonic() + JOB_WAIT_S
+    try:
+        while True:
+            try:
+                status = control.status(job)
+                if status["status"] in TERMINAL:
+                    break
+            except Exception:  # the control service is (re)starting
+                pass
+            if time.monotonic() > deadline:
+                return
+            time.sleep(0.5)
+        record = ControlClient(session, settings.control_id).record(job)
+        rewrite_log(Path(settings.data_dir) / run["log"], run, record.columns)
+        store.update_run(run["id"], samples=record.n_samples,
+                         message=f"log completed from the control service's record ({record.n_samples} samples)")
+    except Exception:
+        log.exception("run %s: the log could not be completed from job %s", run["id"], job)
+
+
+def rewrite_log(path: Path, run: dict[str, Any], columns: dict) -> None:
+    """Write ``path`` anew with the run's recovered events and every sample of ``columns``; replace it atomically."""
+    try:
+        old = read_run(path)
+    except (RunLogError, OSError):
+        old = recover(path)
+    meta = old.metadata.get("run", {})
+    fresh = path.with_suffix(".mcap.completing")
+    fresh.unlink(missing_ok=True)
+    new = RunLog(fresh, run_id=run["id"], spec=run["spec"], fs=float(meta.get("fs", 30000.0)),
+                 t0_ns=int(meta["t0_ns"]) if "t0_ns" in meta else None,
+                 per_sample=len(next(iter(columns.values()), ())) <= PER_SAMPLE_LIMIT)
+    try:
+        for event in old.events:
+            new.write_event(event["state"], event.get("reason") or None, k=0)
+        new.write_columns(columns, 0)
+        new.write_event("log_completed", "every sample from the control service's record after a backend restart")
+        new.write_event("interrupted", run.get("reason"))
+    finally:
+        new.close()
+    os.replace(fresh, path)
