@@ -160,7 +160,7 @@ def _put(out, row, j, text):
     return j
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def format_numbers(values, out, lengths):
     """The JSON text of each value into row i of ``out`` ((n, WIDTH) uint8), spaces after it; its length in ``lengths``."""
     digits = np.zeros(20, dtype=np.uint8)
@@ -269,7 +269,7 @@ def format_indices(k0, out):
             out[i, j] = 48 + digits[n - 1 - j] if j < n else 32
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fill_records(rows, at, header, sequence, times, segments, constants, k_text, texts):
     """Write one topic's per-sample Message record into columns ``at…`` of every row of ``rows``.
 

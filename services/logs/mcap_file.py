@@ -17,7 +17,9 @@ Format: https://mcap.dev/spec (records, chunk layout, summary section).
 from __future__ import annotations
 
 import struct
+import threading
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from collections import defaultdict
 from typing import BinaryIO
 
@@ -34,6 +36,8 @@ MESSAGE_PREFIX = MESSAGE_HEADER.size  # 31 bytes before a message's data
 # zstd level 1: on these records (JSON text of numbers) it is ~3x faster than the default
 # level 3 and compresses as well (measured on a run's per-sample records: 8.9 vs 9.4 MB of 19 MB).
 ZSTD_LEVEL = 1
+COMPRESSION_THREADS = 2  # the machine's cores: the stage's loop is over long before its log is
+MAX_PENDING_CHUNKS = 8  # compressed chunks waiting to be written, at most (memory: ~8 MB)
 
 
 def message_record(channel: int, sequence: int, log_time: int, publish_time: int, data: bytes) -> bytes:
@@ -77,7 +81,9 @@ class McapFile:
         self._stream = stream
         self._offset = 0
         self.chunk_size = chunk_size
-        self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        self._pool = ThreadPoolExecutor(max_workers=COMPRESSION_THREADS, thread_name_prefix="mcap-zstd")
+        self._local = threading.local()
+        self._pending: list = []
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
@@ -137,24 +143,41 @@ class McapFile:
             self._end_time = max(self._end_time, high)
         self._chunk.add(records, index)
         if self._chunk.size >= self.chunk_size:
-            self.flush_chunk()
+            self.flush_chunk(wait=False)
 
     def add_message(self, channel: int, log_time: int, data: bytes, sequence: int = 0) -> None:
         record = message_record(channel, sequence, log_time, log_time, data)
         self.add_records(record, [(channel, np.array([log_time], dtype=np.int64), np.zeros(1, dtype=np.int64))])
 
-    def flush_chunk(self) -> None:
-        """Close the chunk being built (if it has any record): compressed, then its message indexes."""
+    def flush_chunk(self, wait: bool = True) -> None:
+        """Close the chunk being built (if it has any record): compressed, then its message indexes.
+
+        Chunks are compressed on a pool of threads (zstd lets go of the GIL), so that the
+        next records are encoded meanwhile; they are written in order. With ``wait`` every
+        closed chunk is on the stream when this returns.
+        """
         chunk = self._chunk
-        if not chunk.pieces:
-            return
-        self._chunk = _ChunkBuffer()
-        records = b"".join(chunk.pieces)
-        compressed = self._compressor.compress(records)
+        if chunk.pieces:
+            self._chunk = _ChunkBuffer()
+            records = b"".join(chunk.pieces)
+            self._pending.append((chunk, records, self._pool.submit(self._compress, records)))
+        while self._pending and (wait or self._pending[0][2].done() or len(self._pending) > MAX_PENDING_CHUNKS):
+            chunk, records, compressed = self._pending.pop(0)
+            self._write_chunk(chunk, records, compressed.result())
+
+    def _compress(self, records: bytes) -> bytes:
+        compressor = getattr(self._local, "compressor", None)
+        if compressor is None:  # a ZstdCompressor is not to be shared between threads
+            compressor = self._local.compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL, write_checksum=True)
+        return compressor.compress(records)
+
+    def _write_chunk(self, chunk: _ChunkBuffer, records: bytes, compressed: bytes) -> None:
+        # The chunk's CRC is left at 0 ("not computed", as the format allows): it cost as much as a
+        # tenth of the writing; the zstd frame carries its own checksum (xxh64), checked on reading.
         chunk_start = self._offset
         chunk_length = self._write_record(Chunk(
             compression="zstd", data=compressed, message_start_time=chunk.start_time or 0,
-            message_end_time=chunk.end_time, uncompressed_crc=zlib.crc32(records), uncompressed_size=len(records)))
+            message_end_time=chunk.end_time, uncompressed_crc=0, uncompressed_size=len(records)))
         index_start = self._offset
         offsets = {}
         for channel in sorted(chunk.index):
@@ -204,6 +227,7 @@ class McapFile:
         group(Opcode.CHUNK_INDEX, self._chunk_indexes)
         group(Opcode.ATTACHMENT_INDEX, self._attachment_indexes)
         group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        self._pool.shutdown(wait=False)
         summary_offset_start = summary_start + builder.count
         for offset in groups:
             offset.write(builder)
