@@ -151,7 +151,7 @@ def execute(activity: RunActivity) -> dict[str, Any]:
         # loop that has not begun yet begins aborted (services/stage/leases.py).
         activity.on_abort(lambda: (control.cancel(job), stage.abort()))
         try:
-            status = _wait(activity, control, job, presence)
+            status = _wait(activity, control, job, presence, len(next(iter(refs.values()))))
         except RunEnded:
             _salvage_from_stage(activity, stage, f"control:{settings.control_id}:{job}")
             raise
@@ -182,11 +182,12 @@ def _default_watchdog_ms(spec: TrackingRunCreate, info) -> float | None:
     return SIMULATED_REMOTE_WATCHDOG_MS if spec.placement == "remote" and info.simulated else None
 
 
-def _wait(activity: RunActivity, control: ControlClient, job: str, presence: Presence) -> dict[str, Any]:
+def _wait(activity: RunActivity, control: ControlClient, job: str, presence: Presence, total: int) -> dict[str, Any]:
     """Poll the job until it ends (an aborted job ends too, within the stage's stop: it keeps its record).
 
     A service of the run that leaves the bus ends the run at once with that reason (the
     stage, seeing its controller go, has stopped and gone safe by itself)."""
+    progress = SamplesProgress(total)
     while True:
         gone = presence.reason()
         if gone is not None:
@@ -200,7 +201,7 @@ def _wait(activity: RunActivity, control: ControlClient, job: str, presence: Pre
             raise
         if status["status"] in TERMINAL:
             return status
-        activity.progress(float(status.get("progress") or 0.0), status.get("message") or "running")
+        activity.progress(*progress(activity.log.samples_written, status.get("message") or ""))
         if activity.abort_requested.is_set():
             control.cancel(job)
         time.sleep(0.05)
@@ -222,6 +223,25 @@ def _salvage_from_stage(activity: RunActivity, stage: StageClient, owner: str) -
         activity.event("log_filled", f"samples {start}..{kept.n_samples} of {sorted(names)} from the stage's record "
                                      "(its controller went away)")
         activity.record({name: kept.columns[name][start:] for name in names}, start)
+
+
+class SamplesProgress:
+    """A run's progress as the samples logged of the samples its reference has, with an ETA from the rate so far."""
+
+    def __init__(self, total: int) -> None:
+        self.total = max(1, total)
+        self._first: tuple[float, int] | None = None  # (time, samples) when samples first came
+
+    def __call__(self, done: int, message: str) -> tuple[float, str]:
+        done = min(done, self.total)
+        if done == 0:
+            return 0.0, message or "starting"
+        now = time.monotonic()
+        if self._first is None:
+            self._first = (now, done)
+        elapsed, since = now - self._first[0], done - self._first[1]
+        eta = f", about {(self.total - done) * elapsed / since:.0f} s to go" if since > 0 and elapsed > 0 else ""
+        return done / self.total, f"{done} of {self.total} samples{eta}"
 
 
 def _complete_log(activity: RunActivity, control: ControlClient, job: str, result: dict[str, Any]) -> None:
