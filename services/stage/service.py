@@ -13,6 +13,7 @@ import json
 import logging
 import struct
 import threading
+import time
 from typing import Any, Callable
 
 import numpy as np
@@ -40,6 +41,7 @@ log = logging.getLogger("piezolab.stage")
 JSON = zenoh.Encoding.APPLICATION_JSON
 BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
 WATCHDOG_PERIOD_S = 0.005
+CLOSE_WAIT_S = 5.0  # on close: how long the stopped operations may take to send their last frames
 
 
 def _reraise(error: BaseException, _query: zenoh.Query) -> None:
@@ -141,6 +143,7 @@ class StageService:
             keys.STAGE_LAST_RECORD: self._on_last_record,
         }
         self._stopping = threading.Event()
+        self._operations: set[threading.Thread] = set()  # playbacks and co-located loops being answered
         self._queryables = []
         self._threads = []
         for topic, handler in handlers.items():
@@ -165,9 +168,16 @@ class StageService:
 
     # -- life cycle ---------------------------------------------------------------
     def close(self) -> None:
-        """Abort what runs (safe state), withdraw the liveliness token and the queryables."""
+        """Abort what runs (safe state), let its reply finish, withdraw the liveliness token and the queryables.
+
+        The stopped operation's last frames (the rows not sent yet, and the summary) go out
+        before the queryables do: a stage stopped with SIGTERM loses no recorded sample.
+        """
         self._stopping.set()
         self.executor.abort("stage service stopping")
+        deadline = time.monotonic() + CLOSE_WAIT_S
+        for thread in list(self._operations):
+            thread.join(timeout=max(0.0, deadline - time.monotonic()))
         self._token.undeclare()
         for queryable in self._queryables:
             queryable.undeclare()
@@ -190,12 +200,21 @@ class StageService:
             if long_running:
                 # A second playback while one runs must get `busy` at once, not wait in this
                 # queryable's queue and then run after the first.
-                threading.Thread(target=self._handle, args=(query, key, handler), name=f"stage-{key}", daemon=True).start()
+                thread = threading.Thread(target=self._handle_operation, args=(query, key, handler), name=f"stage-{key}",
+                                          daemon=True)
+                self._operations.add(thread)
+                thread.start()
             else:
                 self._handle(query, key, handler)
 
     def _handle(self, query: zenoh.Query, key: str, handler: Callable[[zenoh.Query], None]) -> None:
         rpc.handle(query, key, handler)
+
+    def _handle_operation(self, query: zenoh.Query, key: str, handler: Callable[[zenoh.Query], None]) -> None:
+        try:
+            rpc.handle(query, key, handler)
+        finally:
+            self._operations.discard(threading.current_thread())
 
     # -- publishing -----------------------------------------------------------------
     def _publish_telemetry(self, columns: dict[str, np.ndarray], start: int) -> None:
