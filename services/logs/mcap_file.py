@@ -46,6 +46,11 @@ def message_record(channel: int, sequence: int, log_time: int, publish_time: int
                                log_time, publish_time) + data
 
 
+def _span(times: np.ndarray) -> tuple[int, int]:
+    """(earliest, latest) of an index entry's log times (ascending within an entry: see :meth:`McapFile.add_records`)."""
+    return int(times[0]), int(times[-1])
+
+
 class _ChunkBuffer:
     """The records of the chunk being built, and per channel the (log time, offset) of each message."""
 
@@ -61,7 +66,7 @@ class _ChunkBuffer:
             if len(times) == 0:
                 continue
             self.index[channel].append((times, offsets + self.size))
-            low, high = int(times.min()), int(times.max())
+            low, high = _span(times)
             self.start_time = low if self.start_time is None else min(self.start_time, low)
             self.end_time = max(self.end_time, high)
         self.pieces.append(records)
@@ -130,7 +135,7 @@ class McapFile:
         """Message records (their bytes end to end) and, per channel, their log times and byte offsets in ``records``.
 
         ``index`` is ``[(channel, log_times int64, offsets int64), …]`` covering every
-        record once. The chunk is closed after these records if it has grown past ``chunk_size``.
+        record once, each entry's log times ascending (consecutive samples). The chunk is closed after these records if it has grown past ``chunk_size``.
         """
         for channel, times, _ in index:
             n = len(times)
@@ -138,7 +143,7 @@ class McapFile:
                 continue
             self._counts[channel] += n
             self._message_count += n
-            low, high = int(times.min()), int(times.max())
+            low, high = _span(times)
             self._start_time = low if self._start_time is None else min(self._start_time, low)
             self._end_time = max(self._end_time, high)
         self._chunk.add(records, index)
