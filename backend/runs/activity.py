@@ -21,10 +21,10 @@ from backend.runs.store import RunStore
 from services.logs.mcap_log import RunLog
 from services.settings import Settings
 
-# Per-sample messages (what Foxglove's Plot panel draws) take ~3x the bytes of the blocks;
-# past this many samples (33 s at 30 kHz) a log has blocks only (the reader and our tools
-# need nothing else), which keeps a long run's file to a few hundred MB.
-PER_SAMPLE_LIMIT = 1_000_000
+# Per-sample messages (what Foxglove's Plot panel draws) take ~3x the bytes of the blocks,
+# and reading a log back decompresses them too (the console's plots of a finished run);
+# past this many samples a log has blocks only (the reader and our tools need nothing else).
+PER_SAMPLE_LIMIT = 200_000
 STATE_INTERVAL_S = 1.0
 
 

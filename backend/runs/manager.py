@@ -141,7 +141,7 @@ class RunManager:
         run_id = self.running_on(stage)
         with self._lock:
             activity = self._active.get(run_id) if run_id else None
-        StageClient(self.session, stage, timeout_s=2.0).abort()  # first: the stage's safety does not wait for us
+        StageClient(self.session, stage, timeout_s=2.0).abort(safe=True)  # first: the stage's safety waits for no one
         if activity is not None:
             activity.request_abort("halted: STOP pressed; the stage went to its safe state")
             self.store.update_run(run_id, message="halted")

@@ -1,5 +1,6 @@
-// The header's stage picker and its always-visible stop button, which aborts the run
-// that is running on the chosen stage (POST /api/runs/{id}/abort).
+// The header's stage picker and its always-visible STOP button: a halt in Bluesky's sense
+// (POST /api/stages/{id}/halt): the chosen stage goes to its safe state now, and the run
+// running on it ends aborted, keeping what it recorded.
 
 import { get, post } from "./api";
 import { h, showError, errorBox } from "./dom";
@@ -46,7 +47,7 @@ export async function runningRun(stage: string): Promise<Run | undefined> {
 
 export function mountStagebar(root: HTMLElement, banner: HTMLElement): void {
   const picker = h("select", { id: "current-stage", "aria-label": "stage" });
-  const stop = h("button", { id: "stop", class: "stop", title: "Abort the run that is running on this stage" }, "■ STOP");
+  const stop = h("button", { id: "stop", class: "stop", title: "Halt this stage: safe state now; its run ends aborted" }, "■ STOP");
   const state = h("span", { id: "stage-state", class: "muted" });
   const problem = errorBox();
   root.append(h("label", {}, "Stage ", picker), state, stop);
@@ -65,13 +66,8 @@ export function mountStagebar(root: HTMLElement, banner: HTMLElement): void {
     showError(problem, null);
     const stage = currentStage();
     try {
-      const run = await runningRun(stage);
-      if (!run) {
-        state.textContent = `nothing is running on ${stage}`;
-        return;
-      }
-      await post<Run>(`/api/runs/${run.id}/abort`);
-      state.textContent = `aborting ${run.id}`;
+      const halted = await post<{ stage: string; run: string | null }>(`/api/stages/${stage}/halt`);
+      state.textContent = halted.run ? `halted ${stage}: aborting ${halted.run}` : `nothing is running on ${stage}; it is at its safe state`;
     } catch (error) {
       showError(problem, error);
     }

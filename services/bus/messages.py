@@ -75,6 +75,10 @@ class AcquireRequest(Message):
                     "the stage stops what runs under the lease, goes to its safe state and frees the lease.")
 
 
+class AbortRequest(Message):
+    safe: bool = Field(False, description="STOP (halt): also an idle stage ramps from its last command to its safe state.")
+
+
 class LeaseReply(Message):
     lease: str
     owner: str

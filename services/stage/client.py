@@ -19,7 +19,7 @@ from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
 from services.bus import frames, keys
 from services.bus.rpc import RemoteError, error_from
 from services.bus.messages import (
-    AcquireRequest, ErrorReply, LeaseReply, LoopCloseRequest, LoopOpenReply, LoopOpenRequest,
+    AbortRequest, AcquireRequest, ErrorReply, LeaseReply, LoopCloseRequest, LoopOpenReply, LoopOpenRequest,
     LoopRunRequest, LoopSummary, PlaybackRequest, ReleaseRequest, StageInfo, StageStatus,
 )
 
@@ -131,8 +131,9 @@ class StageClient:
     def release(self, lease: str) -> None:
         self._json(keys.STAGE_RELEASE, ReleaseRequest(lease=lease))
 
-    def abort(self) -> bool:
-        return bool(self._json(keys.STAGE_ABORT)["aborted"])
+    def abort(self, *, safe: bool = False) -> bool:
+        """Abort what runs (safe state); with ``safe`` (STOP) an idle stage holding a command ramps to safe too."""
+        return bool(self._json(keys.STAGE_ABORT, AbortRequest(safe=True) if safe else None)["aborted"])
 
     def last_record(self) -> frames.Frame:
         """The last loop's record as the stage kept it (header: ``owner``, ``n_samples``, ``running``)."""

@@ -277,6 +277,21 @@ class Executor:
             self._on_event("aborted", reason)
         return running
 
+    def halt(self, reason: str = "halt requested") -> bool:
+        """STOP: abort what runs; an idle stage that holds a command ramps to its safe state too. True if it ran."""
+        if self.abort(reason):
+            return True
+        with self._lock:
+            if self.state != "idle" or not self.last_applied.any():
+                return False
+            self.state, self.operation = "aborting", "halt"
+        try:
+            self._safe_state(reason)
+        finally:
+            with self._lock:
+                self.state, self.operation = "idle", None
+        return False
+
     def last_record_columns(self) -> Columns:
         """What the last loop recorded (a remote loop's rows as of its last step): kept for a holder that died."""
         with self._lock:

@@ -27,7 +27,7 @@ from services.bus import frames, keys, rpc
 from services.bus.rpc import RequestError
 from services.bus.rpc import invalid as _invalid
 from services.bus.messages import (
-    AcquireRequest, AxisInfo, LeaseReply, LoopCloseRequest, LoopOpenReply,
+    AbortRequest, AcquireRequest, AxisInfo, LeaseReply, LoopCloseRequest, LoopOpenReply,
     LoopOpenRequest, LoopRunRequest, LoopSummary, PlaybackRequest, Progress, ReleaseRequest,
     StageEvent, StageInfo, StageStatus,
 )
@@ -557,7 +557,11 @@ class StageService:
     def _on_abort(self, query: zenoh.Query) -> None:
         # The lease first: an operation of its holder that has not begun yet begins aborted.
         self.leases.abort_current()
-        was_running = self.executor.abort("abort requested over the bus")
+        request = self._json_request(query, AbortRequest)
+        if request.safe:  # STOP: also an idle stage ramps from what it holds to its safe state
+            was_running = self.executor.halt("halt (STOP) requested over the bus")
+        else:
+            was_running = self.executor.abort("abort requested over the bus")
         self.executor.clear_fault()
         query.reply(keys.stage(self.stage_id, keys.STAGE_ABORT), json.dumps({"aborted": was_running}), encoding=JSON)
 

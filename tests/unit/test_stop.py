@@ -115,3 +115,13 @@ def test_an_operation_whose_lease_was_aborted_before_it_began_begins_aborted():
     outcome = executor.run_colocated({"x": _pid()}, np.full((900, 1), 5.0), on_chunk=lambda c, s: None,
                                      cancelled=lambda: fresh.aborted)
     assert not outcome.aborted and outcome.n_samples == 900
+
+
+def test_a_halt_ramps_an_idle_stage_that_holds_a_command_to_its_safe_state():
+    executor, events = _executor()
+    executor.run_colocated({"x": _pid()}, np.full((3000, 1), 5.0), on_chunk=lambda c, s: None)
+    assert executor.state == "idle" and executor.last_applied[0] > 0.0  # a loop ends holding its last command
+    assert executor.abort("plain abort") is False and executor.last_applied[0] > 0.0  # abort: nothing ran, nothing moves
+    assert executor.halt("STOP") is False  # nothing ran ...
+    assert executor.last_applied.tolist() == [0.0, 0.0] and ("safe_state", "STOP") in events  # ... but it went safe
+    assert executor.state == "idle"
