@@ -68,8 +68,10 @@ class JobService:
             raise rpc.RequestError("not_found", error.args[0], field="job") from None
 
     def close(self) -> None:
-        self.queue.stop()
+        # The token first: a stage running one of our jobs under a lease that follows it stops
+        # and goes safe at once, rather than after the queue has wound down.
         self._token.undeclare()
+        self.queue.stop()
         for queryable, _ in self._served:
             queryable.undeclare()
         self._events.undeclare()
