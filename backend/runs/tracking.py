@@ -194,11 +194,13 @@ def _wait(activity: RunActivity, control: ControlClient, job: str, presence: Pre
             raise RunEnded(gone)
         try:
             status = control.status(job)
-        except RemoteError:
+        except RemoteError as error:
             gone = presence.check()
             if gone is not None:
                 raise RunEnded(gone) from None
-            raise
+            if error.field == "job":  # the service is there but does not know the job
+                raise
+            continue  # no answer in time (a busy service, e.g. preparing a long reference): it is there, ask again
         if status["status"] in TERMINAL:
             return status
         activity.progress(*progress(activity.log.samples_written, status.get("message") or ""))
