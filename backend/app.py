@@ -19,9 +19,10 @@ from backend.auth import install_auth
 from backend.errors import ERROR_RESPONSES, install_error_handlers
 from backend.limits import BodyLimit
 from backend.memory import trim_after_runs
-from backend.routes import batches, console, datasets, health, models, registry, runs, signals, stages
+from backend.routes import batches, console, datasets, halt, health, models, registry, runs, signals, stages
 from backend.panels.viser_app import start_panels
 from backend.runs.manager import RunManager
+from backend.runs.recovery import complete_interrupted_logs
 from backend.runs.store import RunStore
 from piezolab import decimation
 from services.bus.config import open_session
@@ -39,6 +40,7 @@ def create_app(settings: Settings) -> FastAPI:
         app.state.store = RunStore(Path(settings.data_dir) / STORE_FILE)
         app.state.runs = RunManager(app.state.session, settings, app.state.store)
         app.state.runs.subscribe(trim_after_runs)  # a run's record leaves the arenas when it ends
+        complete_interrupted_logs(app.state.session, settings, app.state.store)
         panels = start_panels(settings, app.state.runs)
         panels.signal_panel.add_stages(extra.stage_id for extra in settings.extra_stage_settings())
         app.state.panels_url = panels.url
@@ -62,7 +64,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.add_middleware(BodyLimit, settings=settings)
     install_error_handlers(app)
     install_auth(app, settings)
-    for module in (health, stages, signals, datasets, models, runs, batches, registry):
+    for module in (health, stages, halt, signals, datasets, models, runs, batches, registry):
         app.include_router(module.router, prefix="/api")
     console.mount(app)  # the browser console at / (after the API routes, which it must not shadow)
     _add_batch_body_schemas(app)

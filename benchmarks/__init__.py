@@ -16,7 +16,7 @@ from services.settings import Settings
 
 BENCHMARKS = {"stage": "benchmarks.stage", "ident": "benchmarks.ident", "tracking": "benchmarks.tracking",
               "loop": "benchmarks.loop", "runs": "benchmarks.runs", "runpage": "benchmarks.runpage",
-              "zoo": "benchmarks.zoo"}
+              "zoo": "benchmarks.zoo", "faults": "benchmarks.faults"}
 
 
 def machine() -> str:

@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict
 
 from services.bus import keys, rpc
 from services.jobs import Job, JobQueue
+from services.presence import refuse_if_present
 
 
 class JobRef(BaseModel):
@@ -32,6 +33,7 @@ class JobService:
     def __init__(self, session: zenoh.Session, service_id: str) -> None:
         self.session = session
         self.service_id = keys.check_id(service_id)
+        refuse_if_present(session, self.key("alive"), f"{self.role} service {service_id!r}")
         self._events = session.declare_publisher(self.key(f"{self.jobs_topic}/events"))
         self.queue = JobQueue(self.run_job, on_change=self._publish, lane=self.lane)
         self._served: list = []
@@ -66,8 +68,10 @@ class JobService:
             raise rpc.RequestError("not_found", error.args[0], field="job") from None
 
     def close(self) -> None:
-        self.queue.stop()
+        # The token first: a stage running one of our jobs under a lease that follows it stops
+        # and goes safe at once, rather than after the queue has wound down.
         self._token.undeclare()
+        self.queue.stop()
         for queryable, _ in self._served:
             queryable.undeclare()
         self._events.undeclare()

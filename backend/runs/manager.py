@@ -24,7 +24,7 @@ from pydantic import TypeAdapter, ValidationError
 from backend.errors import ApiError, Busy, FieldErrorBody, NotFound, remote_error
 from backend.registry import wrong_model_kind
 from backend.runs import identification, tracking
-from backend.runs.activity import RunAborted, RunActivity
+from backend.runs.activity import RunAborted, RunActivity, RunEnded
 from backend.runs.controller_check import check_controllers
 from backend.runs.events import EventHub
 from backend.runs.plan import identification_records, invalid, tracking_references
@@ -136,6 +136,22 @@ class RunManager:
             self.store.update_run(run_id, message="abort requested")
         return self.get(run_id)
 
+    def halt(self, stage: str) -> str | None:
+        """STOP (Bluesky's halt): the stage goes to its safe state now; the run on it ends ``aborted``.
+
+        The stage is told directly (it stops whatever runs on it, also an operation of
+        another client, and ramps to its safe state); the run of this backend running on it,
+        if any, is aborted with the reason ``halted``. Returns that run's id.
+        """
+        run_id = self.running_on(stage)
+        with self._lock:
+            activity = self._active.get(run_id) if run_id else None
+        StageClient(self.session, stage, timeout_s=2.0).abort(safe=True)  # first: the stage's safety waits for no one
+        if activity is not None:
+            activity.request_abort("halted: STOP pressed; the stage went to its safe state")
+            self.store.update_run(run_id, message="halted")
+        return run_id
+
     def subscribe(self, callback: Callable[[dict[str, Any]], None]) -> Callable[[], None]:
         return self.hub.subscribe(callback)
 
@@ -212,15 +228,24 @@ class RunManager:
                                   f"{axis!r}'s model, or set \"{ALLOW_FOREIGN}\": true to use it anyway")
                 return None
             ident = ident or IdentClient(self.session, self.settings.ident_id, timeout_s=5.0)
-            try:
-                status = ident.status(model)
-            except RemoteError as error:
-                if error.code in ("not_found", "invalid") and error.field:
-                    raise invalid(field, f"no model {model!r}") from None
-                raise remote_error(error) from None
-            if status["status"] in ("failed", "cancelled"):
-                raise invalid(field, f"model {model!r} is {status['status']}; it has no model to control with")
             known = self.store.model(model)
+            stored = None
+            if known and known["model_ref"]:
+                # The ident service's stored model outlives its restarts (its jobs do not): check that one.
+                try:
+                    stored = ident.model(known["model_ref"])
+                except RemoteError as error:
+                    if error.code != "not_found":
+                        raise remote_error(error) from None
+            if stored is None:
+                try:
+                    status = ident.status(model)
+                except RemoteError as error:
+                    if error.code in ("not_found", "invalid") and error.field:
+                        raise invalid(field, f"no model {model!r}") from None
+                    raise remote_error(error) from None
+                if status["status"] in ("failed", "cancelled"):
+                    raise invalid(field, f"model {model!r} is {status['status']}; it has no model to control with")
             why = None if spec.allow_foreign_model else foreign_reason(known, spec.stage, axis)
             if why:
                 raise invalid(field, f"model {model!r} {why}")
@@ -228,6 +253,8 @@ class RunManager:
             why = wrong_model_kind(controller_type, (known or {}).get("method")) if key == "model" else None
             if why:
                 raise invalid(field, f"model {model!r} {why}")
+            if stored is not None:
+                return stored["model"]
             if status["status"] != "succeeded":
                 return None
             try:
@@ -279,7 +306,9 @@ class RunManager:
             result = EXECUTORS[run["kind"]](activity)
             status, reason = "succeeded", None
         except RunAborted as error:
-            status, reason = "aborted", str(error)
+            status, reason, result = "aborted", str(error), error.result
+        except RunEnded as error:
+            status, reason, result = "failed", str(error), error.result
         except ApiError as error:
             status, reason = "failed", error.message
         except RemoteError as error:

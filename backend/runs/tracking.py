@@ -17,11 +17,13 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from backend.runs.activity import RunAborted, RunActivity
+from backend.runs.activity import RunAborted, RunActivity, RunEnded
 from backend.runs.plan import invalid, tracking_references
 from backend.runs.provenance import ALLOW_FOREIGN, foreign_reason, log_attachment
 from backend.runs.schemas import TrackingRunCreate
-from services.bus import frames
+from backend.runs.presence import Presence, wait_for_token
+from services.bus import frames, keys
+from services.bus.rpc import RemoteError
 from services.control.client import ControlClient
 from services.control.messages import TrackingRequest
 from services.ident.client import IdentClient
@@ -32,6 +34,9 @@ RUN_REF = "run:"
 MODEL_KEYS = ("model", "tuning_model")  # controller fields that name a model (ff_pid tunes on a second one)  # "run:<ref>/<axis>/<method>": a model produced by an earlier run of the same batch
 FINAL_FRAME_WAIT_S = 5.0
 RELAY_MAX_FRAMES = 64  # recorded chunks waiting for the log: 64 x 3000 samples x 5 columns ~ 8 MB
+CONTROL_WAIT_S = 60.0  # a control service restarted by `piezolab up` is back within this (numba's cache loaded)
+STATUS_TIMEOUT_S = 5.0
+SALVAGE_WAIT_S = 2.0  # a job's status is a quick answer; a service that is gone is seen by its token first
 SIMULATED_REMOTE_WATCHDOG_MS = 2000.0
 
 
@@ -148,28 +153,49 @@ def execute(activity: RunActivity) -> dict[str, Any]:
     info = stage.info()
     refs = tracking_references(spec, info, settings.max_samples)
     activity.open_log(info.sample_rate, len(next(iter(refs.values()))))
-    control = ControlClient(activity.session, settings.control_id)
+    control = ControlClient(activity.session, settings.control_id, timeout_s=STATUS_TIMEOUT_S)
     request = TrackingRequest(stage=spec.stage, placement=spec.placement, axes=spec.axes, ident=settings.ident_id,
                               name=activity.run_id, watchdog_ms=spec.watchdog_ms or _default_watchdog_ms(spec, info))
 
+    control_key = keys.service("control", settings.control_id, "alive")
+    if not wait_for_token(activity.session, control_key, CONTROL_WAIT_S,
+                          lambda: activity.progress(0.0, f"waiting for the control service {settings.control_id!r}")):
+        raise RunEnded(f"the control service {settings.control_id!r} is not on the bus (no liveliness token "
+                       f"{control_key} within {CONTROL_WAIT_S:.0f} s)")
     relay = _Relay(activity, control.record_key("*"))
+    presence = Presence(activity.session, {
+        f"the control service {settings.control_id!r}": control_key,
+        f"the stage {spec.stage!r}": keys.stage(spec.stage, keys.STAGE_ALIVE)})
     try:
         job = control.submit(request)["job"]
+        activity.store.update_run(activity.run_id, result={"control_job": job})  # for a restarted backend's recovery
         relay.start(job)
+        # Cancel first, then the stage's abort: the stage marks the job's lease aborted, so a
+        # loop that has not begun yet begins aborted (services/stage/leases.py).
         activity.on_abort(lambda: (control.cancel(job), stage.abort()))
-        status = _wait(activity, control, job)
+        try:
+            status = _wait(activity, control, job, presence, len(next(iter(refs.values()))))
+        except RunEnded:
+            _salvage_from_stage(activity, stage, f"control:{settings.control_id}:{job}")
+            raise
         relay.final.wait(0.0 if relay.overflowed else FINAL_FRAME_WAIT_S)  # an overflowed relay drops the final frame
     finally:
         relay.close()
+        presence.close()
+    result = status.get("result")
+    if result and result.get("summary"):
+        # Whatever the end: the log gets every sample the stage recorded.
+        _complete_log(activity, control, job, result)
+    ended = {"metrics": (result or {}).get("metrics"), "summary": (result or {}).get("summary"),
+             "preview": (result or {}).get("preview"), "control_job": job} if result else {}
     if activity.abort_requested.is_set():
-        raise RunAborted("aborted by request")
+        raise RunAborted(activity.abort_reason, result=ended)
+    if result and result.get("ended") == "aborted":
+        raise RunAborted("the stage aborted the loop (an abort sent to the stage by another client)", result=ended)
     if status["status"] != "succeeded":
-        raise RuntimeError(status.get("error") or f"the control service's job ended {status['status']}")
-    result = status["result"]
-    _complete_log(activity, control, job, result)
+        raise RunEnded(status.get("error") or f"the control service's job ended {status['status']}", result=ended)
     models = _models_used(activity, spec_dict)
-    return {"metrics": result["metrics"], "summary": result["summary"], "models": models,
-            "preview": result.get("preview"), "control_job": job}
+    return {**ended, "models": models}
 
 
 def _default_watchdog_ms(spec: TrackingRunCreate, info) -> float | None:
@@ -179,26 +205,86 @@ def _default_watchdog_ms(spec: TrackingRunCreate, info) -> float | None:
     return SIMULATED_REMOTE_WATCHDOG_MS if spec.placement == "remote" and info.simulated else None
 
 
-def _wait(activity: RunActivity, control: ControlClient, job: str) -> dict[str, Any]:
+def _wait(activity: RunActivity, control: ControlClient, job: str, presence: Presence, total: int) -> dict[str, Any]:
+    """Poll the job until it ends (an aborted job ends too, within the stage's stop: it keeps its record).
+
+    A service of the run that leaves the bus ends the run at once with that reason (the
+    stage, seeing its controller go, has stopped and gone safe by itself)."""
+    progress = SamplesProgress(total)
     while True:
-        status = control.status(job)
+        gone = presence.reason()
+        if gone is not None:
+            raise RunEnded(gone)
+        try:
+            status = control.status(job)
+        except RemoteError as error:
+            gone = presence.check()
+            if gone is not None:
+                raise RunEnded(gone) from None
+            if error.field == "job":  # the service is there but does not know the job
+                raise
+            continue  # no answer in time (a busy service, e.g. preparing a long reference): it is there, ask again
         if status["status"] in TERMINAL:
             return status
-        activity.progress(float(status.get("progress") or 0.0), status.get("message") or "running")
+        activity.progress(*progress(activity.log.samples_written, status.get("message") or ""))
         if activity.abort_requested.is_set():
             control.cancel(job)
-        time.sleep(0.1)
+        time.sleep(0.05)
+
+
+def _salvage_from_stage(activity: RunActivity, stage: StageClient, owner: str) -> None:
+    """The control service died mid-run: the stage stopped by itself and kept the loop's record; log what is missing."""
+    deadline = time.monotonic() + SALVAGE_WAIT_S
+    try:
+        while stage.status().state == "running" and time.monotonic() < deadline:
+            time.sleep(0.02)  # the stage stops within 1 ms of stage time once it sees the holder's token go
+        kept = stage.last_record()
+    except RemoteError:
+        return  # the stage is gone too: what was relayed is all there is
+    if kept.header.get("owner") != owner or not kept.n_samples:
+        return
+    missing = activity.missing_rows({name: len(values) for name, values in kept.columns.items()})
+    for start, names in missing.items():
+        activity.event("log_filled", f"samples {start}..{kept.n_samples} of {sorted(names)} from the stage's record "
+                                     "(its controller went away)")
+        activity.record({name: kept.columns[name][start:] for name in names}, start)
+
+
+class SamplesProgress:
+    """A run's progress as the samples logged of the samples its reference has, with an ETA from the rate so far."""
+
+    def __init__(self, total: int) -> None:
+        self.total = max(1, total)
+        self._first: tuple[float, int] | None = None  # (time, samples) when samples first came
+
+    def __call__(self, done: int, message: str) -> tuple[float, str]:
+        done = min(done, self.total)
+        if done == 0:
+            return 0.0, message or "starting"
+        now = time.monotonic()
+        if self._first is None:
+            self._first = (now, done)
+        elapsed, since = now - self._first[0], done - self._first[1]
+        eta = f", about {(self.total - done) * elapsed / since:.0f} s to go" if since > 0 and elapsed > 0 else ""
+        return done / self.total, f"{done} of {self.total} samples{eta}"
 
 
 def _complete_log(activity: RunActivity, control: ControlClient, job: str, result: dict[str, Any]) -> None:
+    """Fill in, column by column, whatever of the stored record the log has not had (the relay is
+    live and best effort; a remote run's stage-side columns come after its loop)."""
     n_samples = int(result["summary"]["n_samples"])  # pre-positioning included: the record starts with it
-    if activity.log.samples_written >= n_samples:
+    if n_samples == 0:
         return
-    stored = control.record(job)
-    missing_from = activity.log.samples_written
-    columns = {name: np.asarray(values)[missing_from:] for name, values in stored.columns.items()}
-    activity.event("log_filled", f"samples {missing_from}..{stored.n_samples} from the control service's record")
-    activity.record(columns, missing_from)
+    expected = {f"{axis}.{signal}" for axis in activity.spec["axes"] for signal in ("command", "applied", "measured")}
+    if not activity.missing_rows({name: n_samples for name in expected}) and activity.log.samples_written >= n_samples:
+        return  # every row of the stage's columns came live: no need to fetch the stored record
+    stored = ControlClient(control.session, control.service_id).record(job)  # a whole record: the default timeout
+    missing = activity.missing_rows({name: len(values) for name, values in stored.columns.items()})
+    for start, names in missing.items():
+        columns = {name: np.asarray(stored.columns[name])[start:] for name in names}
+        activity.event("log_filled", f"samples {start}..{stored.n_samples} of {sorted(names)} from the control "
+                                     "service's record")
+        activity.record(columns, start)
 
 
 def _models_used(activity: RunActivity, spec: dict[str, Any]) -> dict[str, dict[str, str]]:

@@ -53,7 +53,7 @@ class StageInfo(Message):
     controllers: list[str] = Field(default_factory=list, description="Controller types the co-located executor runs.")
 
 
-StageState = Literal["idle", "running", "fault"]
+StageState = Literal["idle", "running", "aborting", "fault"]
 
 
 class StageStatus(Message):
@@ -73,6 +73,14 @@ class AcquireRequest(Message):
     ttl_s: float = Field(30.0, gt=0, le=3600, description="Lease lifetime; every operation under the lease renews it.")
     lease: str | None = Field(None, max_length=200, description="The current lease's token: renews that lease. "
                               "Without it a held stage is busy, whoever asks (the token, not the owner, is the capability).")
+    owner_alive: str | None = Field(
+        None, max_length=300, pattern=r"^piezolab/[A-Za-z0-9_/-]+/alive$",
+        description="The holder's liveliness key (e.g. piezolab/control/control1/alive): when its token goes, "
+                    "the stage stops what runs under the lease, goes to its safe state and frees the lease.")
+
+
+class AbortRequest(Message):
+    safe: bool = Field(False, description="STOP (halt): also an idle stage ramps from its last command to its safe state.")
 
 
 class LeaseReply(Message):
@@ -145,6 +153,9 @@ class LoopSummary(Message):
     preposition_samples: int = Field(0, description="Rows before the run proper (pre-positioning, not scored).")
     preposition_state: Literal["none", "settled", "timeout", "moving"] = Field(
         "none", description="How pre-positioning ended: settled, or timeout (the reference started anyway).")
+    stop_requested_at: int | None = Field(
+        None, description="Aborted: the rows recorded when the abort reached the loop (a co-located loop "
+                          "stops within 30 samples of it).")
 
 
 class Progress(Message):

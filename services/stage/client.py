@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import struct
+import threading
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Mapping
 
@@ -17,7 +19,7 @@ from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
 from services.bus import frames, keys
 from services.bus.rpc import RemoteError, error_from
 from services.bus.messages import (
-    AcquireRequest, ErrorReply, LeaseReply, LoopCloseRequest, LoopOpenReply, LoopOpenRequest,
+    AbortRequest, AcquireRequest, ErrorReply, LeaseReply, LoopCloseRequest, LoopOpenReply, LoopOpenRequest,
     LoopRunRequest, LoopSummary, PlaybackRequest, ReleaseRequest, StageInfo, StageStatus,
 )
 
@@ -29,6 +31,10 @@ ChunkSink = Callable[[dict[str, np.ndarray], int], None]
 ALL_REPLIES = zenoh.ConsolidationMode.NONE
 # run_remote_loop hands its rows to on_chunk in blocks of this many.
 REMOTE_CHUNK_SAMPLES = 1000
+# How often a long operation's reply wait looks at whether the stage is still there.
+REPLY_POLL_S = 0.002
+# A step's error codes that mean the stage has ended the loop (its record is still there to close).
+LOOP_ENDED_BY_STAGE = ("aborted", "fault", "watchdog")
 
 
 class StageError(RemoteError):
@@ -92,6 +98,38 @@ class StageClient:
         if not got_any:
             raise StageError(ErrorReply(code="not_found", message=f"stage {self.stage_id!r} did not answer {topic} within {timeout_s} s"))
 
+    def _watched_replies(self, topic: str, payload: bytes, encoding: zenoh.Encoding,
+                         timeout_s: float) -> Iterator[zenoh.Sample]:
+        """:meth:`_replies` of a long operation that ends at once if the stage leaves the bus (its liveliness
+        token goes), rather than at the timeout (minutes for a long record)."""
+        gone = threading.Event()
+        watch = self.session.liveliness().declare_subscriber(
+            self._key(keys.STAGE_ALIVE), lambda sample: gone.set() if sample.kind == zenoh.SampleKind.DELETE else None,
+            history=True)
+        handler = self.session.get(self._key(topic), payload=payload, encoding=encoding, timeout=timeout_s,
+                                   consolidation=ALL_REPLIES)
+        got_any = False
+        try:
+            while True:
+                try:
+                    reply = handler.try_recv()
+                except zenoh.ZError:  # the query is over
+                    break
+                if reply is None:
+                    if gone.is_set():
+                        raise StageError(ErrorReply(code="not_found", message=f"stage {self.stage_id!r} went away "
+                                                    f"during {topic} (its liveliness token was withdrawn)"))
+                    time.sleep(REPLY_POLL_S)
+                    continue
+                got_any = True
+                if reply.ok is None:
+                    raise StageError(error_from(reply.err.payload.to_bytes()))
+                yield reply.ok
+        finally:
+            watch.undeclare()
+        if not got_any:
+            raise StageError(ErrorReply(code="not_found", message=f"stage {self.stage_id!r} did not answer {topic} within {timeout_s} s"))
+
     def _json(self, topic: str, request: Any = None, model: type | None = None) -> Any:
         payload = request.model_dump_json(exclude_none=True).encode() if request is not None else b"{}"
         # Every reply is read (not just the first), so that a second replier is noticed.
@@ -109,15 +147,25 @@ class StageClient:
     def status(self) -> StageStatus:
         return self._json(keys.STAGE_STATUS, None, StageStatus)
 
-    def acquire(self, owner: str, ttl_s: float = 30.0, lease: str | None = None) -> LeaseReply:
-        """A lease of the stage (``lease``: renew the one held, by its token)."""
-        return self._json(keys.STAGE_ACQUIRE, AcquireRequest(owner=owner, ttl_s=ttl_s, lease=lease), LeaseReply)
+    def acquire(self, owner: str, ttl_s: float = 30.0, lease: str | None = None,
+                owner_alive: str | None = None) -> LeaseReply:
+        """A lease of the stage (``lease``: renew the one held, by its token); with ``owner_alive`` (the
+        caller's liveliness key) the lease ends, and what runs under it stops safely, as soon as that
+        token goes."""
+        return self._json(keys.STAGE_ACQUIRE, AcquireRequest(owner=owner, ttl_s=ttl_s, lease=lease,
+                                                             owner_alive=owner_alive), LeaseReply)
 
     def release(self, lease: str) -> None:
         self._json(keys.STAGE_RELEASE, ReleaseRequest(lease=lease))
 
-    def abort(self) -> bool:
-        return bool(self._json(keys.STAGE_ABORT)["aborted"])
+    def abort(self, *, safe: bool = False) -> bool:
+        """Abort what runs (safe state); with ``safe`` (STOP) an idle stage holding a command ramps to safe too."""
+        return bool(self._json(keys.STAGE_ABORT, AbortRequest(safe=True) if safe else None)["aborted"])
+
+    def last_record(self) -> frames.Frame:
+        """The last loop's record as the stage kept it (header: ``owner``, ``n_samples``, ``running``)."""
+        sample = next(iter(self._replies(keys.STAGE_LAST_RECORD, b"{}", JSON, self.timeout_s)))
+        return frames.decode(sample.payload.to_bytes())
 
     # -- streamed operations -----------------------------------------------------------
     def _recording(self, topic: str, payload: bytes, n_samples: int, on_chunk: ChunkSink | None = None) -> Recording:
@@ -125,7 +173,7 @@ class StageClient:
         # 3.3 s per 100 000 samples), so a long playback is not a dead stage.
         timeout_s = self.timeout_s + n_samples / 10_000
         received = []
-        for sample in self._replies(topic, payload, BINARY, timeout_s):
+        for sample in self._watched_replies(topic, payload, BINARY, timeout_s):
             frame = frames.decode(sample.payload.to_bytes())
             received.append(frame)
             if on_chunk is not None and frame.n_samples:
@@ -347,14 +395,31 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
         warm_up_client()  # compiled before the loop opens (~25 s on a cold cache: the stage's watchdog would fire)
     loop = client.open_loop(axes, lease=lease, watchdog_ms=watchdog_ms, reset=reset)
     book = _RemoteRows(axes, on_chunk)
+    ended: StageError | None = None
     try:
         if compiled:
             _run_compiled_client(loop, forms, references, prepositioner, book)
         else:
             _run_python_client(loop, [loops[axis] for axis in axes], references, prepositioner, book)
+    except StageError as error:
+        # The stage ended the loop (an abort, its watchdog, a fault). Its record and summary
+        # come with the close: an abort returns them; a fault is raised with them attached.
+        if error.code not in LOOP_ENDED_BY_STAGE:
+            raise
+        ended = error if error.code != "aborted" else None
     finally:
         recording = loop.close()
         book.hand_out(min(book.rows, recording.summary.n_samples))
+    recording = _with_client_rows(recording, axes, book, prepositioner)
+    if ended is not None:
+        ended.recording = recording  # what the loop recorded before the fault: kept by the caller
+        raise ended
+    return recording
+
+
+def _with_client_rows(recording: Recording, axes: list[str], book: "_RemoteRows",
+                      prepositioner: PrePositioner | None) -> Recording:
+    """The stage's record with the reference the client used, and the client's pre-positioning."""
     columns = dict(recording.columns)
     for i, axis in enumerate(axes):
         columns[f"{axis}.reference"] = book.column(i, 0, recording.summary.n_samples)
@@ -416,9 +481,9 @@ def _run_compiled_client(loop: RemoteLoop, forms: list, references: np.ndarray,
                     step = runner.step
                 payload = b""
                 continue
-            if rows - book.handed >= REMOTE_CHUNK_SAMPLES:
+            if rows - book.handed > REMOTE_CHUNK_SAMPLES:
                 book.rows = rows
-                book.hand_out(rows)
+                book.hand_out(rows - 1)  # the last row's u(k) is not sent yet: the stage may never apply it
             # RemoteLoop.wait_reply written out (one Python call less per step)
             try:
                 reply = get(payload=request, encoding=BINARY).recv()
@@ -454,8 +519,8 @@ def _run_python_client(loop: RemoteLoop, controllers: list, references: np.ndarr
         record[:, rows] = (*targets, *commands, *measured)  # while the step is on the wire
         rows += 1
         book.rows = rows
-        if rows - book.handed >= REMOTE_CHUNK_SAMPLES:
-            book.hand_out(rows)
+        if rows - book.handed > REMOTE_CHUNK_SAMPLES:
+            book.hand_out(rows - 1)  # the last row's u(k) may not reach the stage (hand out what it applied)
         return pending
 
     if prepositioner is not None and n_samples:  # pre-positioning: the controllers hold the targets

@@ -13,6 +13,7 @@ import json
 import logging
 import struct
 import threading
+import time
 from typing import Any, Callable
 
 import numpy as np
@@ -26,12 +27,13 @@ from services.bus import frames, keys, rpc
 from services.bus.rpc import RequestError
 from services.bus.rpc import invalid as _invalid
 from services.bus.messages import (
-    AcquireRequest, AxisInfo, LeaseReply, LoopCloseRequest, LoopOpenReply,
+    AbortRequest, AcquireRequest, AxisInfo, LeaseReply, LoopCloseRequest, LoopOpenReply,
     LoopOpenRequest, LoopRunRequest, LoopSummary, PlaybackRequest, Progress, ReleaseRequest,
     StageEvent, StageInfo, StageStatus,
 )
 from services.stage.driver import StageDriver
 from services.stage.executor import Aborted, Busy, Executor, Faulted, Outcome
+from services.presence import refuse_if_present
 from services.stage.leases import BadLease, Lease, LeaseManager, StageBusy
 
 log = logging.getLogger("piezolab.stage")
@@ -39,6 +41,7 @@ log = logging.getLogger("piezolab.stage")
 JSON = zenoh.Encoding.APPLICATION_JSON
 BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
 WATCHDOG_PERIOD_S = 0.005
+CLOSE_WAIT_S = 5.0  # on close: how long the stopped operations may take to send their last frames
 
 
 def _reraise(error: BaseException, _query: zenoh.Query) -> None:
@@ -106,11 +109,14 @@ class StageService:
                  watchdog_ms: float = 50.0, max_samples: int = 10_000_000) -> None:
         self.session = session
         self.stage_id = keys.check_id(stage_id)
+        refuse_if_present(session, keys.stage(stage_id, keys.STAGE_ALIVE), f"stage {stage_id!r}")
         self.driver = driver
         self.max_samples = max_samples
         self.watchdog_ms = watchdog_ms
         self.leases = LeaseManager()
+        self._owner_watch: tuple[Lease, Any] | None = None  # the lease whose holder's liveliness we follow
         self._loop_lease = None  # the lease a remote loop runs under, until loop/close
+        self._last_owner = ""  # who ran the last loop (its lease holder)
         self._step_frames: _StepFrames | None = None  # the open remote loop's step-frame layout
         # The hot path of loop/step (_on_step_query): the open loop's compiled row and its reply frame.
         self._frame_row: CompiledRow | None = None
@@ -134,8 +140,10 @@ class StageService:
             keys.STAGE_LOOP_STEP: self._on_loop_step,
             keys.STAGE_LOOP_CLOSE: self._on_loop_close,
             keys.STAGE_ABORT: self._on_abort,
+            keys.STAGE_LAST_RECORD: self._on_last_record,
         }
         self._stopping = threading.Event()
+        self._operations: set[threading.Thread] = set()  # playbacks and co-located loops being answered
         self._queryables = []
         self._threads = []
         for topic, handler in handlers.items():
@@ -160,9 +168,16 @@ class StageService:
 
     # -- life cycle ---------------------------------------------------------------
     def close(self) -> None:
-        """Abort what runs (safe state), withdraw the liveliness token and the queryables."""
+        """Abort what runs (safe state), let its reply finish, withdraw the liveliness token and the queryables.
+
+        The stopped operation's last frames (the rows not sent yet, and the summary) go out
+        before the queryables do: a stage stopped with SIGTERM loses no recorded sample.
+        """
         self._stopping.set()
         self.executor.abort("stage service stopping")
+        deadline = time.monotonic() + CLOSE_WAIT_S
+        for thread in list(self._operations):
+            thread.join(timeout=max(0.0, deadline - time.monotonic()))
         self._token.undeclare()
         for queryable in self._queryables:
             queryable.undeclare()
@@ -185,12 +200,21 @@ class StageService:
             if long_running:
                 # A second playback while one runs must get `busy` at once, not wait in this
                 # queryable's queue and then run after the first.
-                threading.Thread(target=self._handle, args=(query, key, handler), name=f"stage-{key}", daemon=True).start()
+                thread = threading.Thread(target=self._handle_operation, args=(query, key, handler), name=f"stage-{key}",
+                                          daemon=True)
+                self._operations.add(thread)
+                thread.start()
             else:
                 self._handle(query, key, handler)
 
     def _handle(self, query: zenoh.Query, key: str, handler: Callable[[zenoh.Query], None]) -> None:
         rpc.handle(query, key, handler)
+
+    def _handle_operation(self, query: zenoh.Query, key: str, handler: Callable[[zenoh.Query], None]) -> None:
+        try:
+            rpc.handle(query, key, handler)
+        finally:
+            self._operations.discard(threading.current_thread())
 
     # -- publishing -----------------------------------------------------------------
     def _publish_telemetry(self, columns: dict[str, np.ndarray], start: int) -> None:
@@ -311,13 +335,46 @@ class StageService:
 
     def _on_acquire(self, query: zenoh.Query) -> None:
         request = self._json_request(query, AcquireRequest)
+        if request.owner_alive is not None and not any(
+                reply.ok is not None for reply in self.session.liveliness().get(request.owner_alive, timeout=1.0)):
+            raise RequestError("invalid", f"owner_alive: no liveliness token {request.owner_alive!r} on the bus",
+                               field="owner_alive")
         try:
             lease = self.leases.acquire(request.owner, request.ttl_s, request.lease)
         except StageBusy as error:
             raise RequestError("busy", str(error)) from None
         except BadLease as error:
             raise RequestError("lease", str(error), field="lease") from None
+        self._watch_owner(lease, request.owner_alive)
         self._reply_json(query, keys.STAGE_ACQUIRE, LeaseReply(lease=lease.token, owner=lease.owner, expires_in_s=lease.ttl_s))
+
+    def _watch_owner(self, lease: Lease, alive_key: str | None) -> None:
+        """Follow the holder's liveliness token: when it goes (the holder died or left), the lease ends."""
+        previous, self._owner_watch = self._owner_watch, None
+        if previous is not None:
+            previous[1].undeclare()
+        if alive_key is None:
+            return
+
+        def on_liveliness(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                # Zenoh's thread: the stop itself is quick (a flag, or a remote loop's ramp).
+                threading.Thread(target=self._owner_gone, args=(lease, alive_key), name="stage-owner-gone",
+                                 daemon=True).start()
+
+        self._owner_watch = (lease, self.session.liveliness().declare_subscriber(alive_key, on_liveliness, history=True))
+
+    def _owner_gone(self, lease: Lease, alive_key: str) -> None:
+        """The lease holder's token went: stop what runs under its lease (safe state) and free the stage."""
+        if self.leases.abort_current() is not lease:
+            return  # released or replaced meanwhile
+        reason = f"the lease holder {lease.owner!r} went away (liveliness {alive_key} withdrawn)"
+        self.executor.abort(reason)  # announces the abort (event `aborted`) when something ran
+        self.leases.drop(lease)
+        watch = self._owner_watch
+        if watch is not None and watch[0] is lease:
+            self._owner_watch = None
+            watch[1].undeclare()
 
     def _on_release(self, query: zenoh.Query) -> None:
         request = self._json_request(query, ReleaseRequest)
@@ -325,6 +382,10 @@ class StageService:
             self.leases.release(request.lease)
         except BadLease as error:
             raise RequestError("lease", str(error), field="lease") from None
+        watch = self._owner_watch
+        if watch is not None and watch[0].token == request.lease:
+            self._owner_watch = None
+            watch[1].undeclare()
         self._reply_json(query, keys.STAGE_RELEASE, LeaseReply(lease=request.lease, owner="", expires_in_s=0.0))
 
     def _on_playback(self, query: zenoh.Query) -> None:
@@ -337,7 +398,7 @@ class StageService:
                 commands[:, self.driver.info.axes.index(axis)] = data[:, column]
             self._stream_result(query, keys.STAGE_PLAYBACK, lease, lambda on_chunk: self.executor.playback(
                 commands, chunk_samples=request.chunk_samples, include_internal=request.include_internal,
-                reset=request.reset, on_chunk=on_chunk))
+                reset=request.reset, on_chunk=on_chunk, cancelled=lambda: lease.aborted))
         finally:
             self.leases.leave(lease)
 
@@ -363,17 +424,21 @@ class StageService:
                                         hold_samples=request.preposition_hold_samples,
                                         max_samples=request.preposition_max_samples)
         lease = self._enter(request.lease, "loop/run")
+        self._last_owner = lease.owner
         try:
             self._stream_result(query, keys.STAGE_LOOP_RUN, lease, lambda on_chunk: self.executor.run_colocated(
                 controllers, reference, telemetry_block=request.telemetry_block, chunk_samples=request.chunk_samples,
                 include_internal=request.include_internal, reset=request.reset, preposition=preposition,
-                on_chunk=on_chunk))
+                on_chunk=on_chunk, cancelled=lambda: lease.aborted))
         finally:
             self.leases.leave(lease)
 
     def _on_loop_open(self, query: zenoh.Query) -> None:
         request = self._json_request(query, LoopOpenRequest)
         lease = self._enter(request.lease, "loop/remote")
+        if lease.aborted:
+            self.leases.leave(lease)
+            raise RequestError("aborted", "loop/open: the run holding this lease was aborted")
         try:
             loop, measured = self.executor.open_remote(request.axes, watchdog_ms=request.watchdog_ms, reset=request.reset)
         except Busy as error:
@@ -383,6 +448,7 @@ class StageService:
             self.leases.leave(lease)
             raise RequestError("invalid", str(error), field="axes") from None
         self._loop_lease = lease
+        self._last_owner = lease.owner
         self._frame_row = None
         self._step_frames = _StepFrames(loop.token, self.driver.info.axes, request.axes)
         reply = LoopOpenReply(
@@ -488,8 +554,22 @@ class StageService:
         query.reply(keys.stage(self.stage_id, keys.STAGE_LOOP_CLOSE),
                     frames.encode(columns, header={"final": True, "summary": summary}), encoding=BINARY)
 
+    def _on_last_record(self, query: zenoh.Query) -> None:
+        """The last loop's record so far (docs/stage-protocol.md): what a dead holder never received."""
+        columns = self.executor.last_record_columns()
+        n_samples = len(next(iter(columns.values()))) if columns else 0
+        header = {"owner": self._last_owner, "n_samples": n_samples, "running": self.executor.state != "idle"}
+        query.reply(keys.stage(self.stage_id, keys.STAGE_LAST_RECORD), frames.encode(columns, header=header),
+                    encoding=BINARY)
+
     def _on_abort(self, query: zenoh.Query) -> None:
-        was_running = self.executor.abort("abort requested over the bus")
+        # The lease first: an operation of its holder that has not begun yet begins aborted.
+        self.leases.abort_current()
+        request = self._json_request(query, AbortRequest)
+        if request.safe:  # STOP: also an idle stage ramps from what it holds to its safe state
+            was_running = self.executor.halt("halt (STOP) requested over the bus")
+        else:
+            was_running = self.executor.abort("abort requested over the bus")
         self.executor.clear_fault()
         query.reply(keys.stage(self.stage_id, keys.STAGE_ABORT), json.dumps({"aborted": was_running}), encoding=JSON)
 
