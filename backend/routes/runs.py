@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from fastapi import APIRouter, Body, Query, Request, Response, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Body, Query, Response, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field, TypeAdapter
 
@@ -58,16 +58,12 @@ class RunCheck(BaseModel):
     stage: str
 
 
-@router.post("/runs/check", response_model=RunCheck,
-             openapi_extra={"requestBody": {"required": True, "content": {"application/json": {"schema": {
-                 "oneOf": [{"$ref": "#/components/schemas/IdentificationRunCreate"},
-                           {"$ref": "#/components/schemas/TrackingRunCreate"}],
-                 "discriminator": {"propertyName": "kind"}}}}}})
-async def check_run(request: Request, runs: RunsDep) -> RunCheck:
+@router.post("/runs/check", response_model=RunCheck)
+def check_run(spec: Annotated[RunCreate, Body()], runs: RunsDep) -> RunCheck:
     """Check a run spec as ``POST /api/runs`` does (types, stage, signals, models) without queueing it:
-    the console's forms ask while the person edits, and keep their submit button off while it is a 422."""
-    spec = await json_body(request)
-    parsed = await anyio.to_thread.run_sync(runs.check, spec)
+    the console's forms ask while the person edits, and keep their submit button off while it is a 422.
+    A sync route, like ``POST /api/runs``: the checks query the bus from a worker thread."""
+    parsed = runs.check(spec.model_dump(mode="json", exclude_unset=True))
     return RunCheck(ok=True, kind=parsed.kind, stage=parsed.stage)
 
 

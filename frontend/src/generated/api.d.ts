@@ -210,6 +210,7 @@ export interface paths {
          * Check Run
          * @description Check a run spec as ``POST /api/runs`` does (types, stage, signals, models) without queueing it:
          *     the console's forms ask while the person edits, and keep their submit button off while it is a 422.
+         *     A sync route, like ``POST /api/runs``: the checks query the bus from a worker thread.
          */
         post: operations["check_run_api_runs_check_post"];
         delete?: never;
