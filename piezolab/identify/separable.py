@@ -92,14 +92,18 @@ def _stable(a: tuple[float, ...]) -> bool:
 class _Projection:
     """The weights' NNLS for given linear parts, on every record."""
 
-    def __init__(self, records, structure: LinearStructure, n_operators: int) -> None:
+    def __init__(self, records, structure: LinearStructure, n_operators: int,
+                 fixed_l1: LTIModel | None = None) -> None:
         self.records = [(np.asarray(u, dtype=np.float64), np.asarray(y, dtype=np.float64)) for u, y in records]
         self.structure = structure
+        self.fixed_l1 = fixed_l1
         self.n_operators = n_operators
         self.y = np.concatenate([y for _, y in self.records])
 
     def solve(self, theta: np.ndarray):
         l1, l2 = _unpack(self.structure, theta)
+        if self.fixed_l1 is not None:  # a Hammerstein model: L̂1 held, θ holds L̂2 only
+            l1 = self.fixed_l1
         if not (_stable(l1.a) and _stable(l2.a)):
             return None
         w1s = [l1.simulate(u) for u, _ in self.records]
@@ -131,11 +135,15 @@ class _Projection:
 @_single_blas
 def separable_sandwich(records: Sequence[tuple[np.ndarray, np.ndarray]], structure: LinearStructure,
                        start: tuple[LTIModel, LTIModel], *, n_operators: int = SEPARABLE_OPERATORS,
-                       max_nfev: int = 60, degree: int = 3) -> SandwichModel:
+                       max_nfev: int = 60, degree: int = 3, fixed_l1: LTIModel | None = None) -> SandwichModel:
     """Linear parts of the given ``structure`` from ``start`` by variable projection; returns the
     sandwich with its generalised-PI Ĥ (weights from the projection, output polynomial of
-    ``degree`` started at the identity) and offset, ready for the joint refinement."""
-    projection = _Projection(records, structure, n_operators)
+    ``degree`` started at the identity) and offset, ready for the joint refinement. ``fixed_l1``:
+    L̂1 held at this model (a Hammerstein model, ``structure`` with ``n1a = 0, n1b = 1``): only L̂2
+    is searched."""
+    if fixed_l1 is not None and (structure.n1a, structure.n1b) != (0, 1):
+        raise ValueError("structure: with a fixed L1 the structure has n1a = 0 and n1b = 1 (L1 is not searched)")
+    projection = _Projection(records, structure, n_operators, fixed_l1)
     theta0 = _pack(structure, *start)
     if projection.solve(theta0) is None:  # an unstable or degenerate start: the neutral one
         from piezolab.identify.structure import neutral_parts

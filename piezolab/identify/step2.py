@@ -350,9 +350,7 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     def projected(candidate: LinearStructure, l1: LTIModel, l2: LTIModel, max_nfev: int):
         """The generalised PI by variable projection (weights exact for each linear part tried)."""
         t = time.perf_counter()
-        model = separable_sandwich(records, candidate, (l1, l2), max_nfev=max_nfev)
-        if fixed_l1 is not None:
-            raise ValueError("separable: the Hammerstein model holds L1; projection is for the sandwich")
+        model = separable_sandwich(records, candidate, (l1, l2), max_nfev=max_nfev, fixed_l1=fixed_l1)
         rms = float(model.fitted_on["separable_rms"])
         return (rms, None, model, model, {"step2": time.perf_counter() - t, "refine": 0.0})
 
@@ -383,7 +381,7 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             fits: dict[str, tuple] = {}
             for name in STRUCTURE_FAMILIES:
                 try:
-                    if name == "gpi" and fixed_l1 is None:
+                    if name == "gpi":
                         result = projected(candidate, l1, l2, SEPARABLE_NFEV)
                     else:
                         result = refined(name, "neutral", l1, l2, STRUCTURE_EPOCHS[name])
@@ -464,12 +462,14 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
                 del tried[name]
 
     projected_model = by_structure.get(structure, {}).get("gpi")
-    if "gpi" in names and projected_model is not None and fixed_l1 is None:
+    if "gpi" in names and projected_model is not None:
         # the projection's generalised PI, refined on (its weights and linear parts are the start)
         try:
             t = time.perf_counter()
             model = refine_sandwich(projected_model[3].with_parts(fitted_on={"start": "separable"}), records,
-                                    max_epochs=epochs["gpi"], fit_offset=fit_offset)
+                                    max_epochs=epochs["gpi"], fit_offset=fit_offset,
+                                    hold_l1_gain=True if fixed_l1 is not None else None,
+                                    hold_l1=fixed_l1 is not None)
             tried.setdefault("gpi", {})["structure (gpi)"] = (
                 float(model.fitted_on["rms_after"]), None, projected_model[3], model,
                 {"step2": projected_model[4]["step2"], "refine": time.perf_counter() - t})
