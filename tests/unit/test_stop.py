@@ -110,7 +110,9 @@ def test_an_operation_whose_lease_was_aborted_before_it_began_begins_aborted():
     outcome = executor.run_colocated({"x": _pid()}, np.full((N_LONG, 1), 5.0), on_chunk=lambda c, s: None,
                                      cancelled=lambda: lease.aborted)
     assert outcome.aborted and outcome.n_samples == 0 and outcome.stop_requested_at == 0
-    # The next operation, under a fresh lease, runs in full.
+    # The next operation, under a fresh lease, runs in full (the aborted one released first: the
+    # lease's token, not its owner's name, is the capability, so the same owner cannot re-take it).
+    leases.release(lease.token)
     fresh = leases.acquire("control:test", 30.0)
     outcome = executor.run_colocated({"x": _pid()}, np.full((900, 1), 5.0), on_chunk=lambda c, s: None,
                                      cancelled=lambda: fresh.aborted)
