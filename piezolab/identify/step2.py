@@ -270,6 +270,23 @@ def _static_slope(records, offset: float) -> float:
     return slope if np.isfinite(slope) and slope > 0 else 1.0
 
 
+def _without_negligible_lead(model: SandwichModel) -> SandwichModel:
+    """The model with L̂1's leading numerator terms below :data:`LEAD_TRIM` of its largest set to 0
+    (so its delay grows by as many samples); the model itself when there are none."""
+    b = np.asarray(model.l1.b, dtype=np.float64).copy()
+    big = float(np.max(np.abs(b))) if len(b) else 0.0
+    if big <= 0.0:
+        return model
+    first = int(np.flatnonzero(b)[0])
+    k = first
+    while k < len(b) - 1 and abs(b[k]) < LEAD_TRIM * big:
+        b[k] = 0.0
+        k += 1
+    if k == first:
+        return model
+    return model.with_parts(l1=LTIModel(tuple(map(float, b)), model.l1.a))
+
+
 def _failure(error: Exception) -> str:
     return f"{type(error).__name__}: {error}"
 
@@ -278,6 +295,8 @@ def _failure(error: Exception) -> str:
 # cheap parametric ones, with fewer epochs than their final refinement.
 STRUCTURE_FAMILIES = ("gpi", "bw")
 STRUCTURE_EPOCHS = {"gpi": 10, "bw": 25}
+LEAD_TRIM = 0.02  # an L̂1 numerator's leading terms below this share of its largest are taken out
+TRIM_EPOCHS = 10  # refinement epochs after such a term is taken out
 SEPARABLE_NFEV = 20  # evaluations of the projection's search per candidate structure
 MAX_STRUCTURES = 10  # candidates the greedy search may score (its time is most of the procedure's)
 
@@ -497,6 +516,14 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             continue
         rms, est, two_step, refined_model, secs = min(tried[name].values(), key=lambda v: v[0])
         start = next(s for s, v in tried[name].items() if v[3] is refined_model)
+        trimmed = _without_negligible_lead(refined_model)
+        if trimmed is not refined_model:
+            # A spare leading term (room for a delay estimated early) that the fit left near 0 is
+            # taken out, so the model's delay is the stage's: an inverse (IMC, feedforward) of an
+            # L̂1 whose first coefficient is ~0 has a zero far outside the unit circle.
+            refined_model = refine_sandwich(trimmed, records, max_epochs=TRIM_EPOCHS, fit_offset=fit_offset,
+                                            hold_l1_gain=True if fixed_l1 is not None else None,
+                                            hold_l1=fixed_l1 is not None)
         hmax, hrms = _errors(refined_model, held[0], held[1], held[2])
         if not np.isfinite(hmax):
             failed[name] = "its free run on the held-out record is not finite"
