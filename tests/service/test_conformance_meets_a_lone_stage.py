@@ -21,23 +21,32 @@ REPO = Path(__file__).resolve().parents[2]
 PROTOCOL = REPO / "docs" / "stage-protocol.md"
 
 
-def _vendor_config(port: int) -> zenoh.Config:
-    """§1's "same host as the rest of the stack" configuration, with the test's well-known port."""
+PASSWORD = "lone-stage-test-secret"
+
+
+def _vendor_config(port: int, secret_file: Path) -> zenoh.Config:
+    """§1's "same host as the rest of the stack" configuration, with the test's well-known port and
+    the bus credentials in a secret file of the test's own (§1: "Bus credentials")."""
     text = PROTOCOL.read_text()
     start = text.index("// same host as the rest of the stack")
     block = text[start:text.index("// another host, through a router")]
     block = block.split("\n", 1)[1].replace("7447", str(port))
+    block = block.replace("<password>", PASSWORD).replace("/path/to/var/bus-secret", str(secret_file))
     config = zenoh.Config.from_json5(block)
     assert json.loads(config.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]  # not the well-known port
     return config
 
 
-def test_the_suite_finds_a_stage_that_only_connects_to_the_well_known_port():
+def test_the_suite_finds_a_stage_that_only_connects_to_the_well_known_port(tmp_path):
     port = free_port()
-    session = zenoh.open(_vendor_config(port))
+    secret_file = tmp_path / "bus-secret"
+    secret_file.write_text(f"piezolab:{PASSWORD}\n")
+    secret_file.chmod(0o600)
+    session = zenoh.open(_vendor_config(port, secret_file))
     service = StageService(session, "lone1", SimulatedStageDriver("xt-stage", seed=0), max_samples=200_000)
     try:
         env = {key: value for key, value in os.environ.items() if not key.startswith("PIEZOLAB_")}
+        env["PIEZOLAB_BUS_SECRET"] = PASSWORD  # the suite presents the stack's credentials (§18)
         done = subprocess.run(
             [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
              "tests/conformance/test_stage_discovery.py", "--stage", "lone1", "--zenoh-port", str(port)],
