@@ -114,6 +114,12 @@ class RunActivity:
             self._last_state = now
             self._publish_state()
 
+    def write_prediction(self, axis: str, method: str, values: np.ndarray, start: int) -> None:
+        """A model's free run on the validation record: into the log (``/<axis>/prediction/<method>``) and
+        into the columns saved beside it, which ``/data`` reads (so the report's Fig. 7 finds it)."""
+        self.log.write_prediction(axis, method, values, start_index=start)
+        self._columns.add({f"{axis}.prediction/{method}": values}, start)
+
     def missing_rows(self, lengths: dict[str, int]) -> dict[int, list[str]]:
         """Columns of a record of ``lengths`` that the log lacks rows of, grouped by the first missing row."""
         missing: dict[int, list[str]] = {}

@@ -12,12 +12,14 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from backend.runs.activity import RunAborted, RunActivity
+from backend.runs.activity import RunAborted, RunActivity, RunEnded
 from backend.runs.plan import identification_records
+from backend.runs.presence import wait_for_token
 from backend.runs.provenance import log_attachment
 from backend.runs.schemas import IdentificationRunCreate
 from piezolab.identify.registry import METHODS
 from piezolab.identify.procedure import simulate_json
+from services.bus import keys
 from services.ident.client import IdentClient
 from services.ident.messages import DatasetRefs, JobRequest
 from services.jobs import TERMINAL
@@ -25,6 +27,9 @@ from services.stage.client import StageClient
 
 CHUNK_SAMPLES = 3000  # 0.1 s at 30 kHz per recorded chunk: the live plot's update rate
 PLAY_SHARE = 0.3  # of the progress bar: playing; the rest is identifying
+
+
+IDENT_WAIT_S = 60.0  # an ident service restarted by `piezolab up` is back within this
 
 
 def execute(activity: RunActivity) -> dict[str, Any]:
@@ -38,6 +43,14 @@ def execute(activity: RunActivity) -> dict[str, Any]:
     activity.open_log(fs, total)
     activity.on_abort(stage.abort)
     ident = IdentClient(activity.session, settings.ident_id)
+    # As a tracking run waits for its control service: the ident service may be starting (a stack
+    # just up, or one restarted by the supervisor), and a query before its queryables are seen
+    # finds nobody. Its liveliness token says when it serves.
+    ident_key = keys.service("ident", settings.ident_id, "alive")
+    if not wait_for_token(activity.session, ident_key, IDENT_WAIT_S,
+                          lambda: activity.progress(0.0, f"waiting for the ident service {settings.ident_id!r}")):
+        raise RunEnded(f"the ident service {settings.ident_id!r} is not on the bus (no liveliness token "
+                       f"{ident_key} within {IDENT_WAIT_S:.0f} s)")
 
     datasets: dict[str, dict[str, Any]] = {}
     starts: dict[str, dict[str, int]] = {}
@@ -142,5 +155,5 @@ def _log_predictions(activity: RunActivity, ident: IdentClient, validation_u, st
             known = activity.store.model(job_id)
             record = ident.model(known["model_ref"])
             activity.log.attach_model(f"{axis}.{method}", log_attachment(job_id, known, record))
-            activity.log.write_prediction(axis, method, simulate_json(record["model"], validation_u[axis]),
-                                          start_index=starts[axis]["validation"])
+            activity.write_prediction(axis, method, simulate_json(record["model"], validation_u[axis]),
+                                      start=starts[axis]["validation"])
