@@ -188,12 +188,13 @@ def test_a_controller_given_the_wrong_kind_of_model_is_refused_before_it_is_queu
     # The same answer from the check the console's forms ask while they are edited.
     status, checked, _ = call(base, "POST", "/api/runs/check", spec)
     assert status == 422 and checked == body
-    # A failure found while running reads as a sentence; the Python type stays in the server log.
+    # A PID to be tuned without a model is refused before it is queued (issue 13: every bad request
+    # is refused at submission), in a sentence; the Python type stays in the server log.
     untuned = pid_spec()
     untuned["axes"]["x"]["controller"] = {"type": "pid", "tuning": "ziegler_nichols"}
-    run = wait_for(base, call(base, "POST", "/api/runs", untuned)[1]["id"])
-    assert run["status"] == "failed" and "needs a model" in run["reason"]
-    assert "Error" not in run["reason"], run["reason"]
+    status, body, _ = call(base, "POST", "/api/runs", untuned)
+    assert status == 422, body
+    assert "Error:" not in body["error"]["message"], body
 
 
 def test_live_socket_sends_state_samples_and_the_end(stack):
