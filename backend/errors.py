@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import logging
+import re
 import secrets
 from typing import Any
 
@@ -156,17 +157,36 @@ _METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
 
 
 def allowed_methods(request: Request) -> list[str]:
-    """Every method the path answers (RFC 9110's ``Allow``): each method the app's routes fully match.
+    """Every method the path answers (RFC 9110's ``Allow``), as the OpenAPI document lists them.
 
     Starlette's own 405 names the methods of the first route whose path matched, which is
-    one of several when GET and POST of a path are different routes.
+    one of several when GET and POST of a path are different routes. Of the documented path
+    templates that match, the most concrete one (fewest ``{parameters}``) is the path:
+    OpenAPI matches ``/api/runs/check`` before ``/api/runs/{run_id}``, so a GET there is not
+    "allowed" because the run lookup's template happens to match the word "check". A path
+    the document does not list (the console's files) gets the methods its routes match.
     """
+    templates = [template for template, pattern in _documented_paths(request.app) if pattern.fullmatch(request.url.path)]
+    if templates:
+        operations = request.app.openapi()["paths"][min(templates, key=lambda template: template.count("{"))]
+        documented = {method.upper() for method in operations}
+        return [method for method in _METHODS if method in documented]
     allowed = []
     for method in _METHODS:
         scope = {**request.scope, "method": method}
         if any(route.matches(scope)[0] == Match.FULL for route in request.app.router.routes):
             allowed.append(method)
     return allowed
+
+
+def _documented_paths(app) -> list[tuple[str, re.Pattern[str]]]:
+    """The OpenAPI path templates of ``app``, each with the pattern of the paths it matches."""
+    cached = getattr(app.state, "documented_paths", None)
+    if cached is None:
+        cached = [(template, re.compile(re.sub(r"\\\{[^}]*\\\}", "[^/]+", re.escape(template))))
+                  for template in app.openapi()["paths"]]
+        app.state.documented_paths = cached
+    return cached
 
 
 class UnexpectedErrors:

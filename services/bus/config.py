@@ -56,6 +56,12 @@ def zenoh_config(settings: Settings, *, listen: bool | None = None) -> zenoh.Con
     _insert(config, "connect/timeout_ms", 0)
     _insert(config, "scouting/multicast/enabled", False)
     _insert(config, "scouting/gossip/enabled", mode != "client")
+    # Of two peers that learn of each other by gossip only the one with the greater Zenoh id
+    # connects. With both dialling at once ("always", Zenoh's default) the two transports are
+    # merged, and with user/password authentication that merge is refused (zenoh issue
+    # #2577): the pair then never gets a link, and in peer-to-peer routing nothing passes
+    # between them. It left the backend of about one stack in six unable to query its stage.
+    _insert(config, "scouting/gossip/autoconnect_strategy", {"peer": {"to_router": "always", "to_peer": "greater-zid"}})
     if settings.bus_auth == "usrpwd":
         # Every session presents the stack's credentials and checks its peers' against the
         # same dictionary: a session without them cannot open a transport to any of ours.

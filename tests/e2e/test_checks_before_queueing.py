@@ -127,6 +127,9 @@ def test_405_says_which_methods_the_path_allows(base):
     status, body, headers = _raw(base, "PUT", "/api/batches", b"{}")
     assert status == 405 and body["error"]["code"] == "method_not_allowed"
     assert set(headers["allow"].split(", ")) == {"GET", "POST"}, headers
+    # A concrete path that a template also matches (/api/runs/{run_id}) allows its own methods only.
+    status, body, headers = _raw(base, "PUT", "/api/runs/check", b"{}")
+    assert status == 405 and headers["allow"] == "POST", headers
 
 
 def _announced_body(base, path, length):

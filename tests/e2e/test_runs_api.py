@@ -375,7 +375,8 @@ def test_restart_keeps_every_record_and_interrupts_what_was_running(tmp_path, ho
         backend = start_service("backend", settings, ready_line="backend ready")
         try:
             _, done, _ = call(base, "POST", "/api/runs", pid_spec())
-            assert wait_for(base, done["id"])["status"] == "succeeded"
+            first = wait_for(base, done["id"])
+            assert first["status"] == "succeeded", first["reason"]
             _, long, _ = call(base, "POST", "/api/runs", pid_spec(n_samples=3_000_000))
             deadline = time.monotonic() + 240
             while call(base, "GET", f"/api/runs/{long['id']}")[1]["samples"] == 0:  # until samples are logged

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 import zenoh
@@ -134,3 +135,36 @@ def test_a_second_replier_on_loop_steps_ends_the_remote_loop(stack):
         deadline = time.monotonic() + 10
         while client.status().owner is not None and time.monotonic() < deadline:
             time.sleep(0.1)
+
+
+def test_authenticated_peers_that_meet_by_gossip_all_reach_each_other(tmp_path):
+    """Six peers of one stack, started together as ``piezolab up`` starts its services: every
+    one answers every other's query. Two peers that dial each other at once over user/password
+    authentication end up with no link at all (Zenoh refuses to merge the two transports), which
+    left about one stack in six with a backend that could not reach its stage; only the peer with
+    the greater Zenoh id dials now. Several rounds, since the race was one of timing."""
+    for round_ in range(5):
+        settings = Settings(data_dir=tmp_path / f"var{round_}", zenoh_port=free_port(), extra_stages=[])
+        first = open_session(settings)  # the one on the well-known port, as the stage is
+        with ThreadPoolExecutor(5) as pool:  # the others at once, so that they meet by gossip together
+            sessions = [first, *pool.map(lambda _: open_session(settings), range(5))]
+        try:
+            queryables = [session.declare_queryable(f"piezolab/test/mesh/{index}",
+                                                     lambda query, index=index: query.reply(query.key_expr, str(index)))
+                          for index, session in enumerate(sessions)]
+            missing = []
+            for asker, session in enumerate(sessions):
+                for target in range(len(sessions)):
+                    deadline = time.monotonic() + 10
+                    while not [reply for reply in session.get(f"piezolab/test/mesh/{target}", timeout=2.0)
+                               if reply.ok is not None]:
+                        if time.monotonic() > deadline:
+                            missing.append((asker, target))
+                            break
+                        time.sleep(0.1)
+            assert not missing, f"round {round_}: (asker, target) pairs with no route: {missing}"
+            for queryable in queryables:
+                queryable.undeclare()
+        finally:
+            for session in sessions:
+                session.close()
