@@ -25,7 +25,12 @@ PI) with the lowest held-out error: the family ``identify`` selects by held-out 
 
 JSON (a contract): ``{"x": {"pid": M, "ff_pid": M, "hammerstein_imc": M, "sandwich_imc": M},
 "xy": {"sandwich_imc": {"x": M, "y": M}}, "compound": {...}, ...}``, M = ``{"max_err_um",
-"rms_err_um", "settle_ms"}``.
+"rms_err_um", "settle_ms"}``. ``compound`` is cc-actuator's better inputs (``inputs`` names
+them; ``compound_inputs`` has both rows in full) and ``cc_zoo`` is ``{plant: {"paper_inputs":
+C, "best_inputs": C}}`` for cc-actuator and every cc zoo member
+(:func:`compound_on_every_actuator`), C = ``{"max_err_um", "max_err_without_rbf_um",
+"radius_min", "radius_over_error", …}``. ``informative`` is defined from the radius over
+the observed error (≤ 10, :func:`piezolab.control.certificate.radius_verdict`).
 """
 
 from __future__ import annotations
@@ -106,6 +111,37 @@ def _score(controllers: dict, references: dict, seed: int) -> tuple[dict, dict]:
     return metrics, extra
 
 
+CC_ZOO_KEYS = ("max_err_um", "max_err_without_rbf_um", "radius_min", "radius_over_error", "ratio", "inputs",
+               "dahl_length_um", "reference_scale", "inside_bound", "informative", "rms_err_um", "settle_ms")
+
+
+def compound_on_every_actuator(seed: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The compound controller, third pass, on ``cc-actuator`` and every cc zoo member.
+
+    Each actuator is identified as a run would (records with its friction: the ratios from
+    a multisine, the Dahl length from a slow sine; no plant constant is read), then run
+    with the paper's inputs [x, f(x)] and with the Dahl inputs of the identified length.
+    ``best_inputs`` is the one with the lower third-pass max error, named in ``inputs``.
+    Returns (cc-actuator's {"paper_inputs", "dahl_inputs", "best_inputs"} in full, and
+    ``{plant: {"paper_inputs": C, "best_inputs": C}}`` with C the ``CC_ZOO_KEYS``).
+    """
+    from piezolab.control.certificate import identify_actuator
+    from piezolab.plants.cc_zoo import cc_zoo_members
+
+    full, zoo = {}, {}
+    for plant in ("cc-actuator", *cc_zoo_members()):
+        estimator = identify_actuator(plant, seed)
+        rows = {"paper_inputs": run_compound_experiment(seed=seed, plant=plant, inputs="paper", estimator=estimator)}
+        if estimator.friction_length_um_ is not None:
+            rows["dahl_inputs"] = run_compound_experiment(seed=seed, plant=plant, inputs="dahl", estimator=estimator)
+        rows["best_inputs"] = min(rows.values(), key=lambda row: row["max_err_um"])
+        if plant == "cc-actuator":
+            full = rows
+        zoo[plant] = {name: {key: rows[name][key] for key in CC_ZOO_KEYS} for name in ("paper_inputs", "best_inputs")}
+        zoo[plant]["friction_fit"] = estimator.friction_fit_.to_dict()
+    return full, zoo
+
+
 def _describe(controller) -> dict[str, Any]:
     data = controller.to_json()
     keep = ("type", "kp", "ki", "kd", "a_f", "n", "form", "preview", "preview_samples", "delay")
@@ -141,7 +177,8 @@ def run(settings: Settings) -> dict:
         metrics, extra = _score({"x": controller}, {"x": ref["x"]}, seed)
         x[name], details[name] = metrics["x"], extra["x"]
     xy_metrics, xy_extra = _score({"x": sandwich_imc("x", models_x), "y": sandwich_imc("y", models_y)}, ref, seed)
-    compound = run_compound_experiment(seed=seed, passes=3)
+    compound_inputs, cc_zoo = compound_on_every_actuator(seed)
+    compound = compound_inputs["best_inputs"]
 
     main = {name: x[name] for name in controllers}
     sandwich = main["sandwich_imc"]
@@ -157,6 +194,8 @@ def run(settings: Settings) -> dict:
         "x": main,
         "xy": {"sandwich_imc": xy_metrics},
         "compound": compound,
+        "compound_inputs": compound_inputs,
+        "cc_zoo": cc_zoo,
         "extras": {name: x[name] for name in extras_controllers},
         "details": {"x": details, "xy": {"sandwich_imc": xy_extra}},
         "controllers": {name: _describe(c) for name, c in {**controllers, **extras_controllers}.items()},
@@ -197,6 +236,14 @@ def table(result: dict) -> str:
     c = result["compound"]
     lines.append(f"{'compound (cc-actuator)':<26} {_fmt(c.get('max_err_um'), '11.4f')} "
                  f"{_fmt(c.get('rms_err_um'), '9.4f')} {_fmt(c.get('settle_ms'), '10.3f')}")
+    lines.append(f"{'compound, 3rd pass':<18} {'inputs':>6} {'max µm':>8} {'no u3 µm':>9} {'ratio':>6} "
+                 f"{'ℓ µm':>6} {'radius':>7} {'r/err':>7}")
+    for plant, rows in result.get("cc_zoo", {}).items():
+        for name in ("paper_inputs", "best_inputs"):
+            row = rows[name]
+            length = "—" if row["dahl_length_um"] is None else f"{row['dahl_length_um']:.2f}"
+            lines.append(f"{plant:<18} {row['inputs']:>6} {row['max_err_um']:8.4f} {row['max_err_without_rbf_um']:9.4f} "
+                         f"{row['ratio']:6.2f} {length:>6} {row['radius_min']:7.3f} {row['radius_over_error']:7.1f}")
     t = result["tuning"]
     lines.append(f"ZN (classic) from the sandwich's linearisation: Ku {t['ultimate_gain']:.4f} V/µm, "
                  f"Pu {t['ultimate_period_samples']:.3f} samples → Kp {t['kp']:.4f}, Ki {t['ki']:.4f}, Kd {t['kd']:.4f}")

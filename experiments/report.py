@@ -29,11 +29,12 @@ from experiments.svg import Series, line_chart
 SCORED_AFTER_MS = 10.0  # piezolab.metrics.tracking_metrics scores max/RMS after the first 10 ms
 
 # Columns of the table: (metric key, header); a row shows the ones it has.
-# The last five are a compound run's certificate (CC Theorem 1, flattened from metrics.<axis>.certificate).
+# The last seven are a compound run's certificate (CC Theorem 1, flattened from metrics.<axis>.certificate).
 METRIC_COLUMNS = (("max_err_um", "max |err| µm"), ("rms_err_um", "RMS err µm"), ("fit_pct", "fit %"),
                   ("settle_ms", "settle ms"), ("passes", "passes (last scored)"),
                   ("per_pass_max_err_um", "max |err| per pass µm"), ("gamma", "γ"), ("eta", "η"),
-                  ("epsilon", "ε V"), ("bound", "√(α/γ)"), ("informative", "informative"),
+                  ("epsilon", "ε V"), ("bound", "√(α/γ)"), ("radius_min", "smallest radius µm"),
+                  ("radius_over_error", "radius / error"), ("informative", "informative"),
                   ("inside_bound", "‖X‖ inside"))
 
 

@@ -6,6 +6,7 @@ function                       operator                                         
 :func:`play`                   y(k) = max(x(k) − r, min(x(k) + r, y(k−1)))                 PI / XT §3, [5]
 :func:`backlash_inverse`       x(k) = y(k) + r·sign(Δy(k)),  x(k−1) when Δy(k) = 0         XT §4.1, [13]
 :func:`elementary_hysteresis`  f = f(x_e) ± (x − x_e)² (rising / falling)                  CC eq. 17
+:func:`dahl_operator`          f ← s − (s − f)·e^(−|Δx|/ℓ), s = sign(Δx)                    Dahl 1968
 :func:`bouc_wen`               w2 = d·w1 − h, rate-independent Bouc–Wen h                  PLANT.md
 :func:`pi_operator`            v = p0·x + Σ wᵢ play_{rᵢ}(x)                                 Prandtl–Ishlinskii
 :func:`pi_inverse_parameters`  (r′, w′, p0′) of PI⁻¹, from the initial loading curve       Kuhnen 2003
@@ -36,6 +37,8 @@ __all__ = [
     "pi_operator",
     "bouc_wen_h",
     "bouc_wen_increment",
+    "dahl_increment",
+    "dahl_operator",
     "play",
 ]
 
@@ -142,6 +145,27 @@ def _elementary_kernel(x, x0, f0):
                 direction = s
             d = x[k] - x_e
             f = f_e + s * d * d
+        out[k] = f
+        prev = x[k]
+    return out
+
+
+@numba.njit(cache=True)
+def dahl_increment(f, step, decay):
+    """One step of the Dahl operator: ``f`` after the input moved by ``step`` (``decay`` = 1/ℓ)."""
+    if step == 0.0:
+        return f
+    s = 1.0 if step > 0.0 else -1.0
+    return s - (s - f) * math.exp(-abs(step) * decay)
+
+
+@numba.njit(cache=True)
+def _dahl_kernel(x, x0, f0, decay):
+    n = x.shape[0]
+    out = np.empty(n)
+    prev, f = x0, f0
+    for k in range(n):
+        f = dahl_increment(f, x[k] - prev, decay)
         out[k] = f
         prev = x[k]
     return out
@@ -265,6 +289,25 @@ def elementary_hysteresis(x, x0=0.0, f0=0.0) -> np.ndarray:
     """
     x = _path(x, "x")
     return _elementary_kernel(x, float(x0), float(f0))
+
+
+def dahl_operator(x, length: float, x0=0.0, f0=0.0) -> np.ndarray:
+    """Dahl's exponential hysteresis operator of length ``length`` (in the unit of x).
+
+    .. math::
+
+        f(k) = s - (s - f(k-1))\\,e^{-|x(k) - x(k-1)|/\\ell},\\qquad s = \\operatorname{sign}(x(k) - x(k-1))
+
+    After a reversal f approaches ±1 exponentially along the path, over a few ℓ: at
+    constant speed this is the bristle state of the LuGre and Dahl friction models (its
+    steady state h/g), which makes it a feature friction is nearly linear in
+    (:mod:`piezolab.identify.friction` fits ℓ from a record; the compound controller's
+    ``inputs = "dahl"`` uses it). The path starts at ``x0`` with output ``f0``.
+    """
+    if not (isinstance(length, int | float) and math.isfinite(length) and length > 0):
+        raise ValueError(f"dahl_operator.length: must be a finite number > 0, got {length!r}")
+    x = _path(x, "x")
+    return _dahl_kernel(x, float(x0), float(f0), 1.0 / float(length))
 
 
 def bouc_wen_h(w1, d: float, alpha: float, beta: float, gamma: float, h0: float = 0.0) -> np.ndarray:

@@ -42,7 +42,12 @@ const CERTIFICATE_UNITS: Record<string, string> = {
   replay_max_diff_v: "V",
   gamma: "λmin(M) − η λmax(N)",
   eta: "(free parameter of Theorem 1)",
-  informative: "bound below the 50 µm stroke",
+  informative: "smallest radius within 10× the observed error",
+  below_stroke: "bound below the 50 µm stroke",
+  radius_min: "µm (minimised over the norm's time unit)",
+  radius_min_time_unit_s: "s",
+  radius_over_error: "radius / observed max error",
+  observed_max_err_um: "µm",
   inside_bound: "‖X‖ ≤ bound after the first 10 ms",
 };
 

@@ -38,9 +38,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
+from piezolab.identify.friction import disturbance_from_record, smoothing_window
+
 __all__ = ["Certificate", "approximation_error", "certificate_for", "change_units", "closed_loop",
-           "disturbance_from_record", "inside_bound", "lyapunov", "record_certificate", "replay",
-           "run_compound_experiment", "score_pass", "theorem1"]
+           "disturbance_from_record", "inside_bound", "lyapunov", "minimum_radius", "radius_verdict",
+           "record_certificate", "replay", "run_compound_experiment", "score_pass", "theorem1"]
 
 STROKE_UM = 50.0
 
@@ -54,7 +56,7 @@ class Certificate:
     alpha: float  # ε²/η
     epsilon: float  # V: bound of |H − w*ᵀφ|
     bound: float  # √(α/γ), in the units of ‖X‖
-    informative: bool  # bound below the stroke (same units)
+    below_stroke: bool  # bound below the stroke (same units): a statement about |e| at all
     units: str
     lambda_min_M: float
     lambda_max_N: float
@@ -68,7 +70,8 @@ def theorem1(A, B, Q, R, epsilon: float, *, eta: float | None = None, stroke: fl
 
     ``stroke`` is the stage's stroke in the unit of X's position component: since
     ‖X‖ ≥ |e|, a radius below it bounds the position error by less than the stroke
-    (``informative``); above it the statement is true but says nothing (``vacuous``).
+    (``below_stroke``); above it the statement is true but says nothing (``vacuous``).
+    Whether it says something about a run is :func:`radius_verdict`'s question.
     """
     A, B, Q, R = (np.atleast_2d(np.asarray(v, dtype=np.float64)) for v in (A, B, Q, R))
     if not (np.isfinite(epsilon) and epsilon >= 0):
@@ -86,14 +89,14 @@ def theorem1(A, B, Q, R, epsilon: float, *, eta: float | None = None, stroke: fl
                          f"{lam_m / lam_n:.6g}, got η = {eta!r}")
     alpha = epsilon ** 2 / eta
     bound = float(np.sqrt(alpha / gamma))
-    informative = bound < stroke
-    verdict = "informative" if informative else "vacuous"
+    below_stroke = bound < stroke
+    verdict = "below the stroke" if below_stroke else "vacuous"
     text = (f"Theorem 1 ({units}): λmin(M) = {lam_m:.4g}, λmax(N) = {lam_n:.4g}, η = {eta:.4g} "
             f"(tightest: λmin(M)/(2λmax(N))), γ = {gamma:.4g} > 0, ε = {epsilon:.4g} V, "
             f"α = ε²/η = {alpha:.4g}; "
-            f"V̇ < 0 whenever ‖X‖ > √(α/γ) = {bound:.4g}. Since ‖X‖ ≥ |e|, this bounds the position "
-            f"error by {bound:.4g} against the 50 µm stroke ({stroke:g} in these units): {verdict}.")
-    return Certificate(gamma, eta, alpha, float(epsilon), bound, informative, units, lam_m, lam_n,
+            f"V̇ < 0 whenever ‖X‖ > √(α/γ) = {bound:.4g}: outside that ball ‖X‖ (≥ |e|) decreases, "
+            f"{bound:.4g} against the 50 µm stroke ({stroke:g} in these units): {verdict}.")
+    return Certificate(gamma, eta, alpha, float(epsilon), bound, below_stroke, units, lam_m, lam_n,
                        float(stroke), text)
 
 
@@ -121,6 +124,52 @@ def certificate_for(controller, epsilon: float, *, si: bool = False, eta: float 
                         units=f"X = [µm·{unit_name}, µm, µm/{unit_name}], u in V")
     A, B, Q, R, _ = change_units(A, B, Q, R, 1e-6, tu)
     return theorem1(A, B, Q, R, epsilon, eta=eta, stroke=STROKE_UM * 1e-6, units="SI: X = [m·s, m, m/s], u in V")
+
+
+INFORMATIVE_RATIO = 10.0  # a radius within a decade of the observed error says something about the run
+
+
+def minimum_radius(controller, epsilon: float) -> dict[str, float]:
+    """Theorem 1's radius minimised over the time unit of X's norm (PAPER-NOTES note 9).
+
+    ‖X‖ = ‖[∫e, e, ė]‖ mixes µm·s, µm and µm/s, so the radius √(α/γ) depends on the time
+    unit chosen for it (0.1 ms: 2.8 µm; 1 ms: 32; SI: 2.9e10 for the same gains on
+    ``cc-actuator``). Each choice gives a true statement about the same loop, and since the
+    position component stays in µm every radius bounds |e| the same way: the smallest is
+    the one to quote. Searched over time units 10⁻⁴–10⁴ × the controller's (a log grid, then
+    a bounded refinement). Returns ``radius_min`` (µm), ``radius_min_time_unit_s`` and
+    ``radius_at_controller_unit`` (the controller's own ``time_unit_s``).
+    """
+    from scipy.optimize import minimize_scalar
+
+    tu = controller.time_unit_s
+    A, B, Q, R = controller.A, controller.B, controller.Q, controller.R
+
+    def radius(log10_factor: float) -> float:
+        scaled = change_units(A, B, Q, R, 1.0, 10.0 ** log10_factor)[:4]
+        return theorem1(*scaled, epsilon).bound
+
+    grid = np.linspace(-4.0, 4.0, 81)
+    values = [radius(g) for g in grid]
+    best = int(np.argmin(values))
+    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)]
+    refined = minimize_scalar(radius, bounds=(lo, hi), method="bounded", options={"xatol": 1e-4})
+    log10_factor, value = (refined.x, refined.fun) if refined.fun < values[best] else (grid[best], values[best])
+    return {"radius_min": float(value), "radius_min_time_unit_s": float(tu / 10.0 ** log10_factor),
+            "radius_at_controller_unit": float(radius(0.0))}
+
+
+def radius_verdict(radius_min: float, observed_max_err_um: float) -> dict[str, float | bool]:
+    """The radius against what the run did: ``radius_over_error`` and ``informative``.
+
+    ``informative`` is defined from that ratio: the radius is within ``INFORMATIVE_RATIO``
+    (10×) of the largest tracking error observed. Theorem 1 is then a statement about
+    errors of the size the loop has; far above it (the usual case: the bound covers the
+    worst ε at every instant, and V̇ < 0 outside the ball does not bound the weights)
+    it is true but says little about this run.
+    """
+    ratio = float(radius_min / observed_max_err_um) if observed_max_err_um > 0 else float("inf")
+    return {"radius_over_error": ratio, "informative": bool(ratio <= INFORMATIVE_RATIO)}
 
 
 def inside_bound(X_trajectory, bound: float, after_samples: int = 0) -> bool:
@@ -161,9 +210,11 @@ def lyapunov(X, weight_errors, P, r: float) -> np.ndarray:
 # ---------------------------------------------------------------------- closed-loop runs
 
 
-def closed_loop(controller, reference, *, passes: int = 3, seed: int = 0, friction_free: bool = False,
-                record_features: bool = False, weight_stride: int = 0) -> dict[str, np.ndarray]:
-    """Run ``controller`` on ``cc-actuator`` with ``reference`` (µm) played ``passes`` times.
+def closed_loop(controller, reference, *, plant: str = "cc-actuator", passes: int = 3, seed: int = 0,
+                friction_free: bool = False, record_features: bool = False,
+                weight_stride: int = 0) -> dict[str, np.ndarray]:
+    """Run ``controller`` on the simulated LuGre actuator ``plant`` (``cc-actuator`` or a cc zoo
+    member) with ``reference`` (µm) played ``passes`` times.
 
     The loop is ``y = plant.measure(); u = controller.step(y, r[k]); plant.run([[u]])``.
     Returns per-sample arrays: r, y (measured), position, velocity (µm/s), friction (N), u,
@@ -174,7 +225,7 @@ def closed_loop(controller, reference, *, passes: int = 3, seed: int = 0, fricti
     """
     from piezolab.plants import make_plant
 
-    plant = make_plant("cc-actuator", seed=seed, friction_free=friction_free)
+    plant = make_plant(plant, seed=seed, **({"friction_free": True} if friction_free else {}))
     controller.reset()
     r = np.tile(np.asarray(reference, dtype=np.float64), passes)
     n = len(r)
@@ -226,64 +277,97 @@ def score_pass(run: dict[str, np.ndarray], pass_index: int, pass_length: int, *,
             "settle_ms": settle}
 
 
-def run_compound_experiment(seed: int = 0, passes: int = 3) -> dict:
-    """The issue's benchmark: compound control of ``cc-actuator`` on the XT reference.
+REACH_SHARE, U_MAX_V = 0.8, 10.0
+SLOW_SINE = {"amplitude": 3.5, "frequency": 5.0, "offset": 5.0, "phase": -np.pi / 2, "n_samples": 18000}
 
-    1. The linear part m/T, c/T, k/T is identified (:class:`SecondOrderActuator`, output
-       error) on the friction-free actuator, i.e. the model is the plant's linear part,
-       as CC assumes (H = −F_h/T is then exactly the friction).
-    2. The XT reference is played ``passes`` times; the last pass is scored after its
-       first 10 ms, with and without u3 (``rbf=False``, same everything else).
-    3. ε = max |H − w*ᵀφ| over the scored pass, H = −F_h/T from the plant's friction
-       (simulation only, T = 5 N/V), w* the least-squares weights on the same samples;
-       Theorem 1's certificate in the controller's units (µm, ms) and, for contrast, in SI.
-    4. ``inside_bound``: ‖X‖ (true state) within the radius for the whole run after its
-       first 10 ms (pass joins included, although there x_d is not twice differentiable
-       as Theorem 1 assumes).
 
-    Returns the issue's keys (max_err_um, rms_err_um, settle_ms, max_err_without_rbf_um,
-    gamma, eta, bound, informative, inside_bound) and alpha, epsilon, ratio, units,
-    bound_si, informative_si, the largest ‖X‖, the model and the certificate's text.
+def identify_actuator(plant: str = "cc-actuator", seed: int = 0):
+    """The compound controller's model as an identification run gets it: records played on the
+    actuator *with* its friction, each from rest (as a stage is reset before each record).
+
+    The multisine of :func:`~piezolab.identify.continuous.identification_excitation` gives
+    m/T, c/T, k/T; the Dahl length is fitted on it and on a slow 5 Hz sine over the same
+    1.5–8.5 V (``SLOW_SINE``; the ``degenerate`` record of experiments/cc2020-compound.toml).
+    Returns the fitted :class:`~piezolab.identify.continuous.SecondOrderActuator`.
     """
-    from piezolab.control.compound import CompoundController
     from piezolab.identify.continuous import SecondOrderActuator, identification_excitation
     from piezolab.plants import make_plant
-    from piezolab.plants.cc_actuator import CC_PARAMETERS
     from piezolab.signals import design
 
-    u_id = identification_excitation(30000, seed=seed)
-    ident_plant = make_plant("cc-actuator", seed=seed, friction_free=True)
-    record = ident_plant.run(u_id[:, None])
-    model = SecondOrderActuator().fit(record.columns["x.applied"], record.columns["x.measured"])
+    records = []
+    for u in (identification_excitation(30000, seed=seed), design("sine", SLOW_SINE, 30000.0).samples):
+        columns = make_plant(plant, seed=seed).run(np.asarray(u)[:, None]).columns
+        records.append((columns["x.applied"], columns["x.measured"]))
+    estimator = SecondOrderActuator().fit(*records[0])
+    return estimator.fit_friction(records)
+
+
+def run_compound_experiment(seed: int = 0, passes: int = 3, *, plant: str = "cc-actuator",
+                            inputs: str = "paper", estimator=None) -> dict:
+    """Compound control of the LuGre actuator ``plant`` on the XT reference, from what runs record.
+
+    1. The model as an identification run gets it (:func:`identify_actuator`: on the
+       actuator with friction; the Dahl length, for ``inputs="dahl"``, from the same
+       records). ``estimator`` reuses one already fitted.
+    2. The XT reference is played ``passes`` times; the last pass is scored after its
+       first 10 ms, with and without u3 (``rbf=False``, same everything else).
+    3. Theorem 1 from the record alone (:func:`record_certificate`, as a run's metrics
+       get it): ε from the measured and applied columns and the model, the state the
+       controller's estimate. Then the radius minimised over the time unit of ‖X‖
+       (:func:`minimum_radius`) and against the error observed (:func:`radius_verdict`:
+       ``informative`` means within 10× of it).
+
+    Returns the JSON contract's keys (max_err_um, rms_err_um, settle_ms,
+    max_err_without_rbf_um, gamma, eta, bound, informative, inside_bound) and radius_min,
+    radius_min_time_unit_s, radius_over_error, alpha, epsilon, ratio, units, bound_si,
+    below_stroke, inputs, dahl_length_um, the model and the friction fit.
+    """
+    from piezolab.control.compound import CompoundController
+    from piezolab.signals import design
+
+    estimator = identify_actuator(plant, seed) if estimator is None else estimator
     reference = design("xt_reference", {}, 30000.0).samples
+    # An actuator that cannot reach the reference's 40 µm (identified static gain × the 10 V
+    # input range) would only show saturation: the reference is scaled down to 80 % of that.
+    reach_um = REACH_SHARE * estimator.static_gain_um_per_v_ * U_MAX_V
+    reference_scale = min(1.0, reach_um / float(np.max(reference)))
+    reference = reference * reference_scale
     n = len(reference)
-    settings = {"k_over_T": model.k_over_T_, "c_over_T": model.c_over_T_, "m_over_T": model.m_over_T_,
-                "reference": reference}
+    settings = {"k_over_T": estimator.k_over_T_, "c_over_T": estimator.c_over_T_,
+                "m_over_T": estimator.m_over_T_, "reference": reference, "inputs": inputs}
+    if inputs == "dahl":
+        if estimator.friction_length_um_ is None:
+            raise ValueError(f"inputs: 'dahl' needs a Dahl length and the records of {plant!r} showed none "
+                             f"({estimator.friction_fit_.explained:.0%} of H explained)")
+        settings["dahl_length_um"] = estimator.friction_length_um_
     compound = CompoundController(**settings)
-    run = closed_loop(compound, reference, passes=passes, seed=seed, record_features=True)
-    baseline = closed_loop(CompoundController(**settings, rbf=False), reference, passes=passes, seed=seed)
+    run = closed_loop(compound, reference, plant=plant, passes=passes, seed=seed)
+    baseline = closed_loop(CompoundController(**settings, rbf=False), reference, plant=plant, passes=passes, seed=seed)
     last = passes - 1
     with_rbf, without_rbf = score_pass(run, last, n), score_pass(baseline, last, n)
-    scored = slice(last * n, passes * n)
-    H = -run["friction"][scored] / CC_PARAMETERS.T
-    _, epsilon = approximation_error(run["features"][scored], H)
-    cert = certificate_for(compound, epsilon)
-    cert_si = certificate_for(compound, epsilon, si=True)
-    norms = np.linalg.norm(run["X"][300:], axis=1)
-    scored_norms = np.linalg.norm(run["X"][last * n + 300 : passes * n], axis=1)
+    certificate = record_certificate(compound.to_json(), run["r"], run["y"], run["u"], 30000.0, pass_length=n,
+                                     command=run["u"])
+    radius = minimum_radius(compound, certificate["epsilon"])
+    verdict = radius_verdict(radius["radius_min"], with_rbf["max_err_um"])
+    cert_si = certificate_for(compound, certificate["epsilon"], si=True)
     return {
         **with_rbf,
         "max_err_without_rbf_um": without_rbf["max_err_um"],
         "rms_err_without_rbf_um": without_rbf["rms_err_um"],
         "ratio": with_rbf["max_err_um"] / without_rbf["max_err_um"],
-        "gamma": cert.gamma, "eta": cert.eta, "alpha": cert.alpha, "epsilon": epsilon,
-        "bound": cert.bound, "informative": cert.informative, "units": cert.units,
-        "inside_bound": inside_bound(run["X"], cert.bound, after_samples=300),
-        "max_norm_X_after_10ms": float(norms.max()),  # at the pass joins (x_d jumps 1.9 µm, ẋ_d 10 µm/ms)
-        "max_norm_X_scored": float(scored_norms.max()),
-        "bound_si": cert_si.bound, "informative_si": cert_si.informative,
-        "model": {"k_over_T": model.k_over_T_, "c_over_T": model.c_over_T_, "m_over_T": model.m_over_T_},
-        "explanation": cert.explanation,
+        "gamma": certificate["gamma"], "eta": certificate["eta"], "alpha": certificate["alpha"],
+        "epsilon": certificate["epsilon"], "epsilon_source": certificate["epsilon_source"],
+        "bound": certificate["bound"], "units": certificate["units"],
+        **radius, **verdict,
+        "below_stroke": certificate["below_stroke"],
+        "inside_bound": certificate["inside_bound"], "state_source": certificate["state_source"],
+        "max_norm_X_last_pass": certificate["max_norm_X_last_pass"],
+        "bound_si": cert_si.bound, "below_stroke_si": cert_si.below_stroke,
+        "plant": plant, "inputs": inputs, "dahl_length_um": compound.dahl_length_um,
+        "reference_scale": reference_scale,
+        "model": {"k_over_T": estimator.k_over_T_, "c_over_T": estimator.c_over_T_, "m_over_T": estimator.m_over_T_},
+        "friction_fit": estimator.friction_fit_.to_dict(),
+        "explanation": certificate["explanation"],
     }
 
 
@@ -309,45 +393,6 @@ def replay(controller, reference, measured) -> dict[str, np.ndarray]:
         if features is not None:
             features[k] = last["phi"]
     return {"u": u, "X": X, **({"features": features} if features is not None else {})}
-
-
-def smoothing_window(fs: float, smoothing_s: float) -> int:
-    """Odd Savitzky–Golay window of about ``smoothing_s`` seconds (at least 5 samples)."""
-    window = max(5, int(round(smoothing_s * fs)))
-    return window if window % 2 else window + 1
-
-
-def disturbance_from_record(model: dict[str, float], measured, applied, fs: float, *,
-                            smoothing_s: float = 0.001) -> np.ndarray:
-    """H(k) (V): what the model does not explain, from the record alone (no friction needed).
-
-    CC eq. 3 in the model's ratios reads (m/T)ẍ + (c/T)ẋ + (k/T)x = u + H with H = −F_h/T
-    when the model is the plant's linear part, so
-
-        H = (m/T) ẍ + (c/T) ẋ + (k/T) x − u .
-
-    x, ẋ, ẍ come from the measured position (µm → m) and u from the applied command, both
-    through the same cubic Savitzky–Golay filter of ``smoothing_s`` (1 ms, 31 samples): the
-    sensor's 2 nm of noise, differentiated twice at 30 kHz, would otherwise swamp H (σ ≈
-    0.09 V on the m/T ẍ term alone), and filtering u the same way keeps both sides of the
-    equation on the same footing (the ZOH command jumps every sample). Checked on
-    ``cc-actuator`` with the XT reference (tests/unit/test_control_runner_compound.py): the
-    ε of this H is within 10 % of the ε of the plant's true −F_h/T (0.5 ms leaves noise,
-    up to +55 %; 2 ms smooths the friction's reversals away, up to +70 %) — except right
-    after a jump of x_d (a pass join), where the smoothing cannot follow: ε is taken after
-    the first 10 ms of a pass.
-    """
-    from scipy.signal import savgol_filter
-
-    y = np.asarray(measured, dtype=np.float64) * 1e-6
-    window = smoothing_window(fs, smoothing_s)
-    if len(y) < window:
-        raise ValueError(f"record: {len(y)} samples are fewer than the {window}-sample smoothing window")
-    x = savgol_filter(y, window, 3)
-    v = savgol_filter(y, window, 3, deriv=1) * fs
-    a = savgol_filter(y, window, 3, deriv=2) * fs ** 2
-    u = savgol_filter(np.asarray(applied, dtype=np.float64), window, 3)
-    return model["m_over_T"] * a + model["c_over_T"] * v + model["k_over_T"] * x - u
 
 
 def record_certificate(controller_json: dict, reference, measured, applied, fs: float, *, pass_length: int,
@@ -400,13 +445,17 @@ def record_certificate(controller_json: dict, reference, measured, applied, fs: 
     cert = certificate_for(controller, epsilon)
     norms = np.linalg.norm(replayed["X"][skip:], axis=1)
     out = {"gamma": cert.gamma, "eta": cert.eta, "epsilon": cert.epsilon, "alpha": cert.alpha, "bound": cert.bound,
-           "informative": cert.informative, "inside_bound": bool(np.all(norms <= cert.bound)),
+           "below_stroke": cert.below_stroke, "inside_bound": bool(np.all(norms <= cert.bound)),
            "units": cert.units, "lambda_min_M": cert.lambda_min_M, "lambda_max_N": cert.lambda_max_N,
            "max_norm_X": float(norms.max()) if len(norms) else 0.0,
            # after the first skip_s of the last pass too: at a pass join x_d jumps (bench: max_norm_X_scored)
            "max_norm_X_last_pass": float(np.linalg.norm(replayed["X"][scored], axis=1).max()),
            "epsilon_source": epsilon_source, "state_source": "the controller's estimate [∫e, r − y, ẋ_d − v̂] (replayed)",
            "explanation": cert.explanation}
+    # The radius at its smallest over the norm's time unit, against the error the run had.
+    out.update(minimum_radius(controller, epsilon))
+    out["observed_max_err_um"] = float(np.max(np.abs(reference[scored] - measured[scored])))
+    out.update(radius_verdict(out["radius_min"], out["observed_max_err_um"]))
     if command is not None:
         out["replay_max_diff_v"] = float(np.max(np.abs(replayed["u"] - np.asarray(command, dtype=np.float64))))
     return out

@@ -35,20 +35,27 @@ absorbs the friction so that v̂ is unbiased) on the linear model, driven by the
 (clamped) command, poles at ``observer_hz`` (3 kHz) in a Butterworth pattern:
 ė = ẋ_d − v̂. e = r − y uses the measurement itself.
 
-**Network inputs** (``inputs``): ``"paper"`` is CC's x_v = [x, f(x)], f the
-elementary hysteresis operator of eq. 17 (curve x²); ``"dahl"`` (default, a change from
-the paper) is [x, f_D(x), ẋ] with the exponential operator
-f_D = s − (s − f_e)·e^(−|x − x_e|/ℓ) (s the direction of motion, ℓ = ``dahl_length_um``):
-at constant speed LuGre's bristle state is exactly this (h/g, Dahl's model), so the
-friction is a smooth, nearly linear function of f_D, which flips from −1 to +1 over the
-few µm after a reversal where the paper's f(x_e) ± (x − x_e)² hardly moves; ẋ separates
-the Stribeck (3 N at rest, 2 N sliding) and viscous parts. With a reference both are
-evaluated on x_d(k + ``lead``), ẋ_d(k + ``lead``) (noise-free: a hysteresis operator fed
-the 2 nm-noisy measurement flips direction on every noise wiggle at low speed; the lead,
-3 samples, aligns the update with the error it corrects), otherwise on the observer's
-x̂, v̂. Basis: normalised Gaussians (eq. 18) on a grid of ``centers`` per input over
-``input_ranges`` (default: the reference's range, [−1, 1], ±max|ẋ_d|), common width
-``width`` grid spacings; the weights are integrated with the sample time Ts (Euler).
+**Network inputs** (``inputs``): ``"paper"`` (default) is CC's x_v = [x, f(x)], f the
+elementary hysteresis operator of eq. 17 (curve x²); ``"dahl"`` (a change from the paper)
+is [x, f_D(x), ẋ] with the exponential operator f_D = s − (s − f_e)·e^(−|x − x_e|/ℓ)
+(:func:`piezolab.hysteresis.dahl_operator`, s the direction of motion, ℓ =
+``dahl_length_um``): at constant speed LuGre's bristle state is exactly this (h/g, Dahl's
+model), so the friction is a smooth, nearly linear function of f_D, which flips from −1
+to +1 over the few ℓ after a reversal where the paper's f(x_e) ± (x − x_e)² hardly
+moves; ẋ separates the Stribeck and viscous parts. ℓ has no default: it is a property of
+the stage's friction, so it comes from data — a ``second_order`` model's
+``friction_length_um``, which the identification fits on its records
+(:func:`piezolab.identify.friction.fit_friction_length`), or the user. With a reference
+both inputs are evaluated on x_d(k + ``lead``), ẋ_d(k + ``lead``) (noise-free: a
+hysteresis operator fed the 2 nm-noisy measurement flips direction on every noise wiggle
+at low speed; the lead, 3 samples, aligns the update with the error it corrects),
+otherwise on the observer's x̂, v̂. Basis: normalised Gaussians (eq. 18) on a grid of
+``centers`` per input (default ``DEFAULT_CENTERS``) over ``input_ranges`` (default: the
+reference's range, the operator's range along three passes of it, ±max|ẋ_d|), common
+width ``width`` grid spacings; the weights are integrated with the sample time Ts (Euler).
+
+**Model.** ``k_over_T``, ``c_over_T``, ``m_over_T`` have no defaults: they are the stage's
+(an identified ``second_order`` model's, :func:`services.control.runner.compound_linear_part`).
 """
 
 from __future__ import annotations
@@ -62,11 +69,15 @@ from scipy.signal import cont2discrete, place_poles
 
 from piezolab.control.base import register_controller
 from piezolab.control.pid import clamp_with_conditional_integration
+from piezolab.hysteresis import dahl_increment
 
 __all__ = ["CompoundController", "DahlOperator", "ElementaryOperator", "lqr_matrices"]
 
 FS = 30000.0
 UM = 1e6
+# Gaussians per network input: 3 along x (the friction hardly depends on the position), 7 along
+# the hysteresis operator (and ẋ) where the friction changes.
+DEFAULT_CENTERS = {"paper": (3, 7), "dahl": (3, 7, 7)}
 _FIELDS = ("k_over_T", "c_over_T", "m_over_T", "q", "r_weight", "time_unit_s", "reference", "ff_shift",
            "observer_hz", "rbf", "inputs", "centers", "width", "adapt_gain", "adapt_sign", "dahl_length_um",
            "input_ranges", "lead", "initial_weights", "feedback", "u_min", "u_max", "fs")
@@ -103,7 +114,7 @@ class ElementaryOperator:
 
 
 class DahlOperator:
-    """f ← s − (s − f)·e^(−|Δx|/ℓ): exponential approach to ±1 along the path (rate independent)."""
+    """Stateful scalar form of :func:`piezolab.hysteresis.dahl_operator` (same step, ``dahl_increment``)."""
 
     __slots__ = ("prev", "f", "decay")
 
@@ -111,10 +122,7 @@ class DahlOperator:
         self.prev, self.f, self.decay = x0, f0, 1.0 / length
 
     def __call__(self, x: float) -> float:
-        step = x - self.prev
-        if step != 0.0:
-            s = 1.0 if step > 0.0 else -1.0
-            self.f = s - (s - self.f) * math.exp(-abs(step) * self.decay)
+        self.f = dahl_increment(self.f, x - self.prev, self.decay)
         self.prev = x
         return self.f
 
@@ -153,15 +161,24 @@ class CompoundController:
     only moves in the direction that unclamps and the weights are frozen (anti-windup).
     """
 
-    def __init__(self, *, k_over_T: float = 2.0e5, c_over_T: float = 12.6, m_over_T: float = 0.02,
+    def __init__(self, *, k_over_T: float, c_over_T: float, m_over_T: float,
                  q=(10.0, 1.0, 0.01), r_weight: float = 0.1, time_unit_s: float = 1e-3, reference=None,
-                 ff_shift: float = 0.5, observer_hz: float = 3000.0, rbf: bool = True, inputs: str = "dahl",
-                 centers=(3, 7, 7), width: float = 1.0, adapt_gain: float = 20.0, adapt_sign: int = 1,
-                 dahl_length_um: float = 2.5, input_ranges=None, lead: int = 3, initial_weights=None,
+                 ff_shift: float = 0.5, observer_hz: float = 3000.0, rbf: bool = True, inputs: str = "paper",
+                 centers=None, width: float = 1.0, adapt_gain: float = 20.0, adapt_sign: int = 1,
+                 dahl_length_um: float | None = None, input_ranges=None, lead: int = 3, initial_weights=None,
                  feedback: bool = True, u_min: float = 0.0, u_max: float = 10.0, fs: float = FS) -> None:
-        for name, value in (("k_over_T", k_over_T), ("c_over_T", c_over_T), ("m_over_T", m_over_T),
-                            ("r_weight", r_weight), ("time_unit_s", time_unit_s), ("observer_hz", observer_hz),
-                            ("width", width), ("dahl_length_um", dahl_length_um), ("fs", fs)):
+        if inputs not in ("paper", "dahl"):
+            raise ValueError(f"compound.inputs: must be 'paper' or 'dahl', got {inputs!r}")
+        if inputs == "dahl" and dahl_length_um is None:
+            raise ValueError("compound.dahl_length_um: the 'dahl' input needs the Dahl length (µm) of the stage's "
+                             "friction: give it, or a second_order model whose identification found one "
+                             "(friction_length_um, from a record with slow travel and reversals)")
+        positive = [("k_over_T", k_over_T), ("c_over_T", c_over_T), ("m_over_T", m_over_T),
+                    ("r_weight", r_weight), ("time_unit_s", time_unit_s), ("observer_hz", observer_hz),
+                    ("width", width), ("fs", fs)]
+        if inputs == "dahl":
+            positive.append(("dahl_length_um", dahl_length_um))
+        for name, value in positive:
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"compound.{name}: must be a finite number > 0, got {value!r}")
         for name, value in (("ff_shift", ff_shift), ("adapt_gain", adapt_gain), ("u_min", u_min), ("u_max", u_max)):
@@ -171,13 +188,11 @@ class CompoundController:
             raise ValueError(f"compound.u_min: must be below u_max={u_max}, got {u_min}")
         if adapt_sign not in (1, -1):
             raise ValueError(f"compound.adapt_sign: must be +1 or -1, got {adapt_sign!r}")
-        if inputs not in ("paper", "dahl"):
-            raise ValueError(f"compound.inputs: must be 'paper' or 'dahl', got {inputs!r}")
         q = tuple(float(v) for v in q)
         if len(q) != 3 or not all(math.isfinite(v) and v >= 0 for v in q):
             raise ValueError(f"compound.q: three finite weights >= 0 are required, got {q!r}")
         n_inputs = 2 if inputs == "paper" else 3
-        centers = tuple(int(c) for c in centers)
+        centers = DEFAULT_CENTERS[inputs] if centers is None else tuple(int(c) for c in centers)
         if len(centers) != n_inputs or min(centers) < 1:
             raise ValueError(f"compound.centers: {n_inputs} counts >= 1 are required for inputs={inputs!r}, "
                              f"got {centers!r}")
@@ -188,7 +203,7 @@ class CompoundController:
         self.ff_shift, self.observer_hz, self.fs = float(ff_shift), float(observer_hz), float(fs)
         self.rbf, self.inputs, self.centers, self.width = bool(rbf), inputs, centers, float(width)
         self.adapt_gain, self.adapt_sign = float(adapt_gain), int(adapt_sign)
-        self.dahl_length_um = float(dahl_length_um)
+        self.dahl_length_um = None if dahl_length_um is None else float(dahl_length_um)
         self.lead, self.u_min, self.u_max = int(lead), float(u_min), float(u_max)
         self.feedback = bool(feedback)
         self.reference = None if reference is None else np.array(reference, dtype=np.float64)

@@ -6,7 +6,7 @@
     G(s) = \\frac{X(s)}{U(s)} = \\frac{1}{(m/T)s^2 + (c/T)s + k/T}
 
 Only the ratios m/T, c/T, k/T are identifiable from (u, x): :class:`SecondOrderActuator`
-learns them (SI: kg/(N/V) = V·s²/m, V·s/m, V/m; PLANT.md's truth is 0.02, 12.6, 2e5) and
+learns them (SI: kg/(N/V) = V·s²/m, V·s/m, V/m) and
 :meth:`SecondOrderActuator.physical` turns them into m, c, k for a given T.
 
 Fit, in two stages, on a record from rest (u in V, y in µm, sampled with a zero-order
@@ -37,13 +37,11 @@ three are within 1e-5 (residual 2 nm, the sensor noise).
 
 Which record the compound controller's model comes from:
 
-* ``piezolab bench tracking`` (:func:`piezolab.control.certificate.run_compound_experiment`)
-  fits on the friction-free actuator, i.e. the model is the plant's linear part exactly,
-  as CC assumes (H = −F_h/T is then the friction alone).
-* The runs API cannot switch a stage's friction off: an identification run with method
-  ``second_order`` (:func:`piezolab.identify.procedure.identify`) fits this multisine as
-  stage ``cc1`` (the actuator *with* friction) plays it, so it gets the biased ratios
-  above; the friction's linear share (σ1, σ0 in pre-sliding) then sits in the model
+* Both ``piezolab bench tracking`` (:func:`piezolab.control.certificate.identify_actuator`)
+  and an identification run with method ``second_order``
+  (:func:`piezolab.identify.procedure.identify`) fit this multisine as the actuator *with*
+  friction plays it (a stage cannot switch its friction off, and the bench uses only what
+  a run records), so they get the biased ratios above; the friction's linear share (σ1, σ0 in pre-sliding) then sits in the model
   and H is what is left. Measured (bench's compound experiment, seed 0, XT reference
   three times, third pass) with the friction-free model vs the one fitted on the record
   with friction:
@@ -172,10 +170,27 @@ class SecondOrderActuator:
 
             raise NotFittedError("This SecondOrderActuator is not fitted yet: call fit(u, y, fs) first")
 
-    def model(self, fitted_on: dict[str, Any] | None = None) -> SecondOrderModel:
-        """The fitted ratios as a serialisable :class:`~piezolab.models.second_order.SecondOrderModel`."""
+    def fit_friction(self, records, fs: float | None = None) -> "SecondOrderActuator":
+        """The Dahl length of what the fitted ratios leave unexplained in ``records`` ((u, y) pairs).
+
+        :func:`piezolab.identify.friction.fit_friction_length`; sets ``friction_fit_`` (its
+        :class:`~piezolab.identify.friction.FrictionFit`) and ``friction_length_um_`` (None
+        when the records do not show a length: a broadband multisine alone does not).
+        """
+        from piezolab.identify.friction import fit_friction_length
+
         self._check_fitted()
-        return SecondOrderModel(self.k_over_T_, self.c_over_T_, self.m_over_T_, self.fs_, fitted_on)
+        ratios = {"k_over_T": self.k_over_T_, "c_over_T": self.c_over_T_, "m_over_T": self.m_over_T_}
+        self.friction_fit_ = fit_friction_length(ratios, records, self.fs_ if fs is None else float(fs))
+        self.friction_length_um_ = self.friction_fit_.length_um
+        return self
+
+    def model(self, fitted_on: dict[str, Any] | None = None) -> SecondOrderModel:
+        """The fitted ratios (and friction length, once :meth:`fit_friction` ran) as a
+        serialisable :class:`~piezolab.models.second_order.SecondOrderModel`."""
+        self._check_fitted()
+        return SecondOrderModel(self.k_over_T_, self.c_over_T_, self.m_over_T_, self.fs_, fitted_on,
+                                getattr(self, "friction_length_um_", None))
 
     def physical(self, T: float) -> dict[str, float]:
         """m (kg), c (N·s/m), k (N/m) for the actuator constant ``T`` (N/V)."""
@@ -188,8 +203,7 @@ class SecondOrderActuator:
         b, a = zoh_coefficients(self.k_over_T_, self.c_over_T_, self.m_over_T_, fs)
         return lfilter(b, a, np.asarray(u, dtype=np.float64))
 
-    def relative_errors(self, truth: dict[str, float] | None = None) -> dict[str, float]:
-        """(estimate − truth)/truth of k/T, c/T, m/T (truth: PLANT.md's 2e5, 12.6, 0.02)."""
+    def relative_errors(self, truth: dict[str, float]) -> dict[str, float]:
+        """(estimate − truth)/truth of the ratios named in ``truth`` (a simulated plant's, for tests)."""
         self._check_fitted()
-        truth = truth or {"k_over_T": 2.0e5, "c_over_T": 12.6, "m_over_T": 0.02}
         return {name: getattr(self, name + "_") / value - 1.0 for name, value in truth.items()}

@@ -114,26 +114,39 @@ def _fit_hammerstein_delay(degenerate, sweep, heldout, extra, options, progress)
 
 
 def _fit_second_order(degenerate, sweep, heldout, extra, options, progress):
-    """CC eq. 3's linear part m/T, c/T, k/T (:class:`~piezolab.identify.continuous.SecondOrderActuator`).
+    """CC eq. 3's linear part m/T, c/T, k/T (:class:`~piezolab.identify.continuous.SecondOrderActuator`),
+    and the Dahl length of what it leaves unexplained.
 
-    Fitted on the ``sweep`` record alone, simulated from rest: the other records each start
-    from rest again (a simulated stage is reset before each), which one free-run simulation
-    of them end to end would not reproduce. The record it is meant for is the multisine of
-    :func:`~piezolab.identify.continuous.identification_excitation` (5 Hz–3 kHz, 1.5–8.5 V).
-    On a stage with friction (``cc1``, the only kind a run can play on) the ratios absorb the
-    friction's linear share: see :mod:`piezolab.identify.continuous` for how much, and what
-    it changes in the compound controller's figures.
+    The ratios are fitted on the ``sweep`` record alone, simulated from rest: the other
+    records each start from rest again (a simulated stage is reset before each), which one
+    free-run simulation of them end to end would not reproduce. The record it is meant for
+    is the multisine of :func:`~piezolab.identify.continuous.identification_excitation`
+    (5 Hz–3 kHz, 1.5–8.5 V). On a stage with friction the ratios absorb the friction's
+    linear share: see :mod:`piezolab.identify.continuous` for how much.
+
+    The friction length (:func:`~piezolab.identify.friction.fit_friction_length`, for the
+    compound controller's ``"dahl"`` input) is fitted on every record but the held-out one:
+    the slow one (``degenerate``: in ``cc2020-compound`` a 5 Hz sine over the input range)
+    is what shows it. The model carries it only when the records explain enough of H.
     """
     from piezolab.identify.continuous import SecondOrderActuator
 
     estimator = _estimator(SecondOrderActuator, options)
     progress(0.2, "output-error fit of m/T, c/T, k/T")
     estimator.fit(sweep.u, sweep.y, fs=sweep.fs)
+    progress(0.7, "Dahl length of the friction the linear part leaves")
+    records = [r for r in (degenerate, sweep, *extra) if r is not None]
+    try:
+        estimator.fit_friction([(r.u, r.y) for r in records], fs=sweep.fs)
+        friction = estimator.friction_fit_.to_dict()
+    except ValueError as error:  # every record too short: the model simply carries no length
+        friction = {"length_um": None, "error": str(error)}
     provenance = {"method": "second_order", "options": estimator.get_params(),
-                  "records": [{"name": sweep.name, "samples": sweep.n_samples, "fs": sweep.fs}]}
+                  "records": [{"name": sweep.name, "samples": sweep.n_samples, "fs": sweep.fs}],
+                  "friction_records": [{"name": r.name, "samples": r.n_samples} for r in records]}
     report = {"rms_residual_um": estimator.rms_residual_um_, "natural_frequency_hz": estimator.natural_frequency_hz_,
               "damping_ratio": estimator.damping_ratio_, "static_gain_um_per_v": estimator.static_gain_um_per_v_,
-              "arx": estimator.arx_}
+              "arx": estimator.arx_, "friction": friction}
     return estimator.model(fitted_on=provenance), report
 
 

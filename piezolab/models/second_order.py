@@ -42,6 +42,8 @@ class SecondOrderModel:
     m_over_T: float
     fs: float = 30000.0
     fitted_on: dict[str, Any] | None = field(default=None, compare=False)
+    # The Dahl length (µm) the identification records showed (piezolab.identify.friction), or None.
+    friction_length_um: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("k_over_T", "c_over_T", "m_over_T", "fs"):
@@ -49,6 +51,10 @@ class SecondOrderModel:
             if not (isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
                     and value > 0):
                 raise ValueError(f"second_order.{name}: must be a finite number > 0, got {value!r}")
+        length = self.friction_length_um
+        if length is not None and not (isinstance(length, int | float) and not isinstance(length, bool)
+                                       and math.isfinite(length) and length > 0):
+            raise ValueError(f"second_order.friction_length_um: must be a finite number > 0 or null, got {length!r}")
 
     @property
     def static_gain_um_per_v(self) -> float:
@@ -73,12 +79,16 @@ class SecondOrderModel:
         return lfilter(b, a, np.asarray(u, dtype=np.float64))
 
     def to_json(self) -> dict[str, Any]:
-        return envelope("second_order", {**self.controller_settings(), "fs": float(self.fs)}, self.fitted_on)
+        params = {**self.controller_settings(), "fs": float(self.fs)}
+        if self.friction_length_um is not None:
+            params["friction_length_um"] = float(self.friction_length_um)
+        return envelope("second_order", params, self.fitted_on)
 
     @classmethod
     def _from_params(cls, params: dict[str, Any], fitted_on: dict[str, Any] | None) -> "SecondOrderModel":
         try:
+            length = params.get("friction_length_um")
             return cls(float(params["k_over_T"]), float(params["c_over_T"]), float(params["m_over_T"]),
-                       float(params["fs"]), fitted_on)
+                       float(params["fs"]), fitted_on, None if length is None else float(length))
         except KeyError as missing:
             raise ValueError(f"model.params.{missing.args[0]}: required for a second_order model") from None

@@ -79,6 +79,12 @@ def compound_linear_part(spec: dict[str, Any]) -> dict[str, Any]:
     if given:
         raise ValueError(f"controller.model: give either a model or {', '.join(given)}, not both")
     spec.update(model.controller_settings())
+    if spec.get("inputs") == "dahl" and spec.get("dahl_length_um") is None:
+        if model.friction_length_um is None:
+            raise ValueError("compound.dahl_length_um: the 'dahl' input needs the stage's Dahl length and the model's "
+                             "identification found none (its records lacked slow travel with reversals; see "
+                             "piezolab.identify.friction): give dahl_length_um, or use inputs 'paper'")
+        spec["dahl_length_um"] = float(model.friction_length_um)
     return spec
 
 

@@ -104,6 +104,9 @@ def test_the_identification_run_on_cc1_produces_a_second_order_model(runs):
     # free run on the seed-1 multisine: ~0.7 µm RMS (its max error, ~9.5 µm, is at the 0 → 5 V step
     # the record starts with, where the LuGre stiction holds the actuator back)
     assert ident["metrics"]["x"]["second_order"]["rms_err_um"] < 1.0
+    # The slow record shows the friction's transition length, which the model carries for the
+    # compound runs' Dahl inputs (they could not be built without it).
+    assert params["friction_length_um"] > 0
 
 
 def test_the_compound_runs_carry_the_certificate_and_score_the_last_pass(runs):

@@ -166,8 +166,9 @@ def test_the_cc_actuator_runs_compiled_too():
 def test_controllers_without_a_compiled_form_are_stepped_from_python():
     # The compound controller has no compiled form: both executors step it from Python, alike.
     reference = REFERENCE[:1500]
-    assert compiled_form(CompoundController(reference=reference)) is None
-    _assert_same(lambda: {"x": CompoundController(reference=reference)}, reference[:, None], compiled=False,
+    linear_part = {"k_over_T": 2.0e5, "c_over_T": 12.6, "m_over_T": 0.02}  # cc-actuator's (PLANT.md)
+    assert compiled_form(CompoundController(**linear_part, reference=reference)) is None
+    _assert_same(lambda: {"x": CompoundController(**linear_part, reference=reference)}, reference[:, None], compiled=False,
                  plant="cc-actuator")
 
 

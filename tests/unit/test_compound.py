@@ -15,8 +15,10 @@ from piezolab.control.certificate import (
     certificate_for,
     change_units,
     closed_loop,
+    identify_actuator,
     inside_bound,
     lyapunov,
+    minimum_radius,
     run_compound_experiment,
     score_pass,
     theorem1,
@@ -34,15 +36,16 @@ TRUTH = {"k_over_T": 2.0e5, "c_over_T": 12.6, "m_over_T": 0.02}
 
 @pytest.fixture(scope="module")
 def experiment():
-    return run_compound_experiment(seed=0, passes=3)
+    return run_compound_experiment(seed=0, passes=3, inputs="dahl")
 
 
 @pytest.fixture(scope="module")
 def adaptive_runs():
     """The same closed loop with the implemented and the printed adaptation sign, and w*."""
     runs = {}
+    length = identify_actuator("cc-actuator").friction_length_um_  # the Dahl length the records show
     for sign in (1, -1):
-        ctrl = CompoundController(reference=REF, adapt_sign=sign)
+        ctrl = CompoundController(**TRUTH, reference=REF, adapt_sign=sign, inputs="dahl", dahl_length_um=length)
         runs[sign] = (ctrl, closed_loop(ctrl, REF, passes=3, record_features=sign == 1, weight_stride=50))
     good = runs[1][1]
     last = slice(2 * N, 3 * N)
@@ -62,20 +65,20 @@ def identify(friction_free: bool) -> SecondOrderActuator:
 
 def test_identification_of_the_linear_part():
     clean = identify(friction_free=True)
-    for name, value in clean.relative_errors().items():
+    for name, value in clean.relative_errors(TRUTH).items():
         assert abs(value) < 1e-3, name  # friction-free: within 0.1 % (measured ≤ 1e-5)
     assert clean.natural_frequency_hz_ == pytest.approx(503.3, abs=0.5)
     assert clean.damping_ratio_ == pytest.approx(0.0996, abs=1e-3)
     assert clean.physical(5.0) == pytest.approx({"m": 0.1, "c": 63.0, "k": 1e6, "T": 5.0}, rel=1e-3)
     rough = identify(friction_free=False)
-    errors = rough.relative_errors()
+    errors = rough.relative_errors(TRUTH)
     # LuGre friction: k/T stays within 0.1 %, but the bristles' pre-sliding damping σ1 and
     # stiffness σ0 show up as ~3.5x the damping and a ~22 % lighter mass in a linear fit.
     assert abs(errors["k_over_T"]) < 2e-3
     assert 1.5 < errors["c_over_T"] < 3.5
     assert -0.35 < errors["m_over_T"] < -0.1
     arx = SecondOrderActuator(method="arx").fit(*_clean_record())
-    assert abs(arx.relative_errors()["k_over_T"]) < 1e-3 and abs(arx.relative_errors()["c_over_T"]) < 0.02
+    assert abs(arx.relative_errors(TRUTH)["k_over_T"]) < 1e-3 and abs(arx.relative_errors(TRUTH)["c_over_T"]) < 0.02
 
 
 def _clean_record():
@@ -97,7 +100,7 @@ def test_identification_rejects_bad_input():
 
 
 def test_riccati_is_the_algebraic_riccati_equation_not_eq16():
-    ctrl = CompoundController()
+    ctrl = CompoundController(**TRUTH)
     A, B, Q, R, P = ctrl.A, ctrl.B, ctrl.Q, ctrl.R, ctrl.P
     scale = np.abs(A.T @ P).max() + np.abs(Q).max()
     care = A.T @ P + P @ A - P @ B @ np.linalg.solve(R, B.T) @ P + Q
@@ -114,7 +117,7 @@ def test_riccati_is_the_algebraic_riccati_equation_not_eq16():
 
 
 def test_feedforward_alone_tracks_on_the_friction_free_actuator():
-    ctrl = CompoundController(reference=REF, rbf=False, feedback=False)
+    ctrl = CompoundController(**TRUTH, reference=REF, rbf=False, feedback=False)
     run = closed_loop(ctrl, REF, passes=1, friction_free=True)
     settled = slice(1500, N)  # the start from rest rings out with ζ = 0.1 (τ = 3.2 ms): skip 50 ms
     true_err = np.abs(run["r"] - run["position"])[settled]
@@ -124,7 +127,7 @@ def test_feedforward_alone_tracks_on_the_friction_free_actuator():
     # eq. 12 as printed, u1 = −(m ẍ_d + c ẋ_d + k x_d)/T, asks for negative voltages throughout
     assert np.all(-ctrl._u1_table < 0.0)
     # without the half-sample ZOH shift the same feedforward lags
-    late = closed_loop(CompoundController(reference=REF, rbf=False, feedback=False, ff_shift=0.0), REF,
+    late = closed_loop(CompoundController(**TRUTH, reference=REF, rbf=False, feedback=False, ff_shift=0.0), REF,
                        passes=1, friction_free=True)
     assert np.abs(late["r"] - late["position"])[settled].max() > 20 * true_err.max()
 
@@ -154,13 +157,13 @@ def test_lyapunov_function_decreases_only_with_the_implemented_sign(adaptive_run
 
 
 def test_certificate_numbers():
-    ctrl = CompoundController()
+    ctrl = CompoundController(**TRUTH)
     cert = certificate_for(ctrl, 0.2)
     assert cert.gamma > 0 and cert.eta == pytest.approx(cert.lambda_min_M / (2 * cert.lambda_max_N))
     assert cert.bound == pytest.approx(np.sqrt(cert.alpha / cert.gamma), rel=1e-12)
     assert cert.bound == pytest.approx(2 * 0.2 * np.sqrt(cert.lambda_max_N) / cert.lambda_min_M, rel=1e-12)
     assert cert.alpha == pytest.approx(0.2 ** 2 / cert.eta)
-    assert cert.informative and "informative" in cert.explanation
+    assert cert.below_stroke and "below the stroke" in cert.explanation
     # any other admissible η gives a larger radius; η ≥ λmin(M)/λmax(N) gives γ ≤ 0
     for factor in (0.3, 1.7):
         other = theorem1(ctrl.A, ctrl.B, ctrl.Q, ctrl.R, 0.2, eta=factor * cert.eta)
@@ -174,7 +177,13 @@ def test_certificate_numbers():
     P = solve_continuous_are(A, B, Q, R)
     np.testing.assert_allclose((np.linalg.solve(R, B.T) @ P).ravel(), ctrl.K @ np.linalg.inv(D), rtol=1e-6)
     si = certificate_for(ctrl, 0.2, si=True)
-    assert not si.informative and si.bound > 1e3 and "vacuous" in si.explanation
+    assert not si.below_stroke and si.bound > 1e3 and "vacuous" in si.explanation
+    # The radius minimised over the norm's time unit is no larger than at any unit tried.
+    radius = minimum_radius(ctrl, 0.2)
+    assert radius["radius_min"] <= radius["radius_at_controller_unit"] == pytest.approx(cert.bound)
+    for factor in (1e-2, 0.3, 3.0, 30.0):
+        scaled = change_units(ctrl.A, ctrl.B, ctrl.Q, ctrl.R, 1.0, factor)[:4]
+        assert radius["radius_min"] <= theorem1(*scaled, 0.2).bound * (1 + 1e-9)
 
 
 def test_inside_bound():
@@ -200,11 +209,16 @@ def test_epsilon_is_the_residual_of_the_fitted_network(adaptive_runs):
 
 def test_performance_target(experiment):
     out = experiment
-    assert out["max_err_um"] <= 0.5 * out["max_err_without_rbf_um"]  # measured 0.019 vs 0.080
-    assert out["inside_bound"] and out["informative"]
+    # Identified on the actuator with its friction, ℓ from the records (measured 0.018 vs 0.060).
+    assert out["max_err_um"] <= 0.5 * out["max_err_without_rbf_um"]
+    assert out["dahl_length_um"] == out["friction_fit"]["length_um"] and out["friction_fit"]["explained"] > 0.5
+    assert out["inside_bound"]
     assert out["gamma"] > 0 and out["bound"] == pytest.approx(np.sqrt(out["alpha"] / out["gamma"]))
+    assert out["radius_min"] <= out["bound"]
+    assert out["radius_over_error"] == pytest.approx(out["radius_min"] / out["max_err_um"])
+    assert out["informative"] is (out["radius_over_error"] <= 10.0)
     assert out["settle_ms"] is not None and out["settle_ms"] < 10.0
-    assert not out["informative_si"]
+    assert not out["below_stroke_si"]
     for key in ("max_err_um", "rms_err_um", "settle_ms", "max_err_without_rbf_um", "gamma", "eta", "bound",
                 "informative", "inside_bound"):
         assert key in out
@@ -235,7 +249,7 @@ def commands(ctrl, n=3000, seed=0):
 @pytest.mark.parametrize("options", [{"reference": REF}, {"reference": REF, "inputs": "paper", "centers": (5, 5)},
                                      {"reference": None}])
 def test_json_round_trip_is_bit_exact(options):
-    ctrl = CompoundController(**options)
+    ctrl = CompoundController(**TRUTH, **options)
     first = commands(ctrl)
     text = json.dumps(ctrl.to_json())
     again = controller_from_json(json.loads(text))
@@ -250,7 +264,7 @@ def test_json_round_trip_is_bit_exact(options):
 
 
 def test_anti_windup_and_clamp():
-    ctrl = CompoundController(reference=None)  # a 30 µm step from rest: the command clamps
+    ctrl = CompoundController(**TRUTH, reference=None)  # a 30 µm step from rest: the command clamps
     plant = make_plant("cc-actuator", seed=0)
     ys, us, integrals = [], [], []
     for _ in range(600):
@@ -268,11 +282,11 @@ def test_anti_windup_and_clamp():
 
 def test_settings_are_validated():
     with pytest.raises(ValueError, match="adapt_sign"):
-        CompoundController(adapt_sign=0)
+        CompoundController(**TRUTH, adapt_sign=0)
     with pytest.raises(ValueError, match="centers"):
-        CompoundController(inputs="paper", centers=(3, 7, 7))
+        CompoundController(**TRUTH, inputs="paper", centers=(3, 7, 7))
     with pytest.raises(ValueError, match="r_weight"):
-        CompoundController(r_weight=0.0)
+        CompoundController(**TRUTH, r_weight=0.0)
     with pytest.raises(ValueError, match="unknown fields"):
         CompoundController.from_json({"type": "compound", "gain": 1.0})
 
@@ -307,3 +321,48 @@ def test_model_matrices_are_cc_eq10():
     A, B = lqr_matrices(2e5, 12.6, 0.02, 1.0)
     np.testing.assert_allclose(A, [[0, 1, 0], [0, 0, 1], [0, -1e7, -630.0]])
     np.testing.assert_allclose(B.ravel(), [0, 0, -5e7])  # µm/s² per V: −T/m
+
+
+# ---------------------------------------------------------------------- no plant constants
+
+
+def test_the_model_has_no_default_and_the_dahl_input_no_default_length():
+    with pytest.raises(TypeError, match="k_over_T"):
+        CompoundController(reference=REF)
+    assert CompoundController(**TRUTH).inputs == "paper"
+    with pytest.raises(ValueError, match="compound.dahl_length_um"):
+        CompoundController(**TRUTH, inputs="dahl")
+    assert CompoundController(**TRUTH, inputs="dahl", dahl_length_um=1.7).dahl_length_um == 1.7
+
+
+@pytest.mark.parametrize("length_um", [0.4, 2.0, 9.0])
+def test_the_friction_length_is_recovered_from_a_record_that_shows_it(length_um):
+    """A record whose unexplained part is a·f_D(x; ℓ) (+ sensor noise): the fit finds ℓ."""
+    from piezolab.hysteresis import dahl_operator
+    from piezolab.identify.friction import fit_friction_length
+
+    fs, rng = 30000.0, np.random.default_rng(1)
+    t = np.arange(18000) / fs
+    x_um = 20.0 + 15.0 * np.sin(2 * np.pi * 5.0 * t - np.pi / 2)
+    model = {"k_over_T": 2.0e5, "c_over_T": 1e-9, "m_over_T": 1e-12}  # H = (k/T)·x − u
+    applied = model["k_over_T"] * x_um * 1e-6 - 0.4 * dahl_operator(x_um, length_um, x0=x_um[0])
+    measured = x_um + rng.normal(0.0, 0.002, len(x_um))
+    fit = fit_friction_length(model, [(applied, measured)], fs)
+    assert fit.length_um == pytest.approx(length_um, rel=0.05)
+    assert fit.explained > 0.95 and fit.coefficients[0] == pytest.approx(0.4, rel=0.05)
+    # A record without the operator's signature shows no length.
+    plain = fit_friction_length(model, [(model["k_over_T"] * x_um * 1e-6 + rng.normal(0, 0.01, len(x_um)), measured)], fs)
+    assert plain.length_um is None and plain.explained < 0.5
+
+
+def test_a_model_with_a_friction_length_gives_the_dahl_input_its_length():
+    from piezolab.models.second_order import SecondOrderModel
+    from services.control.runner import compound_linear_part
+
+    with_length = SecondOrderModel(**TRUTH, friction_length_um=2.2).to_json()
+    spec = compound_linear_part({"type": "compound", "model": with_length, "inputs": "dahl"})
+    assert spec["dahl_length_um"] == 2.2 and spec["k_over_T"] == TRUTH["k_over_T"]
+    without = SecondOrderModel(**TRUTH).to_json()
+    with pytest.raises(ValueError, match="compound.dahl_length_um"):
+        compound_linear_part({"type": "compound", "model": without, "inputs": "dahl"})
+    assert "dahl_length_um" not in compound_linear_part({"type": "compound", "model": without})

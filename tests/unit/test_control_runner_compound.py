@@ -93,7 +93,10 @@ def test_the_certificate_is_in_the_metrics_and_replays_the_run(compound_runs):
     assert cert["bound"] == pytest.approx(np.sqrt(cert["epsilon"] ** 2 / cert["eta"] / cert["gamma"]))
     assert cert["units"] == "X = [µm·ms, µm, µm/ms], u in V"
     assert cert["replay_max_diff_v"] == 0.0  # the replay is the stage's run, sample for sample
-    assert cert["informative"] is (cert["bound"] < 50.0)
+    assert cert["below_stroke"] is (cert["bound"] < 50.0)
+    assert cert["radius_min"] <= cert["bound"]
+    assert cert["radius_over_error"] == pytest.approx(cert["radius_min"] / cert["observed_max_err_um"])
+    assert cert["informative"] is (cert["radius_over_error"] <= 10.0)
     assert cert["inside_bound"] is (cert["max_norm_X"] <= cert["bound"])
 
 

@@ -103,7 +103,8 @@ def _resolved(controller: dict, references: dict, axis: str) -> dict:
     for key in ("model", "tuning_model"):
         if isinstance(spec.get(key), str) and spec[key].startswith("run:"):
             method = spec[key].split("/")[2]
-            spec[key] = (SecondOrderModel(*CC_LINEAR_PART).to_json() if method == "second_order"
+            # second_order: the friction length an identification with a slow record finds (≈ 2.8 µm)
+            spec[key] = (SecondOrderModel(*CC_LINEAR_PART, friction_length_um=2.8).to_json() if method == "second_order"
                          else exact_model(spec[key].split("/")[1]).to_json())
     return resolve_controller(spec, references["all"][axis], None, reference_pass=references["pass"][axis])
 
