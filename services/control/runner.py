@@ -109,6 +109,9 @@ def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: Ident
     compound = spec.get("type") == "compound"
     if compound and "model" in spec:
         spec = compound_linear_part(spec)
+    elif compound and not {"k_over_T", "c_over_T", "m_over_T"} <= set(spec):
+        raise ValueError("compound.model: a compound controller needs the stage's linear part: a second_order "
+                         "model (an identification run's), or k_over_T, c_over_T and m_over_T")
     if spec.get("reference") == "auto":
         samples = reference_pass if compound and reference_pass is not None else reference
         spec["reference"] = [float(value) for value in samples]

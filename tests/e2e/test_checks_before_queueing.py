@@ -77,7 +77,8 @@ def test_a_stage_that_is_no_key_chunk_is_422_for_runs_and_batches(base, stage):
     ({"type": "pid", "kp": 0.3, "gain": 2}, "axes.x.controller"),
     ({"type": "pid", "kp": 0.3, "u_min": 5, "u_max": 1}, "axes.x.controller.u_min"),
     ({"type": "imc", "a_f": 0.3}, "axes.x.controller"),  # an IMC controller needs its model
-    ({"type": "compound", "q": [1, 1]}, "axes.x.controller.q"),
+    ({"type": "compound", "k_over_T": 2e5, "c_over_T": 12.6, "m_over_T": 0.02, "q": [1, 1]}, "axes.x.controller.q"),
+    ({"type": "compound", "q": [1, 1, 1]}, "axes.x.controller.model"),  # no linear part: no default one
     ({"type": "imc", "model": "job-000000000000", "a_f": 0.3}, "axes.x.controller.model"),
 ])
 def test_controllers_are_checked_against_the_registry_before_queueing(base, controller, field):
