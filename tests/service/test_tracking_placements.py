@@ -101,7 +101,8 @@ def test_an_xy_loop_with_a_python_stepped_controller_is_the_same_in_both_placeme
 
     reference = design("xt_reference", {"n_samples": 1200}, 30000.0).samples
     controllers = {"x": {"type": "pid", "kp": 0.02, "ki": 0.02, "kd": 0.0},
-                   "y": CompoundController(reference=reference).to_json()}
+                   "y": CompoundController(k_over_T=2.0e5, c_over_T=12.6, m_over_T=0.02,  # cc-actuator's linear part
+                                           reference=reference).to_json()}
     references = {"x": reference, "y": reference - 5.0}
     kwargs = dict(reset=True, preposition={"x": float(reference[0]) - 3.0, "y": float(reference[0]) - 8.0})
     colocated = stage.run_colocated(controllers, references, **kwargs)
