@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.ident import make_records
-from piezolab.control.certificate import run_compound_experiment
+from benchmarks.compound import identify_actuator, run_compound_experiment
 from piezolab.control.feedforward import FeedforwardPID
 from piezolab.control.imc import IMCController
 from piezolab.control.tracking import run_tracking
@@ -125,7 +125,6 @@ def compound_on_every_actuator(seed: int) -> tuple[dict[str, Any], dict[str, Any
     Returns (cc-actuator's {"paper_inputs", "dahl_inputs", "best_inputs"} in full, and
     ``{plant: {"paper_inputs": C, "best_inputs": C}}`` with C the ``CC_ZOO_KEYS``).
     """
-    from piezolab.control.certificate import identify_actuator
     from piezolab.plants.cc_zoo import cc_zoo_members
 
     full, zoo = {}, {}

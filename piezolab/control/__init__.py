@@ -6,7 +6,7 @@ controller module is imported here so that its type is registered.
 """
 
 from piezolab.control.base import CONTROLLER_TYPES, Controller, controller_from_json, register_controller
-from piezolab.control.certificate import Certificate, certificate_for, inside_bound, run_compound_experiment, theorem1
+from piezolab.control.certificate import Certificate, certificate_for, inside_bound, theorem1
 from piezolab.control.compound import CompoundController
 from piezolab.control.feedforward import FeedforwardPID
 from piezolab.control.imc import IMCController
@@ -16,5 +16,5 @@ from piezolab.control.tuning import ZieglerNichols, ziegler_nichols
 
 __all__ = ["CONTROLLER_TYPES", "Certificate", "CompoundController", "Controller", "FeedforwardPID", "IMCController",
            "PID", "PrePositioner", "TrackingRecord", "ZieglerNichols", "certificate_for", "controller_from_json",
-           "inside_bound", "register_controller", "run_compound_experiment", "run_tracking", "theorem1",
+           "inside_bound", "register_controller", "run_tracking", "theorem1",
            "ziegler_nichols"]

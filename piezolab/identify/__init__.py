@@ -7,7 +7,6 @@ from piezolab.identify.degenerate import (
     normalise_truth,
     one_step_prediction,
     simulate_sandwich,
-    xt_stage_truth,
 )
 from piezolab.identify.nls import DegenerateSandwichNLS
 from piezolab.identify.rgia import RGIAState, convergence_factor, forgetting_factor, rgia_step

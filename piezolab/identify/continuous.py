@@ -37,7 +37,7 @@ three are within 1e-5 (residual 2 nm, the sensor noise).
 
 Which record the compound controller's model comes from:
 
-* Both ``piezolab bench tracking`` (:func:`piezolab.control.certificate.identify_actuator`)
+* Both ``piezolab bench tracking`` (:func:`benchmarks.compound.identify_actuator`)
   and an identification run with method ``second_order``
   (:func:`piezolab.identify.procedure.identify`) fit this multisine as the actuator *with*
   friction plays it (a stage cannot switch its friction off, and the bench uses only what

@@ -148,7 +148,7 @@ def normalise_truth(b1, a1, b2, a2, h_slope: float, orders: SandwichOrders | Non
 
     ``b1, a1, b2, a2`` are full LTI coefficient vectors (``b`` with its leading delay
     zeros, ``a[0] = 1``), ``h_slope`` the slope of H's initial branch at the origin
-    (xt-stage X: d(1 − α) = 4.359·0.7). With b21 the first nonzero entry of ``b2``,
+    (for a Bouc–Wen H: d(1 − α)). With b21 the first nonzero entry of ``b2``,
     ŵ2 = w2·b21 and ŵ1 = w1·h_slope·b21, so L̂1 = h_slope·b21·L1, L̂2 = L2/b21; the
     denominators do not change.
     """
@@ -161,15 +161,6 @@ def normalise_truth(b1, a1, b2, a2, h_slope: float, orders: SandwichOrders | Non
     theta = np.concatenate((np.asarray(l1.b)[orders.q1 + 1:], np.asarray(l1.a)[1:],
                             np.asarray(l2.b)[orders.q2 + 2:], np.asarray(l2.a)[1:]))
     return NormalisedTruth(l1, l2, gain, theta)
-
-
-def xt_stage_truth(axis: str = "x") -> NormalisedTruth:
-    """:func:`normalise_truth` for the ``xt-stage`` axis (PLANT.md's table)."""
-    from piezolab.plants.xt_stage import XT_AXES
-
-    a = XT_AXES[axis]
-    return normalise_truth([0.0, a.b1], [1.0, -a.a1, -a.a2], [0.0, a.e1, a.e2], [1.0, -a.c1, -a.c2],
-                           a.d * (1.0 - a.alpha))
 
 
 class OnlineRegressor:

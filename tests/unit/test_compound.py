@@ -10,17 +10,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from piezolab.control.base import controller_from_json
+from benchmarks.compound import closed_loop, identify_actuator, run_compound_experiment, score_pass
 from piezolab.control.certificate import (
     approximation_error,
     certificate_for,
     change_units,
-    closed_loop,
-    identify_actuator,
     inside_bound,
     lyapunov,
     minimum_radius,
-    run_compound_experiment,
-    score_pass,
     theorem1,
 )
 from piezolab.control.compound import CompoundController, DahlOperator, ElementaryOperator, lqr_matrices

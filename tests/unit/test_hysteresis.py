@@ -204,6 +204,32 @@ def test_bouc_wen_models_and_plants_share_no_code():
         assert _kernels.bouc_wen_step not in vars(module).values(), module.__name__
 
 
+# The compiled co-located loop steps the simulated plants' kernels beside the controller (the
+# stage's hot path for a simulated stage): the two control modules that may import them.
+MAY_IMPORT_PLANTS = {"piezolab/control/compiled.py", "piezolab/control/_compiled.py"}
+
+
+def test_identification_models_and_controllers_do_not_import_the_plants():
+    """What a method knows of a stage comes from its records: no estimator, model or controller
+    reads a plant's parameters or code (a constant matching a reference plant is a defect)."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    offenders = []
+    for package in ("identify", "models", "control"):
+        for path in sorted((root / "piezolab" / package).rglob("*.py")):
+            name = path.relative_to(root).as_posix()
+            if name in MAY_IMPORT_PLANTS:
+                continue
+            for node in ast.walk(ast.parse(path.read_text())):
+                modules = ([node.module or ""] if isinstance(node, ast.ImportFrom)
+                           else [alias.name for alias in node.names] if isinstance(node, ast.Import) else [])
+                offenders += [f"{name}:{node.lineno} {module}" for module in modules
+                              if module == "piezolab.plants" or module.startswith("piezolab.plants.")]
+    assert not offenders, offenders
+
+
 @checked
 @given(st.lists(st.floats(0.0, 3.0), min_size=2, max_size=40).map(np.array), st.integers(1, 4))
 def test_bouc_wen_is_rate_independent(w1, m):

@@ -26,13 +26,13 @@ from piezolab.identify import (
     rgia_step,
     simulate_sandwich,
     step1_report,
-    xt_stage_truth,
 )
 from piezolab.identify.degenerate import OnlineRegressor, increments, polynomial
 from piezolab.identify.nls import simulation_and_jacobian
 from piezolab.models.lti import LTIModel
 from piezolab.plants import make_plant
 from piezolab.signals import design
+from plant_truth import xt_stage_truth
 
 TRUTH = xt_stage_truth("x")
 

@@ -15,7 +15,6 @@ import pytest
 from piezolab.hysteresis import pi_operator
 from piezolab.identify._settings import SettingsError
 from piezolab.identify.baselines import ARXEstimator, PIEstimator
-from piezolab.identify.degenerate import xt_stage_truth
 from piezolab.identify.hysteresis_fit import (
     BoucWenFit,
     ExpandedInputNN,
@@ -39,6 +38,7 @@ from piezolab.models.lti import LTIModel
 from piezolab.models.sandwich import SandwichModel
 from piezolab.plants import make_plant
 from piezolab.signals import design
+from plant_truth import xt_stage_truth
 
 FS = 30000.0
 NOISE_UM = 0.002
