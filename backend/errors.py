@@ -166,11 +166,11 @@ def allowed_methods(request: Request) -> list[str]:
     "allowed" because the run lookup's template happens to match the word "check". A path
     the document does not list (the console's files) gets the methods its routes match.
     """
-    templates = [template for template, pattern in _documented_paths(request.app) if pattern.fullmatch(request.url.path)]
-    if templates:
-        operations = request.app.openapi()["paths"][min(templates, key=lambda template: template.count("{"))]
-        documented = {method.upper() for method in operations}
-        return [method for method in _METHODS if method in documented]
+    documented = [(template, methods) for template, pattern, methods in _documented_paths(request.app)
+                  if pattern.fullmatch(request.url.path)]
+    if documented:
+        _, methods = min(documented, key=lambda entry: entry[0].count("{"))
+        return [method for method in _METHODS if method in methods]
     allowed = []
     for method in _METHODS:
         scope = {**request.scope, "method": method}
@@ -179,12 +179,13 @@ def allowed_methods(request: Request) -> list[str]:
     return allowed
 
 
-def _documented_paths(app) -> list[tuple[str, re.Pattern[str]]]:
-    """The OpenAPI path templates of ``app``, each with the pattern of the paths it matches."""
+def _documented_paths(app) -> list[tuple[str, re.Pattern[str], frozenset[str]]]:
+    """Each OpenAPI path template of ``app``: the pattern of the paths it matches, its methods."""
     cached = getattr(app.state, "documented_paths", None)
     if cached is None:
-        cached = [(template, re.compile(re.sub(r"\\\{[^}]*\\\}", "[^/]+", re.escape(template))))
-                  for template in app.openapi()["paths"]]
+        cached = [(template, re.compile(re.sub(r"\\\{[^}]*\\\}", "[^/]+", re.escape(template))),
+                   frozenset(method.upper() for method in operations))
+                  for template, operations in app.openapi()["paths"].items()]
         app.state.documented_paths = cached
     return cached
 

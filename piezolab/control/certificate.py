@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import solve_continuous_are
+from scipy.optimize import minimize_scalar
 
 from piezolab.identify.friction import disturbance_from_record, smoothing_window
 
@@ -140,8 +141,6 @@ def minimum_radius(controller, epsilon: float) -> dict[str, float]:
     a bounded refinement). Returns ``radius_min`` (µm), ``radius_min_time_unit_s`` and
     ``radius_at_controller_unit`` (the controller's own ``time_unit_s``).
     """
-    from scipy.optimize import minimize_scalar
-
     tu = controller.time_unit_s
     A, B, Q, R = controller.A, controller.B, controller.Q, controller.R
 

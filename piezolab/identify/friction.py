@@ -18,7 +18,7 @@ identification of ``cc2020-compound`` (experiments/) plays a slow 5 Hz sine for 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -111,9 +111,7 @@ def fit_friction_length(model: dict[str, float], records: Sequence[tuple[np.ndar
     if not fits:
         raise ValueError(f"records: none is longer than {SKIP_S:g} s plus the smoothing window")
     best = max(fits, key=lambda fit: fit.explained)
-    length = best.best_length_um if best.explained >= MIN_EXPLAINED else None
-    return FrictionFit(length, best.best_length_um, best.rms_v, best.rms_without_v, best.explained,
-                       best.coefficients, best.samples)
+    return replace(best, length_um=best.best_length_um if best.explained >= MIN_EXPLAINED else None)
 
 
 def _fit_one(model: dict[str, float], applied, measured, fs: float) -> FrictionFit | None:
