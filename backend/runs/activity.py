@@ -17,6 +17,7 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
+from backend.runs.columns_cache import MAX_SAMPLES as COLUMNS_MAX_SAMPLES
 from backend.runs.columns_cache import ColumnCollector
 from backend.runs.events import EventHub, LiveDecimator
 from backend.runs.store import RunStore
@@ -91,6 +92,10 @@ class RunActivity:
         self.log = RunLog(self.log_path, run_id=self.run_id, spec=self.spec, fs=fs,
                           per_sample=expected_samples <= PER_SAMPLE_LIMIT)
         self._live = LiveDecimator(self.run_id, fs)
+        if expected_samples > COLUMNS_MAX_SAMPLES:
+            # It will not fit: collecting up to the limit only to drop it would hold that much
+            # memory for nothing (its page reads the log, as for any run without the file).
+            self._columns.overflowed = True
         self.store.update_run(self.run_id, log=str(self.log_path.relative_to(Path(self.settings.data_dir))))
         self.log.write_event("running")
         return self.log

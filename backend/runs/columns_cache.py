@@ -56,6 +56,7 @@ class ColumnCollector:
             for name, values in chunk.items():
                 end = min(len(columns[name]), start + len(values))
                 columns[name][start:end] = values[:end - start]
+        self._chunks = []  # saved: the rows leave memory before the run is announced ended (and trimmed)
         _write(cache_path(log_path), columns, fs)
 
 
