@@ -31,6 +31,12 @@ C, "best_inputs": C}}`` for cc-actuator and every cc zoo member
 (:func:`compound_on_every_actuator`), C = ``{"max_err_um", "max_err_without_rbf_um",
 "radius_min", "radius_over_error", …}``. ``informative`` is defined from the radius over
 the observed error (≤ 10, :func:`piezolab.control.certificate.radius_verdict`).
+``zoo`` is ``{plant: {reference: {controller: M}}}`` over every zoo member and
+``robustness`` ``{plant: {"gain_minus_10pct": M, "gain_plus_10pct": M, "other_seed_model": M}}``
+(:mod:`benchmarks.tracking_zoo`: identification as a run would call it, six controllers,
+the XT reference, two rasters and three steps on each member's rated stroke), with
+``zoo_models`` (what each member's identification gave) and ``zoo_checks`` (the targets
+over the members whose model meets the identification target).
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ import numpy as np
 
 from benchmarks.ident import make_records
 from benchmarks.compound import identify_actuator, run_compound_experiment
+from benchmarks.tracking_zoo import run_zoo
 from piezolab.control.feedforward import FeedforwardPID
 from piezolab.control.imc import IMCController
 from piezolab.control.tracking import run_tracking
@@ -178,6 +185,7 @@ def run(settings: Settings) -> dict:
     xy_metrics, xy_extra = _score({"x": sandwich_imc("x", models_x), "y": sandwich_imc("y", models_y)}, ref, seed)
     compound_inputs, cc_zoo = compound_on_every_actuator(seed)
     compound = compound_inputs["best_inputs"]
+    zoo = run_zoo(seed)
 
     main = {name: x[name] for name in controllers}
     sandwich = main["sandwich_imc"]
@@ -195,6 +203,7 @@ def run(settings: Settings) -> dict:
         "compound": compound,
         "compound_inputs": compound_inputs,
         "cc_zoo": cc_zoo,
+        **zoo,
         "extras": {name: x[name] for name in extras_controllers},
         "details": {"x": details, "xy": {"sandwich_imc": xy_extra}},
         "controllers": {name: _describe(c) for name, c in {**controllers, **extras_controllers}.items()},
@@ -220,6 +229,39 @@ def _fmt(value, spec: str) -> str:
     return "—".rjust(int(spec.split(".")[0])) if value is None else format(value, spec)
 
 
+ZOO_COLUMNS = (("pid", "pid"), ("ff_pid", "ff_ham"), ("ff_pid_sandwich_inverse", "ff_sw"),
+               ("hammerstein_imc", "ham_imc"), ("hammerstein_delay_imc", "hamd_imc"), ("sandwich_imc", "sw_imc"))
+
+
+def zoo_table(result: dict) -> list[str]:
+    """Max error (µm; settle ms for the steps) of each controller on each zoo member and reference."""
+    if "zoo" not in result:
+        return []
+    head = (f"{'zoo plant':<22} {'max µm (steps: settle ms)':<13} "
+            + " ".join(f"{label:>8}" for _, label in ZOO_COLUMNS))
+    lines = ["", head, "-" * len(head)]
+    for plant, refs in result["zoo"].items():
+        model = result["zoo_models"][plant]
+        lines.append(f"{plant:<22} model {model['sandwich_family']} "
+                     f"{_fmt(model['sandwich_validation']['max_err_um'], '7.4f')} µm")
+        for ref, rows in refs.items():
+            if "skipped" in rows:
+                lines.append(f"{'':<22} {ref:<13} ({rows['skipped']})")
+                continue
+            key = "settle_ms" if ref.startswith("step") else "max_err_um"
+            lines.append(f"{'':<22} {ref:<13} " + " ".join(_fmt(rows[name].get(key), '8.4f') for name, _ in ZOO_COLUMNS))
+        rob = result["robustness"][plant]
+        lines.append(f"{'':<22} {'robust':<13} gain -10% {_fmt(rob['gain_minus_10pct']['max_err_um'], '7.4f')}, "
+                     f"+10% {_fmt(rob['gain_plus_10pct']['max_err_um'], '7.4f')}, other seed "
+                     f"{_fmt(rob['other_seed_model']['max_err_um'], '7.4f')}")
+    checks = result["zoo_checks"]
+    lines.append(f"zoo checks over {len(checks['plants'])} members whose model meets "
+                 f"{result['zoo_settings']['identification_target_um']} µm: " + ", ".join(
+                     f"{k} {'ok' if v['ok'] else 'MISSED ' + ','.join(v['failing'])}"
+                     for k, v in checks.items() if k != "plants"))
+    return lines
+
+
 def table(result: dict) -> str:
     lines = [f"{'X axis':<26} {'max err µm':>11} {'rms µm':>9} {'settle ms':>10} {'preview':>8}"]
     lines.append("-" * len(lines[0]))
@@ -243,6 +285,7 @@ def table(result: dict) -> str:
             length = "—" if row["dahl_length_um"] is None else f"{row['dahl_length_um']:.2f}"
             lines.append(f"{plant:<18} {row['inputs']:>6} {row['max_err_um']:8.4f} {row['max_err_without_rbf_um']:9.4f} "
                          f"{row['ratio']:6.2f} {length:>6} {row['radius_min']:7.3f} {row['radius_over_error']:7.1f}")
+    lines.extend(zoo_table(result))
     t = result["tuning"]
     lines.append(f"ZN (classic) from the sandwich's linearisation: Ku {t['ultimate_gain']:.4f} V/µm, "
                  f"Pu {t['ultimate_period_samples']:.3f} samples → Kp {t['kp']:.4f}, Ki {t['ki']:.4f}, Kd {t['kd']:.4f}")

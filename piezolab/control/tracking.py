@@ -25,7 +25,7 @@ import numpy as np
 
 __all__ = ["PrePositioner", "TrackingRecord", "begin_reference", "begin_hold", "run_tracking"]
 
-SIGNALS = ("reference", "command", "applied", "measured", "position")
+SIGNALS = ("reference", "command", "applied", "measured", "position", "true")
 
 
 class PrePositioner:
@@ -95,7 +95,9 @@ class TrackingRecord:
 
     Signals: reference (the pre-positioning target, then r), command (what the
     controller returned, V), applied (clamped, quantised, V), measured and position
-    (noise-free, simulation only) in µm. Scoring starts at row ``start``
+    (noise-free, simulation only) in µm, and true: the sensor's noise-free reading (the
+    plant's ``sensor_true`` where its sensor has a gain or an offset, else the position),
+    what a settling band tighter than the sensor's noise is judged on. Scoring starts at row ``start``
     (= ``preposition_samples``).
     """
 
@@ -159,6 +161,9 @@ def run_tracking(plant, controllers: Mapping[str, Any], references: Mapping[str,
     u = np.zeros((1, len(axes)))
     row = 0
 
+    true_signal = "sensor_true" if "sensor_true" in getattr(plant, "internal_signals", ()) else "position"
+    true_names = [f"{a}.{true_signal}" for a in axes]
+
     def one_sample(targets_now) -> None:
         nonlocal row
         y = plant.measure()
@@ -171,6 +176,7 @@ def run_tracking(plant, controllers: Mapping[str, Any], references: Mapping[str,
             v[2][row] = record[f"{a}.applied"][0]
             v[3][row] = record[f"{a}.measured"][0]
             v[4][row] = record[f"{a}.position"][0]
+            v[5][row] = record[true_names[i]][0]
         for j, i in enumerate(index):
             views[i][0][row] = targets_now[j]
         row += 1
