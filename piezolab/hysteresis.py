@@ -11,6 +11,7 @@ function                       operator                                         
 :func:`pi_operator`            v = p0·x + Σ wᵢ play_{rᵢ}(x)                                 Prandtl–Ishlinskii
 :func:`pi_inverse_parameters`  (r′, w′, p0′) of PI⁻¹, from the initial loading curve       Kuhnen 2003
 :func:`pi_inverse`             x = PI⁻¹[v]
+:func:`poly_inverse`           v = g⁻¹(z), g(v) = v + V Σ cⱼ (v/V)^(j+1) (generalised PI)  Al Janaideh 2009
 =============================  =========================================================  ===============
 
 All of them are rate independent: they depend on the path of the input only, so
@@ -40,6 +41,9 @@ __all__ = [
     "dahl_increment",
     "dahl_operator",
     "play",
+    "poly_inverse",
+    "poly_out",
+    "poly_slope",
 ]
 
 
@@ -169,6 +173,121 @@ def _dahl_kernel(x, x0, f0, decay):
         out[k] = f
         prev = x[k]
     return out
+
+
+# --------------------------------------------------------------------------- output polynomial
+
+
+@numba.njit(cache=True)
+def poly_out(v, coefs, scale):
+    """g(v) = v + V Σⱼ cⱼ (v/V)^(j+1), j = 1…: the generalised PI model's output map (one sample)."""
+    z = v / scale
+    out = v
+    power = z
+    for c in coefs:
+        power = power * z
+        out = out + scale * c * power
+    return out
+
+
+@numba.njit(cache=True)
+def poly_slope(v, coefs, scale):
+    """g'(v)."""
+    z = v / scale
+    out = 1.0
+    power = 1.0
+    for j in range(coefs.shape[0]):
+        power = power * z
+        out = out + (j + 2) * coefs[j] * power
+    return out
+
+
+@numba.njit(cache=True)
+def _branch_end(coefs, scale, direction):
+    """The end of g's increasing branch through 0 towards ``direction`` (±1): where g' = 0,
+    or ±1e3·V when g' stays positive that far (g(0) = 0, g'(0) = 1)."""
+    inside, step = 0.0, 0.5 * scale * direction
+    outside = inside
+    while True:
+        trial = inside + step
+        if abs(trial) > 1e3 * scale:
+            return direction * 1e3 * scale
+        if poly_slope(trial, coefs, scale) <= 0.0:
+            outside = trial
+            break
+        inside, step = trial, 2.0 * step
+    for _ in range(200):
+        middle = 0.5 * (inside + outside)
+        if middle == inside or middle == outside:
+            break
+        if poly_slope(middle, coefs, scale) > 0.0:
+            inside = middle
+        else:
+            outside = middle
+    return inside
+
+
+@numba.njit(cache=True)
+def poly_reach(coefs, scale):
+    """(g(lo), g(hi)): the outputs g's increasing branch through 0, [lo, hi], can give."""
+    return (poly_out(_branch_end(coefs, scale, -1.0), coefs, scale),
+            poly_out(_branch_end(coefs, scale, 1.0), coefs, scale))
+
+
+@numba.njit(cache=True)
+def _poly_inverse_on_branch(z, coefs, scale):
+    lo, hi = _branch_end(coefs, scale, -1.0), _branch_end(coefs, scale, 1.0)
+    if z <= poly_out(lo, coefs, scale):
+        return lo
+    if z >= poly_out(hi, coefs, scale):
+        return hi
+    for _ in range(200):
+        middle = 0.5 * (lo + hi)
+        if middle == lo or middle == hi:
+            break
+        if poly_out(middle, coefs, scale) < z:
+            lo = middle
+        else:
+            hi = middle
+    return 0.5 * (lo + hi)
+
+
+@numba.njit(cache=True)
+def poly_inverse_one(z, coefs, scale):
+    """v = g⁻¹(z) on g's increasing branch through 0, saturated at the branch's ends.
+
+    Newton from v = z (g(v) ≈ v near 0); where it does not end on the branch (g' ≤ 0
+    there, no finite root, or the root misses z: a z beyond what g gives, or a start past
+    the branch's end) v is found by bisection on the branch instead, and a z beyond its
+    reach gives the end nearest to it — the closest output the model can give.
+    """
+    if coefs.shape[0] == 0:
+        return z
+    v = z
+    for _ in range(100):
+        slope = poly_slope(v, coefs, scale)
+        step = (poly_out(v, coefs, scale) - z) / (slope if slope > 1e-6 else 1e-6)
+        v = v - step
+        if abs(step) <= 1e-14 * (1.0 + abs(v)):
+            break
+    if math.isfinite(v) and poly_slope(v, coefs, scale) > 0.0 \
+            and abs(poly_out(v, coefs, scale) - z) <= 1e-9 * (scale + abs(z)):
+        return v
+    return _poly_inverse_on_branch(z, coefs, scale)
+
+
+@numba.njit(cache=True)
+def _poly_inverse_kernel(z, coefs, scale):
+    out = np.empty(z.shape[0])
+    for k in range(z.shape[0]):
+        out[k] = poly_inverse_one(z[k], coefs, scale)
+    return out
+
+
+def poly_inverse(z, coefs, scale: float) -> np.ndarray:
+    """:func:`poly_inverse_one` along a path ``z`` (``coefs`` c₁…, ``scale`` V > 0)."""
+    return _poly_inverse_kernel(np.ascontiguousarray(z, dtype=np.float64),
+                                np.ascontiguousarray(coefs, dtype=np.float64), float(scale))
 
 
 # --------------------------------------------------------------------------- helpers

@@ -25,6 +25,9 @@ import numpy as np
 from numba import njit
 
 from piezolab.hysteresis import pi_inverse_parameters
+from piezolab.hysteresis import poly_inverse_one as _poly_inverse_one
+from piezolab.hysteresis import poly_out as _poly_out
+from piezolab.hysteresis import poly_slope as _poly_slope
 from piezolab.models.hysteresis_models import (BoucWenHysteresis, BoucWenInverse, ExpandedInputNNHysteresis,
                                                GeneralizedPIHysteresis, GeneralizedPIInverse,
                                                bouc_wen_inverse_increment)
@@ -81,42 +84,16 @@ def _play_sum(r, w, y, x):
 
 
 @njit(cache=True)
-def _poly_out(v, coefs, scale):
-    z = v / scale
-    out = v
-    power = z
-    for c in coefs:
-        power = power * z
-        out = out + scale * c * power
-    return out
-
-
-@njit(cache=True)
-def _poly_slope(v, coefs, scale):
-    z = v / scale
-    out = 1.0
-    power = 1.0
-    for j in range(coefs.shape[0]):
-        power = power * z
-        out = out + (j + 2) * coefs[j] * power
-    return out
-
-
-@njit(cache=True)
 def _gpi_forward_step(r, w, linear, coefs, scale, y, w1):
     return _poly_out(linear * w1 + _play_sum(r, w, y, w1), coefs, scale)
 
 
 @njit(cache=True)
 def _gpi_inverse_step(coefs, scale, r_inv, w_inv, p_inv, y, w2):
-    v = w2
-    if coefs.shape[0]:
-        for _ in range(100):
-            slope = _poly_slope(v, coefs, scale)
-            step = (_poly_out(v, coefs, scale) - w2) / (slope if slope > 1e-6 else 1e-6)
-            v = v - step
-            if abs(step) <= 1e-14 * (1.0 + abs(v)):
-                break
+    """One sample of :class:`GeneralizedPIInverse`: v = g⁻¹(w2) on g's increasing branch
+    (:func:`piezolab.hysteresis.poly_inverse_one`: saturated at the branch's end, where an
+    IMC's target can ask for more than g gives), then the PI inverse."""
+    v = _poly_inverse_one(w2, coefs, scale)
     return p_inv * v + _play_sum(r_inv, w_inv, y, v)
 
 

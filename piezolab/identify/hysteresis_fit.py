@@ -39,6 +39,7 @@ from piezolab.models.hysteresis_models import (
     _poly_inverse,
     _poly_out,
     lag,
+    poly_reach,
 )
 
 __all__ = ["BoucWenFit", "ExpandedInputNN", "GeneralizedPI", "LMResult", "NotFittedError", "fit_inverse",
@@ -485,6 +486,9 @@ class GeneralizedPI(_Estimator):
         p_min = self.min_linear * abs(float(x @ y) / max(float(x @ x), 1e-300))
 
         def weights(c):
+            low, high = poly_reach(tuple(c), v_scale)
+            if not (low <= y.min() and y.max() <= high):  # g cannot give the data's outputs: reject
+                return None
             z = _poly_inverse(y, tuple(c), v_scale) - p_min * x
             if not np.all(np.isfinite(z)):
                 return None

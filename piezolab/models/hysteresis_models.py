@@ -37,7 +37,8 @@ import numpy as np
 from numba import njit
 from scipy.signal import lfilter
 
-from piezolab.hysteresis import backlash_inverse, bouc_wen_h, pi_inverse, play
+from piezolab.hysteresis import backlash_inverse, bouc_wen_h, pi_inverse, play, poly_inverse
+from piezolab.hysteresis import poly_reach as _poly_reach
 from piezolab.hysteresis import bouc_wen_increment as bouc_wen_step
 from piezolab.models.base import envelope, register_model
 
@@ -348,22 +349,14 @@ class GeneralizedPIHysteresis:
 
 
 def _poly_inverse(z: np.ndarray, coefs, scale: float) -> np.ndarray:
-    """v with g(v) = z: Newton from v = z (g(v) ≈ v), damped to stay on the increasing part."""
-    v = z.copy()
-    if not coefs:
-        return v
-    with np.errstate(over="ignore", invalid="ignore"):  # a trial inverse far off may overflow: it then shows as inf
-        return _newton(v, z, coefs, scale)
+    """v with g(v) = z on g's increasing branch through 0, saturated at its ends
+    (:func:`piezolab.hysteresis.poly_inverse`); :func:`poly_reach` says what it reaches."""
+    return poly_inverse(z, np.asarray(coefs, dtype=np.float64), scale)
 
 
-def _newton(v: np.ndarray, z: np.ndarray, coefs, scale: float) -> np.ndarray:
-    for _ in range(100):
-        slope = _poly_slope(v, coefs, scale)
-        step = (_poly_out(v, coefs, scale) - z) / np.where(slope > 1e-6, slope, 1e-6)
-        v = v - step
-        if np.all(np.abs(step) <= 1e-14 * (1.0 + np.abs(v))):
-            break
-    return v
+def poly_reach(coefs, scale: float) -> tuple[float, float]:
+    """The outputs (lowest, highest) g's increasing branch through 0 gives."""
+    return _poly_reach(np.asarray(coefs, dtype=np.float64), float(scale))
 
 
 @register_model("gpi_h_inverse")
