@@ -47,10 +47,39 @@ def _fit_arx(degenerate, sweep, heldout, extra, options, progress):
     return _estimator(ARXEstimator, options).fit(*_concatenated([sweep, *extra])).model_, {}
 
 
+# XT 5.1's setting (200 plays, weights by RLS) and the grid the PI baseline's best is chosen from.
+PI_PAPER = {"method": "rls", "n_operators": 200}
+PI_GRID = {"n_operators": (10, 25, 50, 100), "threshold_fraction": (0.25, 0.5, 1.0)}
+
+
 def _fit_pi(degenerate, sweep, heldout, extra, options, progress):
+    """The PI baseline at its best: the paper's setting and non-negative weights (the classical
+    condition for a monotone, invertible PI model) on each of :data:`PI_GRID`'s numbers of
+    plays and largest thresholds (a fraction of half the input's span), every candidate
+    fitted on the same records and scored on the held-out record like every other model;
+    the lowest held-out max error is kept. Options (any :class:`PIEstimator` setting), or no
+    held-out record, fit one model as given."""
     from piezolab.identify.baselines import PIEstimator
 
-    return _estimator(PIEstimator, options).fit(*_concatenated([sweep, *extra])).model_, {}
+    u, y = _concatenated([sweep, *extra])
+    if options or heldout is None:
+        return _estimator(PIEstimator, options).fit(u, y).model_, {}
+    half_span = 0.5 * float(np.ptp(u))
+    candidates = [dict(PI_PAPER)] + [{"method": "nnls", "n_operators": n, "max_threshold": fraction * half_span}
+                                     for n in PI_GRID["n_operators"] for fraction in PI_GRID["threshold_fraction"]]
+    rows, best = [], None
+    for i, settings in enumerate(candidates):
+        progress(0.1 + 0.8 * i / len(candidates), f"PI candidate {i + 1} of {len(candidates)}: {settings}")
+        model = PIEstimator(**settings).fit(u, y).model_
+        scored = validation_metrics(heldout.y, model.simulate(heldout.u))
+        rows.append({**settings, "heldout_max_err_um": scored.max_err_um, "heldout_rms_err_um": scored.rms_err_um})
+        if best is None or scored.max_err_um < best[1]:
+            best = (model, scored.max_err_um, settings)
+    model, _, chosen = best
+    provenance = {"method": "pi", "selection": {"chosen": chosen, "candidates": rows, "by": "heldout max error"}}
+    return (model.__class__(model.thresholds, model.weights, model.bias,
+                            {**(model.fitted_on or {}), "procedure": provenance}),
+            {"selected": chosen, "candidates": rows})
 
 
 def _fit_sandwich_like(degenerate, sweep, heldout, extra, options, progress, *, fixed_l1=None,

@@ -25,7 +25,9 @@ METHODS: dict[str, dict[str, Any]] = {
                     "needs": ["degenerate", "sweep"], "options": True},
     "hammerstein_delay": {"description": "the Hammerstein model with L1 = the identified delay z^-(d−1)",
                           "needs": ["degenerate", "sweep"], "options": True},
-    "pi": {"description": "Prandtl–Ishlinskii model u → y (XT 5.1)", "needs": ["sweep"], "options": False},
+    "pi": {"description": "Prandtl–Ishlinskii model u → y (XT 5.1): the paper's 200-play RLS fit and "
+                          "non-negative fits of 10–100 plays, the best on held-out data", "needs": ["sweep"],
+           "options": False},
     "arx": {"description": "ARX(4, 4, 1) with a sensor offset", "needs": ["sweep"], "options": False},
     "second_order": {"description": "CC eq. 3's linear part m/T, c/T, k/T (an actuator's second-order model)",
                      "needs": ["sweep"], "options": True},

@@ -247,3 +247,28 @@ def test_arx_free_run_is_the_difference_equation_from_rest():
         y[k] = 0.6 * past(y, 1) - 0.08 * past(y, 2) + 0.5 * past(u, 1) + 0.1 * past(u, 2) + 0.2
     np.testing.assert_allclose(model.simulate(u), y, atol=1e-13)
     assert model.dc_gain == pytest.approx(0.6 / 0.48)
+
+
+def test_the_pi_procedure_keeps_the_candidate_with_the_lowest_held_out_error_paper_setting_included():
+    """issue 11: the PI baseline at its best — every candidate fitted on the same records and
+    scored on the held-out one; the paper's RLS setting is one of them; the lowest wins."""
+    from piezolab.datasets import make_dataset
+    from piezolab.identify.procedure import PI_GRID, identify
+
+    t = np.arange(6000)
+    u = 4.0 + 3.0 * np.exp(-t / 3000) * np.sin(2 * np.pi * t / (60 + t / 50))
+    truth = PIModel((0.0, 0.4, 0.9), (1.0, 0.6, 0.3), bias=0.5)
+    held_u = 4.0 + 2.5 * np.sin(2 * np.pi * t[:3000] / 400)
+    sweep = make_dataset(u, truth.simulate(u), 30000.0, name="sweep")
+    heldout = make_dataset(held_u, truth.simulate(held_u), 30000.0, name="heldout")
+    result = identify("pi", sweep=sweep, heldout=heldout)
+    rows = result.report["candidates"]
+    assert len(rows) == 1 + len(PI_GRID["n_operators"]) * len(PI_GRID["threshold_fraction"])
+    assert {"method": "rls", "n_operators": 200} in [{k: r[k] for k in ("method", "n_operators")} for r in rows]
+    best = min(rows, key=lambda r: r["heldout_max_err_um"])
+    assert result.report["selected"] == {k: v for k, v in best.items() if not k.startswith("heldout")}
+    assert result.model.fitted_on["procedure"]["selection"]["chosen"] == result.report["selected"]
+    scored = float(np.max(np.abs(result.model.simulate(held_u) - truth.simulate(held_u))))
+    assert scored == pytest.approx(best["heldout_max_err_um"])
+    # options given: one model as asked, no selection
+    assert "candidates" not in identify("pi", sweep=sweep, heldout=heldout, options={"n_operators": 5}).report
