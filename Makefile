@@ -11,6 +11,8 @@ STAMP  := $(VENV)/.installed
 NODE_STAMP := frontend/node_modules/.installed
 CONSOLE    := frontend/dist/index.html
 CONSOLE_SOURCES := $(shell find frontend/src frontend/tools -type f 2>/dev/null) frontend/tsconfig.json frontend/openapi.json
+# The console's types are generated from the backend's OpenAPI document: a backend change re-checks it.
+BACKEND_SOURCES := $(shell find backend -name '*.py' 2>/dev/null)
 # Debian's chromium drives the browser tests (tests/browser); pip's playwright brings no browser.
 CHROMIUM   := /usr/bin/chromium
 
@@ -29,7 +31,9 @@ $(NODE_STAMP): frontend/package-lock.json frontend/package.json
 	cd frontend && npm ci --no-audit --no-fund
 	@touch $(NODE_STAMP)
 
-$(CONSOLE): $(NODE_STAMP) $(CONSOLE_SOURCES)
+# The build fails when frontend/openapi.json is not the backend's (its types would have drifted).
+$(CONSOLE): $(STAMP) $(NODE_STAMP) $(CONSOLE_SOURCES) $(BACKEND_SOURCES)
+	$(BIN)/python -m backend.openapi --check
 	cd frontend && npm run build
 
 $(CHROMIUM):

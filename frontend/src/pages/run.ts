@@ -20,6 +20,7 @@ import { TERMINAL, type LiveMessage, type Model, type Run, type RunData } from "
 const REDRAW_MS = 200; // at most five redraws a second: the page stays responsive
 const ENVELOPE_POINTS = 4_000; // the finished record's time plots: min and max of 2000 buckets (two per pixel)
 const PATH_POINTS = 20_000; // its XY plot: samples along the path
+const JUST_ENDED_S = 10.0; // a run that ended this recently when its page opens is replayed too
 const REPLAY_BELOW_S = 1.0; // records shorter than this are replayed when they end…
 const REPLAY_S = 4.0; // …over this long
 
@@ -41,7 +42,11 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
   performance.mark("run-state");
   const buffer = new LiveBuffer();
   let pathBuffer: LiveBuffer | null = null; // the finished record along its XY path
-  let watchedLive = false;
+  // Replay a short record when its end is news to this page: the page watched the run (it
+  // was queued or running when opened; a 0.17 s run may end before any live sample arrives)
+  // or the run ended just before the page opened (launched from the console, then opened).
+  let watchedLive = !TERMINAL.includes(run.status) ||
+    (run.finished != null && Date.now() / 1000 - run.finished < JUST_ENDED_S);
   let replayFrame: number | undefined;
   const axisPlots = new Map<string, AxisPlots>();
   let errorPlot: TimePlot | null = null;
