@@ -77,13 +77,25 @@ def h_inverse_of(model: SandwichModel):
 # --------------------------------------------------------------------------- inverses (XT eq. 26–28)
 
 
+# A zero of L with Re z < 0 and |z| > this radius becomes a pole of L⁻¹ that alternates sign
+# sample by sample and loses less than half its amplitude every two samples (0.7² ≈ 0.5): the
+# inverse then rings near the Nyquist frequency (a zero at −0.98 rings for ~200 samples),
+# the command saturates rail to rail and the loop is lost (seen on a zoo member with a
+# lightly damped flexure: 74 µm, and 0.50 µm with these zeros dropped). Such "ringing" zeros
+# are dropped like the non-minimum-phase ones, their static gain kept (Dahlin's rule for
+# ringing controller poles). Faster-decaying ones are kept: dropping a zero costs phase, and
+# a pair at |z| 0.52 dropped took a Hammerstein IMC from 0.077 to 0.270 µm.
+RINGING_RADIUS = 0.7
+
+
 @dataclass(frozen=True)
 class ApproximateInverse:
     """L⁻¹ ≈ A(z) / (B′_in(z) · B′_out(1)) of L = z^(−delay) B′(z)/A(z), B′ = B′_in · B′_out.
 
     ``b``, ``a``: the inverse's coefficients (causal, no delay); ``delay``: the samples
     removed (the caller previews by them); ``dropped_zeros``: the zeros of B′ with
-    |z| ≥ 1 (non-minimum phase, not invertible); ``kept_gain`` = B′_out(1), the static
+    |z| ≥ 1 (non-minimum phase, not invertible) or ringing ones (Re z < 0, |z| >
+    :data:`RINGING_RADIUS`); ``kept_gain`` = B′_out(1), the static
     gain of the dropped part, divided out so that L(1)·L⁻¹(1) = 1.
     """
 
@@ -108,7 +120,7 @@ def approximate_inverse(model: LTIModel) -> ApproximateInverse:
         raise ValueError("approximate_inverse: the numerator is all zero")
     bp = b[delay:]
     zeros = np.roots(bp) if len(bp) > 1 else np.empty(0, complex)
-    outside = np.abs(zeros) >= 1.0
+    outside = (np.abs(zeros) >= 1.0) | ((zeros.real < 0.0) & (np.abs(zeros) > RINGING_RADIUS))
     floats = lambda v: tuple(float(x) for x in v)  # noqa: E731
     if not np.any(outside):
         return ApproximateInverse(floats(a / bp[0]), floats(bp / bp[0]), delay, (), 1.0)
