@@ -21,6 +21,7 @@ while the log is open, so a writer killed mid-run loses at most about that much.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import json
 import math
@@ -51,6 +52,7 @@ BLOCK = "block"
 EVENTS_TOPIC = "/events"
 PROGRESS_TOPIC = "/progress"
 MODEL_MEDIA_TYPE = "application/json"
+ENCODE_ROWS = 50_000  # rows encoded at a time (rounded to whole blocks): ~1.6 MB of number texts per column
 
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")  # model names
 _FIELD = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # axes and internal signal names
@@ -215,6 +217,16 @@ class RunLog:
             topics += [Topic(self._channel(f"{topic}/{BLOCK}", internal_block_schema(fields)),
                              self._channel(topic, internal_schema(fields)) if self.per_sample else None, arrays, fields)
                        for topic, fields, arrays in internals]
+        # A slice of whole blocks at a time (the same blocks as in one piece): the texts of every
+        # number of a call are built before its records, 32 bytes a value, so the backend's
+        # fill-in of a 3,000,000-sample run's log (backend/runs/tracking.py) took ~1 GB at once.
+        step = max(1, ENCODE_ROWS // self.block_samples) * self.block_samples
+        for i0 in range(0, n, step):
+            i1 = min(n, i0 + step)
+            self._write_rows([dataclasses.replace(topic, values=[values[i0:i1] for values in topic.values])
+                              for topic in topics], start_index + i0, i1 - i0)
+
+    def _write_rows(self, topics: list[Topic], start_index: int, n: int) -> None:
         times = sample_time_ns(self.t0_ns, np.arange(start_index, start_index + n), self.fs)
         rows_done = iter(range(start_index + self.block_samples, start_index + n + self.block_samples, self.block_samples))
 

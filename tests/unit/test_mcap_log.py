@@ -78,6 +78,32 @@ def test_columns_round_trip_bit_exact_with_error_prediction_and_internals(tmp_pa
     assert set(internal) == {"k", "position", "w1", "w2", "h"}
 
 
+def test_a_long_write_is_encoded_in_slices_of_whole_blocks_with_the_same_messages(tmp_path, monkeypatch):
+    """A write longer than ENCODE_ROWS (a log's fill-in: millions of rows) is encoded a slice at a
+    time, the slices whole blocks: the same messages, the same values, as one piece."""
+    from services.logs import mcap_log
+
+    columns = run_columns(1000, k0=30, axes="x")
+    logs, encoded = {}, []
+    encode_rows = mcap_log.encode_rows
+    monkeypatch.setattr(mcap_log, "encode_rows", lambda topics, k0, times, *rest: (
+        encoded.append(len(times)), encode_rows(topics, k0, times, *rest)))
+    for name, rows in (("whole", 10**6), ("sliced", 100)):
+        monkeypatch.setattr(mcap_log, "ENCODE_ROWS", rows)
+        logs[name] = tmp_path / f"{name}.mcap"
+        with RunLog(logs[name], run_id="s", spec={}, fs=FS, t0_ns=T0, block_samples=70) as log:
+            log.write_columns(columns, 30)
+            assert log.samples_written == 1030
+    assert encoded == [1000] + [70] * 14 + [20]  # 100 rows a slice, rounded down to whole blocks of 70
+    whole, sliced = read_run(logs["whole"]), read_run(logs["sliced"])
+    for name, values in whole.columns.items():
+        assert bits(sliced.columns[name]) == bits(values), name
+    messages = {name: [(topic, message.log_time, body) for topic, message, body in plain_messages(path)]
+                for name, path in logs.items()}  # blocks and per-sample messages
+    assert messages["sliced"] == messages["whole"]
+    assert len([m for m in messages["whole"] if m[0].endswith("/block")]) == 15 * 6  # 15 blocks of 6 topics
+
+
 special = st.sampled_from([0.0, -0.0, 5e-324, -2.2250738585072014e-308, 1.7976931348623157e308,
                            0.1, 1 / 3, float("inf"), float("-inf"), float("nan")])
 
