@@ -7,7 +7,17 @@ memory stays in glibc's malloc arenas: glibc gives threads arenas of their own (
 per stage queue) and each arena keeps its peak. Measured: a 3,000,000-sample run left
 the backend at 2.5x its start-up RSS. Two arenas, and ``malloc_trim`` when a run ends,
 keep the resident set near what the backend needs now (tests/e2e/test_memory_bounded.py).
-On a C library without these calls (not glibc) both are no-ops.
+
+And a fixed mmap threshold. glibc serves a block of at least ``M_MMAP_THRESHOLD`` bytes
+(128 KiB) with its own mapping, unmapped when freed; but its threshold slides: freeing such
+a block raises it to that block's size (up to 32 MiB), and the trim threshold to twice
+that. After one long run's temporaries (or one long signal preview) every numpy array up to
+32 MiB came from the arenas, and what the next requests freed stayed resident: measured,
+after a fuzzer's requests and two 3,000,000-sample runs, ~100 MB of free arena pages that a
+``malloc_trim`` returned at once (no live object held them: ``gc`` found no garbage and
+tracemalloc counted ~25 MB of Python allocations since start-up). Pinned, a large array
+leaves memory when it is freed, whichever request or run freed it.
+On a C library without these calls (not glibc) they are no-ops.
 """
 
 from __future__ import annotations
@@ -17,8 +27,11 @@ import ctypes.util
 import logging
 
 log = logging.getLogger(__name__)
-M_ARENA_MAX = -8  # glibc's mallopt parameter number
+M_ARENA_MAX, M_MMAP_THRESHOLD, M_TRIM_THRESHOLD = -8, -3, -1  # glibc's mallopt parameter numbers
 ARENAS = 2
+# glibc's own initial values. Setting them stops both sliding; set both, since start-up (the
+# imports, numba's compiler) may have moved them already.
+MMAP_THRESHOLD = TRIM_THRESHOLD = 128 << 10
 
 
 def _libc():
@@ -34,8 +47,12 @@ _LIBC = _libc()
 
 
 def limit_malloc_arenas(arenas: int = ARENAS) -> bool:
-    """Cap glibc's malloc arenas (call before threads start); True if the C library took it."""
-    return bool(_LIBC is not None and _LIBC.mallopt(M_ARENA_MAX, arenas))
+    """Cap glibc's malloc arenas and pin its mmap and trim thresholds (call before threads
+    start); True if the C library took all three."""
+    if _LIBC is None:
+        return False
+    return all([_LIBC.mallopt(M_ARENA_MAX, arenas), _LIBC.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD),
+                _LIBC.mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD)])
 
 
 def release_free_memory() -> None:

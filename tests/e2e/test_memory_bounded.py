@@ -6,7 +6,10 @@ limited before parsing), and a tracking run's recorded chunks queued without bou
 backend while its log was written (a co-located run records faster than that; the relay
 now holds at most ``RELAY_MAX_FRAMES`` and fills the log in from the control service's
 record), and freed memory stayed in glibc's per-thread malloc arenas (backend/memory.py:
-two arenas, trimmed when a run ends). This test drives a few thousand requests of the kinds a fuzzer sends — invalid
+two arenas, trimmed when a run ends), and glibc's sliding mmap threshold then kept every
+array up to 32 MiB in those arenas, the free ones resident (memory.py pins it; and a log's
+fill-in of millions of rows, encoded in one piece, took ~1 GB for a moment: RunLog encodes a
+slice of blocks at a time). This test drives a few thousand requests of the kinds a fuzzer sends — invalid
 specs, NaN, unknown ids, undecodable and oversized bodies, long signal previews, the
 largest simulate, and real long tracking runs — and asserts the backend's resident set
 afterwards is at most ``RSS_BOUND`` times what it was once started.
@@ -129,11 +132,6 @@ def _requests(base, i):
     yield _send(base, "PUT", "/api/runs", j({}))
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "open defect (issue 13's 1.5x bound): measured 1.59x at 014c52d and 1.65-1.77x since on a quiet "
-    "machine. The fuzzing mix alone adds +30 MB, one 3,000,000-sample run alone +40 MB, both together "
-    "+160-180 MB. Trimming the malloc arenas every 2 s while a run is active did not change it (1.65x), "
-    "so the growth is live memory, not freed pages. Not found yet; the test still runs and prints its figure."))
 def test_rss_after_thousands_of_fuzzing_requests_stays_under_the_bound(stack):
     base, pid = stack
     start_rss = _rss_mb(pid)
