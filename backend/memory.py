@@ -16,7 +16,10 @@ that. After one long run's temporaries (or one long signal preview) every numpy 
 after a fuzzer's requests and two 3,000,000-sample runs, ~100 MB of free arena pages that a
 ``malloc_trim`` returned at once (no live object held them: ``gc`` found no garbage and
 tracemalloc counted ~25 MB of Python allocations since start-up). Pinned, a large array
-leaves memory when it is freed, whichever request or run freed it.
+leaves memory when it is freed, whichever request or run freed it. (Only a block for which
+the arenas have no free space is mapped: what is received in pieces below the threshold, as
+Zenoh receives a large reply, grows the arenas; hence the control service's stored record
+comes 100,000 rows a reply, services/control/client.py.)
 On a C library without these calls (not glibc) they are no-ops.
 """
 

@@ -61,9 +61,11 @@ class JobService:
         return ""
 
     def job(self, query: zenoh.Query) -> Job:
-        request = rpc.parse(query, JobRef)
+        return self.find(rpc.parse(query, JobRef).job)
+
+    def find(self, job_id: str) -> Job:
         try:
-            return self.queue.get(request.job)
+            return self.queue.get(job_id)
         except KeyError as error:
             raise rpc.RequestError("not_found", error.args[0], field="job") from None
 

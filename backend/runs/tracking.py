@@ -278,7 +278,7 @@ def _complete_log(activity: RunActivity, control: ControlClient, job: str, resul
     expected = {f"{axis}.{signal}" for axis in activity.spec["axes"] for signal in ("command", "applied", "measured")}
     if not activity.missing_rows({name: n_samples for name in expected}) and activity.log.samples_written >= n_samples:
         return  # every row of the stage's columns came live: no need to fetch the stored record
-    stored = ControlClient(control.session, control.service_id).record(job)  # a whole record: the default timeout
+    stored = ControlClient(control.session, control.service_id).record(job)  # in pieces, each with the default timeout
     missing = activity.missing_rows({name: len(values) for name, values in stored.columns.items()})
     for start, names in missing.items():
         columns = {name: np.asarray(stored.columns[name])[start:] for name in names}

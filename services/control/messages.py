@@ -44,3 +44,13 @@ class TrackingRequest(Strict):
     chunk_samples: int = Field(3000, ge=100, le=1_000_000,
                                description="Co-located placement: samples per recorded chunk (each is also published "
                                            "on runs/<job>/record as it arrives; 3000 = 0.1 s at 30 kHz).")
+
+
+class RecordRequest(Strict):
+    """``runs/record``: rows ``start`` … ``start + rows - 1`` of a finished job's stored record
+    (``rows`` omitted: to its end). The reply's frame starts at ``start`` and its header has the
+    record's ``n_samples``."""
+
+    job: str
+    start: int = Field(0, ge=0)
+    rows: int | None = Field(None, gt=0)

@@ -2,7 +2,8 @@
 
 Keys (``piezolab/control/<id>/…``): ``runs/submit`` (:class:`TrackingRequest`),
 ``runs/status``, ``runs/list``, ``runs/cancel`` (``{"job"}``), ``runs/record``
-(``{"job"}`` → the stored record as one frame); ``runs/events`` is published on every
+(:class:`RecordRequest`, ``{"job", "start", "rows"}`` → those rows of the stored record as
+one frame, read from the file without the rest); ``runs/events`` is published on every
 change, and ``runs/<job>/record`` carries the recorded chunks of a running job as frames
 (docs/stage-protocol.md's layout; header ``{"job", "final": false}``, then one frame with
 no samples and ``"final": true``) so that a run log can be written while the run goes.
@@ -14,6 +15,8 @@ from __future__ import annotations
 
 import io
 import json
+import struct
+import zipfile
 from pathlib import Path
 from typing import Any, Callable
 
@@ -23,7 +26,7 @@ import zenoh
 from piezolab.control.compiled import CompiledStepper, warm_up_client
 from piezolab.control.pid import PID
 from services.bus import frames, rpc
-from services.control.messages import TrackingRequest
+from services.control.messages import RecordRequest, TrackingRequest
 from services.control.runner import run_tracking
 from services.files import atomic_write
 from services.job_service import JobService
@@ -60,13 +63,13 @@ class ControlService(JobService):
         return self.queue.submit(request.model_dump()).public()
 
     def _on_record(self, query: zenoh.Query) -> bytes:
-        job = self.job(query)
+        request = rpc.parse(query, RecordRequest)
+        job = self.find(request.job)
         path = self.runs_dir / f"{job.id}.npz"
         if not path.exists():
             raise rpc.RequestError("not_found", f"job {job.id!r} has no stored record (status {job.status})", field="job")
-        with np.load(path) as stored:
-            columns = {name.replace("__", "."): stored[name] for name in stored.files}
-        return frames.encode(columns, header={"job": job.id})
+        columns, n_samples = stored_rows(path, request.start, request.rows)
+        return frames.encode(columns, start_index=request.start, header={"job": job.id, "n_samples": n_samples})
 
     def run_job(self, job: Job, progress: Callable[[float, str], None]) -> dict[str, Any]:
         spec, job_id = job.spec, job.id
@@ -96,3 +99,33 @@ class ControlService(JobService):
         return result
 
 
+def stored_rows(path: Path, start: int = 0, rows: int | None = None) -> tuple[dict[str, np.ndarray], int]:
+    """Rows ``start`` … ``start + rows - 1`` of every column of a stored record (``np.savez``'s
+    ``.npz``, whose members are stored uncompressed: each is read from its offset in the file,
+    not whole), and the record's length."""
+    columns: dict[str, np.ndarray] = {}
+    n_samples = 0
+    with zipfile.ZipFile(path) as archive, open(path, "rb") as file:
+        for info in archive.infolist():
+            name = info.filename.removesuffix(".npy").replace("__", ".")
+            if info.compress_type != zipfile.ZIP_STORED:  # not written by this service: read it whole
+                with archive.open(info) as member:
+                    values = np.lib.format.read_array(member)
+                n_samples = len(values)
+                columns[name] = values[start:None if rows is None else start + rows].copy()
+                continue
+            file.seek(info.header_offset)
+            local = file.read(30)  # a zip local file header: name and extra field lengths at 26
+            name_length, extra_length = struct.unpack("<HH", local[26:30])
+            file.seek(info.header_offset + 30 + name_length + extra_length)
+            version = np.lib.format.read_magic(file)
+            shape, _, dtype = (np.lib.format.read_array_header_1_0(file) if version == (1, 0)
+                                     else np.lib.format.read_array_header_2_0(file))
+            if len(shape) != 1 or dtype.hasobject:
+                raise ValueError(f"{path}: {info.filename} is not one column (shape {shape}, dtype {dtype})")
+            n_samples = shape[0]
+            first = min(start, n_samples)
+            count = n_samples - first if rows is None else min(rows, n_samples - first)
+            file.seek(file.tell() + first * dtype.itemsize)
+            columns[name] = np.frombuffer(file.read(count * dtype.itemsize), dtype=dtype, count=count)
+    return columns, n_samples

@@ -6,10 +6,13 @@ limited before parsing), and a tracking run's recorded chunks queued without bou
 backend while its log was written (a co-located run records faster than that; the relay
 now holds at most ``RELAY_MAX_FRAMES`` and fills the log in from the control service's
 record), and freed memory stayed in glibc's per-thread malloc arenas (backend/memory.py:
-two arenas, trimmed when a run ends), and glibc's sliding mmap threshold then kept every
-array up to 32 MiB in those arenas, the free ones resident (memory.py pins it; and a log's
-fill-in of millions of rows, encoded in one piece, took ~1 GB for a moment: RunLog encodes a
-slice of blocks at a time). This test drives a few thousand requests of the kinds a fuzzer sends — invalid
+two arenas, trimmed when a run ends). And the arenas grew: a long run's log filled in from
+the control service's record fetched in one ~180 MB reply, which Zenoh receives in pieces
+below malloc's mmap threshold, left that much free arena space for later requests' arrays to
+fill and leave resident (ControlClient.record fetches 100,000 rows a reply), glibc's sliding
+mmap threshold took arrays up to 32 MiB into the arenas too (memory.py pins it), and the
+fill-in, encoded in one piece, took ~1 GB for a moment (RunLog encodes a slice at a time).
+This test drives a few thousand requests of the kinds a fuzzer sends — invalid
 specs, NaN, unknown ids, undecodable and oversized bodies, long signal previews, the
 largest simulate, and real long tracking runs — and asserts the backend's resident set
 afterwards is at most ``RSS_BOUND`` times what it was once started.

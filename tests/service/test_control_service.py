@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from services.bus.config import open_session
+from services.bus import keys, rpc
 from services.bus.rpc import RemoteError
 from services.control.client import ControlClient
 from services.launch import free_port, running
@@ -61,6 +62,27 @@ def test_a_tracking_run_gives_the_same_result_in_both_placements(stack):
         assert a[name].tobytes() == b[name].tobytes(), name
     stored = json.loads(Path(colocated["record"]).with_suffix(".json").read_text())
     assert stored["request"]["placement"] == "colocated" and stored["metrics"] == colocated["metrics"]
+
+
+def test_the_stored_record_comes_over_the_bus_in_pieces_of_rows(stack):
+    """runs/record answers rows start … start + rows - 1; ControlClient.record joins pieces into the whole record."""
+    client, _ = stack
+    done = client.wait(client.submit(_request("colocated"))["job"], timeout_s=300)
+    assert done["status"] == "succeeded", done
+    with np.load(done["result"]["record"]) as stored:
+        expected = {name.replace("__", "."): stored[name] for name in stored.files}
+    n = len(expected["x.command"])
+    whole = client.record(done["job"], rows_per_reply=250)
+    assert whole.start_index == 0 and whole.n_samples == n and set(whole.columns) == set(expected)
+    for name, values in expected.items():
+        assert whole.columns[name].tobytes() == values.tobytes(), name
+    piece = client.record_rows(done["job"], start=100, rows=50)
+    assert piece.start_index == 100 and piece.n_samples == 50 and piece.header["n_samples"] == n
+    assert piece.columns["x.measured"].tobytes() == expected["x.measured"][100:150].tobytes()
+    assert client.record_rows(done["job"], start=n + 5).n_samples == 0
+    with pytest.raises(RemoteError) as refused:  # the service checks the request too
+        rpc.call(client.session, keys.service("control", "ctl", "runs/record"), {"job": done["job"], "rows": 0})
+    assert refused.value.field == "rows"
 
 
 def test_bad_requests_are_refused_naming_the_field(stack):
