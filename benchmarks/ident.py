@@ -73,18 +73,27 @@ def run(settings: Settings) -> dict:
     for family, entry in result.report["families"].items():
         models[f"sandwich_{family}"] = {**_score(model_from_json(entry["model"]), records, entry["fit_seconds"]),
                                         "heldout_max_err_um": entry["heldout_max_err_um"]}
-    for method in ("hammerstein", "pi", "arx"):
+    # Every baseline at its best on the same records: the Hammerstein model with L1 = 1 (the
+    # paper's) and with L1 = the identified delay; the PI model the procedure chose on the
+    # held-out record (``pi``: candidates in ``pi_selection``) and the paper's setting beside it.
+    for name, method, options in (("hammerstein", "hammerstein", None), ("hammerstein_delay", "hammerstein_delay", None),
+                                  ("pi", "pi", None), ("pi_paper", "pi", {"method": "rls", "n_operators": 200}),
+                                  ("arx", "arx", None)):
         start = time.perf_counter()
         fitted = identify(method, degenerate=records["degenerated"], sweep=records["swept_sine"],
-                          heldout=records["heldout"], extra=[records["pulse_sweep"]])
-        models[method] = _score(fitted.model, records, time.perf_counter() - start)
+                          heldout=records["heldout"], extra=[records["pulse_sweep"]], options=options)
+        models[name] = _score(fitted.model, records, time.perf_counter() - start)
+        if name == "pi":
+            models[name]["selected"] = fitted.report.get("selected")
+            pi_selection = fitted.report.get("candidates")
     models["sysidentpy_narx"] = _peer(records)
     best = models["sandwich"]["max_err_um"]
-    baselines = ("hammerstein", "pi", "arx", "sysidentpy_narx")
+    baselines = ("hammerstein", "hammerstein_delay", "pi", "pi_paper", "arx", "sysidentpy_narx")
     ratios = {name: (models[name]["max_err_um"] or float("inf")) / best for name in baselines}
     return {
         "models": models,
         "baseline_ratios": ratios,
+        "pi_selection": pi_selection,
         "records": {name: {"samples": d.n_samples, "seed": d.meta["seed"]} for name, d in records.items()},
         "identification_records": ["degenerated", "swept_sine", "pulse_sweep"],
         "selection_record": "heldout",
