@@ -67,9 +67,12 @@ I_CFG, I_ST, PH_L, CH_L = range(4)
 N_INT_SLOTS = 4
 # I_CFG entries (IMC, ff-PID)
 ICFG_PREVIEW, ICFG_TWO_DOF, ICFG_H_KIND, ICFG_H_INV_KIND = 0, 1, 2, 3
-# I_ST entries: IST_FLAG is the IMC's "first step" and the PIDs' "has a previous error"
-IST_FLAG, IST_TRACKING, IST_K, IST_SATURATED, IST_HAS_REF = 0, 1, 2, 3, 4
-N_INT_STATE = 5
+# I_ST entries: IST_FLAG is the IMC's "first step" and the PIDs' "has a previous error";
+# IST_FAULT: why the last step failed (FAULT_*), written when a step reports a fault
+IST_FLAG, IST_TRACKING, IST_K, IST_SATURATED, IST_HAS_REF, IST_FAULT = 0, 1, 2, 3, 4, 5
+N_INT_STATE = 6
+# a controller's fault (the Controller protocol): a non-finite y or r (nothing changed), NaN from its arithmetic
+FAULT_NONE, FAULT_INPUT, FAULT_NAN = 0, 1, 2
 # the loop's progress array (kept between blocks); LOOP_ROWS and LOOP_FAULT_AXIS: the remote client's;
 # LOOP_STOP: set (to 1) by another thread to stop the co-located loop at its next stop check;
 # LOOP_CHECKED: the rows done at the co-located loop's last stop check (written by the kernel)
@@ -269,6 +272,8 @@ def _pid_step(cfg, st, ist, y, r):
     ist[IST_FLAG] = 1
     integral = st[0] + error
     u = cfg[3] + cfg[0] * error + cfg[1] * integral + cfg[2] * derivative
+    if u != u:  # only by overflow (the inputs are finite): the integral keeps its value, the caller faults
+        return u
     if u > cfg[5]:
         u = cfg[5]
         if error < 0:
@@ -306,6 +311,7 @@ def _imc_step(F, I, o, q, y, r):
         _back_calculate(F, I, o, q, u, st, 2)
         ist[IST_SATURATED] += 1
     elif u != u:
+        ist[IST_FAULT] = FAULT_NAN
         return u, False
     st[0] = _model_chain_step(F, I, o, q, u)
     st[1] = d_m
@@ -333,6 +339,7 @@ def _ff_pid_step(F, I, o, q, y, r):
         if error > 0:
             st[0] = integral
     elif u != u:
+        ist[IST_FAULT] = FAULT_NAN
         return u, False
     else:
         st[0] = integral
@@ -342,10 +349,21 @@ def _ff_pid_step(F, I, o, q, y, r):
 
 @njit(cache=True, inline="always")
 def controller_step(kind, F, I, c, y, r):
-    """u(k) of loop axis c's controller for y(k), r(k); False: the controller failed (NaN)."""
+    """u(k) of loop axis c's controller for y(k), r(k); False: the controller failed, why in ``I_ST[IST_FAULT]``.
+
+    A non-finite y or r fails before anything changes (the Controller protocol's faults).
+    """
     o, q = c * N_FLOAT_SLOTS, c * N_INT_SLOTS
+    if not (math.isfinite(y) and math.isfinite(r)):
+        _s(I, q + I_ST)[IST_FAULT] = FAULT_INPUT
+        return math.nan, False
     if kind == PID:
-        return _pid_step(_s(F, o + CFG), _s(F, o + ST), _s(I, q + I_ST), y, r), True
+        ist = _s(I, q + I_ST)
+        u = _pid_step(_s(F, o + CFG), _s(F, o + ST), ist, y, r)
+        if u != u:
+            ist[IST_FAULT] = FAULT_NAN
+            return u, False
+        return u, True
     if kind == IMC:
         return _imc_step(F, I, o, q, y, r)
     return _ff_pid_step(F, I, o, q, y, r)

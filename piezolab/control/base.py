@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
@@ -15,7 +16,16 @@ class Controller(Protocol):
 
     ``step(y, r)`` receives the measured output y(k) and the reference r(k) (µm) and
     returns the command u(k) (V). It must be deterministic: the same sequence of calls
-    gives the same commands bit for bit, wherever the controller runs.
+    gives the same commands bit for bit, wherever the controller runs; ``reset()`` makes
+    it start over (the same calls then give the same commands again).
+
+    **Faults.** ``step`` never returns a non-finite command. A non-finite y or r (NaN,
+    ±inf: a sensor dropout, a corrupt reference) raises :class:`FloatingPointError` with
+    :func:`non_finite_input`'s message *before* any state changes, so the controller is
+    as it was; NaN from the controller's own arithmetic (an inverse model with no answer)
+    raises it too. Every runner takes an :class:`ArithmeticError` from ``step`` as the
+    controller's fault: the loop ends and the stage goes to its safe state. A compiled
+    form (:mod:`piezolab.control.compiled`) reports the same faults with the same messages.
     """
 
     def reset(self) -> None: ...
@@ -29,6 +39,20 @@ class Controller(Protocol):
     # calls them through tracking.begin_hold / begin_reference.
 
     def to_json(self) -> dict[str, Any]: ...
+
+
+NON_FINITE_INPUT = "the measurement or the reference is not finite"
+
+
+def non_finite_input(name: str) -> str:
+    """The fault message of a ``step`` given a non-finite y or r (see :class:`Controller`)."""
+    return f"{name}: {NON_FINITE_INPUT}"
+
+
+def check_inputs(name: str, y: float, r: float) -> None:
+    """Raise the protocol's :class:`FloatingPointError` unless y and r are both finite."""
+    if not (math.isfinite(y) and math.isfinite(r)):
+        raise FloatingPointError(non_finite_input(name))
 
 
 def register_controller(type_name: str) -> Callable[[type], type]:

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from piezolab.control import _compiled as K
+from piezolab.control.base import non_finite_input
 from piezolab.control._stepping import LTIBlock, _BoucWenBlock, _bouc_wen_forward_step, _GPIBlock, _NNBlock
 from piezolab.control.feedforward import FeedforwardPID
 from piezolab.control.imc import IMCController, InverseChain
@@ -59,7 +60,14 @@ class CompiledController:
     kind: int
     floats: list[np.ndarray]
     ints: list[np.ndarray]
-    fault_message: str  # what the Python class raises where the kernel reports a controller fault
+    name: str  # the controller's type, for the fault messages
+    fault_message: str  # what the Python class raises where its arithmetic gives NaN (``K.FAULT_NAN``)
+
+    def fault(self, int_state: np.ndarray) -> str:
+        """The message of the fault a kernel reported, from the controller's ``I_ST`` slot (``K.IST_FAULT``)."""
+        if int_state[K.IST_FAULT] == K.FAULT_INPUT:
+            return non_finite_input(self.name)
+        return self.fault_message
 
 
 def _f(values) -> np.ndarray:
@@ -113,7 +121,7 @@ def _inverse_chain(gc: InverseChain, floats: list[np.ndarray], ints: list[np.nda
 
 def _preview_state(controller, flag: int, saturated: int = 0) -> np.ndarray:
     has_reference = controller.reference is not None
-    return _i([flag, int(controller._tracking), controller._k, saturated, int(has_reference)])
+    return _i([flag, int(controller._tracking), controller._k, saturated, int(has_reference), K.FAULT_NONE])
 
 
 def _pid(pid: PID) -> CompiledController:
@@ -121,8 +129,8 @@ def _pid(pid: PID) -> CompiledController:
     floats[K.CFG] = _f([pid.kp, pid.ki, pid.kd, pid.bias, pid.u_min, pid.u_max])
     previous = pid._previous_error
     floats[K.ST] = _f([pid._integral, 0.0 if previous is None else previous])
-    ints[K.I_ST] = _i([0 if previous is None else 1, 0, 0, 0, 0])
-    return CompiledController(K.PID, floats, ints, "")
+    ints[K.I_ST] = _i([0 if previous is None else 1, 0, 0, 0, 0, K.FAULT_NONE])
+    return CompiledController(K.PID, floats, ints, "pid", PID.NAN_MESSAGE)
 
 
 def _imc(imc: IMCController) -> CompiledController:
@@ -138,7 +146,7 @@ def _imc(imc: IMCController) -> CompiledController:
     floats[K.ST] = _f([imc._yp, imc.last_d_m, imc._gc._s2, imc._gc._s1])
     ints[K.I_CFG] = _i([imc.preview_samples, int(imc._two_dof), h_kind, h_inv_kind])
     ints[K.I_ST] = _preview_state(imc, int(imc._first), imc.saturated)
-    return CompiledController(K.IMC, floats, ints, IMCController.NAN_MESSAGE)
+    return CompiledController(K.IMC, floats, ints, "imc", IMCController.NAN_MESSAGE)
 
 
 def _ff_pid(ff: FeedforwardPID) -> CompiledController:
@@ -151,7 +159,7 @@ def _ff_pid(ff: FeedforwardPID) -> CompiledController:
                        ff._gc._s2, ff._gc._s1])
     ints[K.I_CFG] = _i([ff.preview_samples, 0, 0, h_inv_kind])
     ints[K.I_ST] = _preview_state(ff, 0 if previous is None else 1)
-    return CompiledController(K.FF_PID, floats, ints, FeedforwardPID.NAN_MESSAGE)
+    return CompiledController(K.FF_PID, floats, ints, "ff_pid", FeedforwardPID.NAN_MESSAGE)
 
 
 _PACKERS = {PID: _pid, IMCController: _imc, FeedforwardPID: _ff_pid}
@@ -376,7 +384,6 @@ class CompiledRemoteClient:
         if len(request_prefix) % 8:
             raise ValueError("request_prefix: a frame's data starts on a multiple of 8 bytes")
         self.request = bytearray(request_prefix + bytes(8 * n_loop))
-        self.fault_messages = [c.fault_message for c in controllers]
         self._pack(y0, np.arange(n_loop) + len(request_prefix) // 8, b"", -1, np.zeros(n_loop))
 
     def _pack(self, ys, request_positions, reply_prefix: bytes, reply_length: int, reply_positions) -> None:
@@ -409,7 +416,8 @@ class CompiledRemoteClient:
         return int(self.plan.progress[K.LOOP_ROWS])
 
     def fault_message(self) -> str:
-        return self.fault_messages[int(self.plan.progress[K.LOOP_FAULT_AXIS])]
+        """The message of the controller fault the last :attr:`step` reported (``CLIENT_FAULT``)."""
+        return self.plan.fault_message(int(self.plan.progress[K.LOOP_FAULT_AXIS]))
 
     def sync_preposition(self) -> None:
         self.plan.sync_preposition()
@@ -452,6 +460,12 @@ class _LoopPlan:
     def k(self) -> int:
         """Index into the reference of the next sample (the run proper)."""
         return int(self.progress[K.LOOP_K])
+
+    def fault_message(self, axis: int) -> str:
+        """The message of loop axis ``axis``'s controller fault (a kernel's ``CONTROLLER_FAULT``)."""
+        buffer, offsets = self.ints
+        slot = axis * K.N_INT_SLOTS + K.I_ST
+        return self.controllers[axis].fault(buffer[offsets[slot]:offsets[slot + 1]])
 
     def sync_preposition(self) -> None:
         pre = self.preposition
@@ -497,6 +511,10 @@ class CompiledLoop(_PlantRow):
     def stop_requested(self) -> bool:
         return bool(self.plan.progress[K.LOOP_STOP])
 
+    def fault_message(self, axis: int) -> str:
+        """The message of loop axis ``axis``'s controller fault (:meth:`run`'s ``CONTROLLER_FAULT``)."""
+        return self.plan.fault_message(axis)
+
     def run(self, record: np.ndarray, row0: int, max_rows: int) -> tuple[int, int, int, float]:
         """Up to ``max_rows`` samples into columns ``row0…`` of ``record``: (rows, status, axis, value).
 
@@ -531,7 +549,7 @@ class CompiledStepper:
         self.controller = controller
         self.reference = getattr(controller, "reference", None)
         self.kind = form.kind
-        self.fault_message = form.fault_message
+        self.form = form
         self.floats = _flat(form.floats, np.float64)
         self.ints = _flat(form.ints, np.int64)
         buffer, offsets = self.ints
@@ -546,7 +564,7 @@ class CompiledStepper:
     def step(self, y: float, r: float) -> float:
         u, ok = K.step_controller(*self._kernel_args, y, r)
         if not ok:
-            raise FloatingPointError(self.fault_message)
+            raise FloatingPointError(self.form.fault(self._int_state))
         return u
 
     def hold(self) -> None:

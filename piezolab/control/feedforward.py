@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from piezolab.control.base import PreviewReference, from_json_checked, register_controller
+from piezolab.control.base import PreviewReference, check_inputs, from_json_checked, register_controller
 from piezolab.control.imc import InverseChain, as_sandwich_model
 from piezolab.control.pid import pid_update
 
@@ -57,6 +57,7 @@ class FeedforwardPID(PreviewReference):
         self.last_feedforward = 0.0
 
     def step(self, y: float, r: float) -> float:
+        check_inputs("ff_pid", y, r)
         ahead = self._ahead(r)
         u_ff = self._gc.step(ahead)
         u = pid_update(self, r - y, u_ff)

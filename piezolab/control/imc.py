@@ -43,7 +43,8 @@ from typing import Any
 import numpy as np
 
 from piezolab.control._stepping import LTIBlock, block_for, solve_input
-from piezolab.control.base import PreviewReference, from_json_checked, register_controller, resolve_preview
+from piezolab.control.base import (PreviewReference, check_inputs, from_json_checked, register_controller,
+                                   resolve_preview)
 from piezolab.control.imc_filter import imc_filter
 from piezolab.models import model_from_json
 from piezolab.models.lti import LTIModel
@@ -246,6 +247,7 @@ class IMCController(PreviewReference):
     # ------------------------------------------------------------------ running
 
     def step(self, y: float, r: float) -> float:
+        check_inputs("imc", y, r)
         d_m = y - self._yp
         ahead = self._ahead(r)
         f = self._filter

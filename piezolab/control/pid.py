@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from piezolab.control.base import register_controller
+from piezolab.control.base import check_inputs, register_controller
 
 
 def clamp_with_conditional_integration(u: float, error: float, u_min: float, u_max: float) -> tuple[float, bool]:
@@ -75,8 +75,14 @@ class PID:
         self._integral = 0.0
         self._previous_error = None
 
+    NAN_MESSAGE = "pid: the command is NaN"
+
     def step(self, y: float, r: float) -> float:
-        return pid_update(self, r - y, self.bias)
+        check_inputs("pid", y, r)
+        u = pid_update(self, r - y, self.bias)
+        if u != u:  # only by overflow, the inputs being finite
+            raise FloatingPointError(self.NAN_MESSAGE)
+        return u
 
     def to_json(self) -> dict[str, Any]:
         return {"type": "pid", "kp": self.kp, "ki": self.ki, "kd": self.kd,

@@ -378,6 +378,9 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
     loop runs, and once more with the rest, with ``<axis>.command``, ``<axis>.measured``
     and ``<axis>.reference`` of the rows recorded since the last call (row k: u(k) as
     sent, y(k) as received, r(k) used), ``start`` being the first row's index.
+
+    A controller's fault (an :class:`ArithmeticError`) aborts the loop — the stage goes to
+    its safe state — and is raised here.
     """
     loops = {axis: controller_from_json(c) if isinstance(c, dict) else c for axis, c in controllers.items()}
     stage_axes = [axis.name for axis in client.info().axes]
@@ -401,6 +404,11 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
             _run_compiled_client(loop, forms, references, prepositioner, book)
         else:
             _run_python_client(loop, [loops[axis] for axis in axes], references, prepositioner, book)
+    except ArithmeticError:
+        # A controller's fault (piezolab.control.base.Controller: a non-finite y or r, NaN from its arithmetic):
+        # the loop ends and the stage goes to its safe state, as a co-located loop's controller fault does.
+        client.abort()
+        raise
     except StageError as error:
         # The stage ended the loop (an abort, its watchdog, a fault). Its record and summary
         # come with the close: an abort returns them; a fault is raised with them attached.

@@ -523,7 +523,7 @@ class Executor:
             if status == COMMAND_FAULT:
                 fault = str(CommandFault(self.axes[axis], 0, value))
             elif status == CONTROLLER_FAULT:
-                fault = controller_fault(names[axis], FloatingPointError(loop.controllers[axis].fault_message))
+                fault = controller_fault(names[axis], FloatingPointError(loop.fault_message(axis)))
             stream.emit(k_after)
             if fault:
                 break
