@@ -113,6 +113,8 @@ def _row_commands(kinds, F, I, ys, reference, k, holding, progress, targets, ban
                   in_band, r_used, out, out_index):
     """The controllers' row at sample k of a loop, from ``ys`` = y(k) of the loop axes: both placements' logic.
 
+    :class:`piezolab.control.tracking.LoopRows` in numba (the Python loops run that class).
+
     While ``holding`` (pre-positioning), the :class:`PrePositioner` update first (its
     counters in ``progress``, ``in_band``); at k = 0, once not holding, the controllers
     start their stored references; then loop axis c's controller steps on (y(k), r) with
