@@ -58,9 +58,6 @@ def beyond_stroke(level: float) -> np.ndarray:
 
 
 REF = beyond_stroke(70.0)
-# The generalised-PI model's Ĥ⁻¹ (a cubic's Newton inverse) has no solution past its range (~49 µm): a target
-# of 70 µm makes it return NaN, a controller fault. Its cases go 1 µm beyond the stage's stroke instead.
-REF_GPI = beyond_stroke(48.0)
 PASS = design("xt_reference", {"n_samples": 1200}, FS).samples  # the compound controller's pass
 
 
@@ -111,14 +108,13 @@ CASES = {
     "imc-bw-one_dof": ("imc", "xt-stage",
                        lambda m: IMCController(m["bw"], a_f=0.3, n=2, form="one_dof", reference=REF)),
     "imc-gpi-rest-no_preview": ("imc", "xt-stage",
-                                lambda m: IMCController(m["gpi"], filter_start="rest", preview=0, reference=REF_GPI),
-                                REF_GPI),
+                                lambda m: IMCController(m["gpi"], filter_start="rest", preview=0, reference=REF)),
     "imc-nn-no_reference": ("imc", "xt-stage", lambda m: IMCController(m["nn"], n=2, u_max=9.0)),
     "ff_pid-hammerstein": ("ff_pid", "xt-stage",
                            lambda m: FeedforwardPID(m["hammerstein"], kp=m["zn"].kp, ki=m["zn"].ki, kd=m["zn"].kd,
                                                     reference=REF)),
     "ff_pid-gpi-no_reference": ("ff_pid", "xt-stage",
-                                lambda m: FeedforwardPID(m["gpi"], kp=0.05, ki=0.01, u_min=-1.0, u_max=9.5), REF_GPI),
+                                lambda m: FeedforwardPID(m["gpi"], kp=0.05, ki=0.01, u_min=-1.0, u_max=9.5)),
     "compound": ("compound", "cc-actuator",
                  lambda m: CompoundController(**m["second_order"].controller_settings(), reference=PASS)),
     "compound-no_reference": ("compound", "cc-actuator",
