@@ -141,13 +141,23 @@ class Case:
         return self.build(self.models)
 
 
-@pytest.fixture(params=list(CASES))
-def case(request, models) -> Case:
-    kind, plant, build, *ref = CASES[request.param]
+def _case(name: str, models) -> Case:
+    kind, plant, build, *ref = CASES[name]
     ref = ref[0] if ref else REF
     if plant == "cc-actuator":
         ref = np.concatenate([PASS, np.full(200, 70.0), PASS])  # beyond the actuator's stroke in between
-    return Case(request.param, kind, plant, build, models, ref)
+    return Case(name, kind, plant, build, models, ref)
+
+
+@pytest.fixture(params=list(CASES))
+def case(request, models) -> Case:
+    return _case(request.param, models)
+
+
+@pytest.fixture(params=[name for name, entry in CASES.items() if entry[0] not in NOT_COMPILED])
+def compiled_case(request, models) -> Case:
+    """The cases of the types with a compiled form (the others are stepped from Python everywhere)."""
+    return _case(request.param, models)
 
 
 # ---------------------------------------------------------------------- runners
@@ -219,11 +229,15 @@ def test_reset_then_the_same_inputs_gives_the_same_commands(case):
     assert same(closed_loop(controller, case)[2], us)
 
 
-def test_the_compiled_form_gives_the_python_commands_bit_for_bit(case):
-    python, kind = case.make(), case.kind
-    if kind in NOT_COMPILED:
-        assert compiled_form(python) is None and CompiledStepper.of(python) is None
-        pytest.skip(f"{kind} has no compiled form")
+@pytest.mark.parametrize("name", [name for name, entry in CASES.items() if entry[0] in NOT_COMPILED])
+def test_the_types_without_a_compiled_form_say_so(name, models):
+    python = _case(name, models).make()
+    assert compiled_form(python) is None and CompiledStepper.of(python) is None
+
+
+def test_the_compiled_form_gives_the_python_commands_bit_for_bit(compiled_case):
+    case = compiled_case
+    python = case.make()
     ys, rs, us = baseline(case)
     assert np.any((us == python.u_max) | (us == python.u_min)), "the reference should saturate the command"
     assert same(replay(CompiledStepper.of(case.make()), ys, rs), us)
