@@ -48,14 +48,13 @@ import numpy as np
 
 from benchmarks.ident import make_records
 from benchmarks.compound import identify_actuator, run_compound_experiment
-from benchmarks.tracking_zoo import run_zoo
+from benchmarks.tracking_zoo import analytic_hammerstein, run_zoo
 from piezolab.control.feedforward import FeedforwardPID
 from piezolab.control.imc import IMCController
 from piezolab.control.tracking import run_tracking
 from piezolab.control.tuning import ziegler_nichols
 from piezolab.datasets import Dataset
 from piezolab.metrics import tracking_metrics, transition_time_ms
-from piezolab.models import model_from_json
 from piezolab.plants import make_plant
 from piezolab.signals import XT_Y_SHIFT, design
 from services.settings import Settings
@@ -92,10 +91,8 @@ def identify_models(records: dict[str, Dataset], hammerstein: bool = True) -> di
         start = time.perf_counter()
         ham = identify("hammerstein", **common, options={"inverse": "all"})
         families = ham.report["families"]
-        analytic = {name: entry for name, entry in families.items()
-                    if hasattr(model_from_json(entry["model"]).h, "inverse")}
-        chosen = min(analytic, key=lambda name: analytic[name]["heldout_max_err_um"])
-        out.update(hammerstein=model_from_json(families[chosen]["model"]), hammerstein_family=chosen,
+        model, chosen = analytic_hammerstein(ham)
+        out.update(hammerstein=model, hammerstein_family=chosen,
                    hammerstein_selected=ham.model, hammerstein_selected_family=ham.report["family"],
                    hammerstein_heldout_max_um={name: e["heldout_max_err_um"] for name, e in families.items()})
         out["seconds"]["hammerstein"] = time.perf_counter() - start

@@ -145,7 +145,7 @@ def reference_metrics(spec: dict[str, Any], reference: np.ndarray, measured: np.
             "settle_ms": settle_time_ms(reference[at:] - true[at:], fs, STEP_BAND_UM)}
 
 
-def _analytic_hammerstein(result) -> tuple[Any, str]:
+def analytic_hammerstein(result) -> tuple[Any, str]:
     """The family with an analytic Ĥ⁻¹ and the lowest held-out error, of a Hammerstein fit."""
     families = result.report["families"]
     analytic = {name: entry for name, entry in families.items()
@@ -173,7 +173,7 @@ def identify_member(plant: str, seed: int) -> dict[str, Any]:
         start = time.perf_counter()
         result = identify(method, **common, options={"inverse": "all"})
         out["seconds"][method] = time.perf_counter() - start
-        out[method], out[f"{method}_family"] = _analytic_hammerstein(result)
+        out[method], out[f"{method}_family"] = analytic_hammerstein(result)
         out[f"{method}_validation"] = score(out[method], records)
     return out
 
@@ -218,7 +218,8 @@ def bench_member(plant: str, seed: int = 0) -> dict[str, Any]:
     models = identify_member(plant, seed)
     zn = ziegler_nichols(models["sandwich"])
     gains = {"kp": zn.kp, "ki": zn.ki, "kd": zn.kd}
-    refs = references(make_plant(plant, seed=seed).output_range)
+    stroke = make_plant(plant, seed=seed).output_range
+    refs = references(stroke)
     tracking: dict[str, dict[str, Any]] = {}
     for name, spec in refs.items():
         if spec["r"] is None:
@@ -246,7 +247,7 @@ def bench_member(plant: str, seed: int = 0) -> dict[str, Any]:
                  "hammerstein_delay_family": models["hammerstein_delay_family"],
                  "hammerstein_delay_validation": models["hammerstein_delay_validation"],
                  "fit_seconds": models["seconds"], "tuning": zn.to_dict(),
-                 "stroke_um": list(make_plant(plant, seed=seed).output_range)}
+                 "stroke_um": list(stroke)}
     return {"models": described, "tracking": tracking, "robustness": robustness,
             "seconds": time.perf_counter() - start}
 

@@ -8,6 +8,7 @@ are errors naming the option.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -77,8 +78,7 @@ def _fit_pi(degenerate, sweep, heldout, extra, options, progress):
             best = (model, scored.max_err_um, settings)
     model, _, chosen = best
     provenance = {"method": "pi", "selection": {"chosen": chosen, "candidates": rows, "by": "heldout max error"}}
-    return (model.__class__(model.thresholds, model.weights, model.bias,
-                            {**(model.fitted_on or {}), "procedure": provenance}),
+    return (dataclasses.replace(model, fitted_on={**(model.fitted_on or {}), "procedure": provenance}),
             {"selected": chosen, "candidates": rows})
 
 
