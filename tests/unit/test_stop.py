@@ -57,7 +57,9 @@ def test_the_kernel_sees_a_stop_set_by_another_thread_in_the_middle_of_one_block
     runner.join()
     rows, status, _, _ = result["out"]
     assert status == LOOP_STOPPED
-    assert requested_at < rows < N_LONG
+    # The kernel publishes a check's count, then reads the flag: a request between the two is
+    # seen at that very check, so the loop may stop at the count the request returned.
+    assert requested_at <= rows < N_LONG
     assert rows - requested_at <= STOP_CHECK_SAMPLES  # 1 ms of stage time at 30 kHz
     assert rows % STOP_CHECK_SAMPLES == 0
 
