@@ -36,7 +36,7 @@ def create_app(settings: Settings) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        app.state.session = open_session(settings)
+        app.state.session = open_session(settings, role="backend")
         app.state.store = RunStore(Path(settings.data_dir) / STORE_FILE)
         app.state.runs = RunManager(app.state.session, settings, app.state.store)
         app.state.runs.subscribe(trim_after_runs)  # a run's record leaves the arenas when it ends

@@ -112,7 +112,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     signal.signal(signal.SIGINT, lambda *_: stop.update(now=True))
-    print(f"router ready at tcp/{settings.bind}:{settings.zenoh_port}", flush=True)
+    print(f"router ready at {settings.bus_scheme}/{settings.bind}:{settings.zenoh_port}", flush=True)
     while not stop["now"]:
         time.sleep(0.2)
     session.close()

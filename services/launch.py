@@ -75,13 +75,16 @@ def _stop_with_parent() -> None:
 
 
 def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: float = 60.0,
-                  extra_args: list[str] | None = None, echo: bool = False) -> subprocess.Popen:
+                  extra_args: list[str] | None = None, echo: bool = False,
+                  prefix: list[str] | None = None) -> subprocess.Popen:
     """Start ``piezolab <role>`` and wait until it prints ``ready_line`` (fail with its output otherwise).
 
     With ``echo``, the child's output is forwarded to ours, each line prefixed with the role.
+    ``prefix`` runs it through a command that then executes it (``ip netns exec NAME``: the
+    child keeps the process id, so stopping it stops the service).
     """
     process = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", role, *(extra_args or [])], env=settings_env(settings),
+        [*(prefix or []), sys.executable, "-m", "services.cli", role, *(extra_args or [])], env=settings_env(settings),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=_stop_with_parent,
     )
     deadline = time.monotonic() + timeout_s

@@ -15,10 +15,12 @@ from services.presence import AlreadyOnTheBus
 from services.settings import Settings
 
 
-def serve_until_stopped(settings: Settings, make_service: Callable[[zenoh.Session], Any], ready_line: str) -> int:
-    """Open the session, build the service, print ``ready_line`` (what launchers wait for), block, close."""
+def serve_until_stopped(settings: Settings, make_service: Callable[[zenoh.Session], Any], ready_line: str, *,
+                        role: str) -> int:
+    """Open the session of ``role`` (its bus credentials, services/bus/auth.py), build the service,
+    print ``ready_line`` (what launchers wait for), block, close."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    session = open_session(settings)
+    session = open_session(settings, role=role)
     try:
         service = make_service(session)
     except AlreadyOnTheBus as error:

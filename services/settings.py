@@ -11,7 +11,7 @@ import re
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 ZenohMode = Literal["peer", "client", "router"]
@@ -61,6 +61,12 @@ class Settings(BaseSettings):
     bus_secret: str | None = Field(None, min_length=16, pattern=r"^[A-Za-z0-9_.~-]+$",
                                    description="The bus password (the same on every host of a stack); generated "
                                                "into <data_dir>/bus-secret if unset.")
+    bus_tls_ca: Path | None = Field(
+        None, description="CA certificate of the bus's TLS links: when set, the stack's Zenoh endpoints are tls/ "
+                          "ones and a client accepts only a router whose certificate this CA signed "
+                          "(several hosts; docs/architecture.md).")
+    bus_tls_cert: Path | None = Field(None, description="Certificate a router (or listening peer) presents on TLS links.")
+    bus_tls_key: Path | None = Field(None, description="Private key of bus_tls_cert (keep it mode 0600).")
     max_upload_bytes: int = Field(64 << 20, gt=0, le=512 << 20, description="Largest dataset file accepted, bytes.")
 
     @field_validator("zenoh_connect", "extra_stages", "allowed_hosts", mode="before")
@@ -80,6 +86,19 @@ class Settings(BaseSettings):
                 raise ValueError(f"extra_stages: {item!r} is not id:plant (e.g. cc1:cc-actuator)")
         return value
 
+    @model_validator(mode="after")
+    def _check_tls(self) -> "Settings":
+        if (self.bus_tls_cert is None) != (self.bus_tls_key is None):
+            raise ValueError("bus_tls_cert and bus_tls_key go together (a certificate and its private key)")
+        if self.zenoh_mode == "router" and self.bus_tls_ca and not self.bus_tls_cert:
+            raise ValueError("bus_tls_ca on a router needs bus_tls_cert and bus_tls_key: it presents them to its clients")
+        return self
+
+    @property
+    def bus_scheme(self) -> str:
+        """``tls`` when the bus's links are TLS ones, else ``tcp``."""
+        return "tls" if self.bus_tls_ca or self.bus_tls_cert else "tcp"
+
     def extra_stage_settings(self) -> list["Settings"]:
         """The settings of each extra stage's process (its id and plant; the rest shared)."""
         out = []
@@ -92,7 +111,7 @@ class Settings(BaseSettings):
     def zenoh_endpoint(self) -> str:
         """The well-known endpoint of this stack's bus."""
         host = "127.0.0.1" if self.bind in ("0.0.0.0", "::") else self.bind
-        return f"tcp/{host}:{self.zenoh_port}"
+        return f"{self.bus_scheme}/{host}:{self.zenoh_port}"
 
 
 def load_settings(**overrides: object) -> Settings:

@@ -7,12 +7,14 @@ and learns the other peers through gossip scouting, so the peers form a full mes
 without any of them listening beyond loopback. Multicast scouting stays off: it would
 reach the whole LAN.
 
-Several hosts: ``zenoh_mode = "client"`` with ``zenoh_connect = ["tcp/<router>:7447"]``
-and a router (``zenoh_mode = "router"``, or ``zenohd``). TLS and access control are
-Zenoh config keys (``transport/link/tls/...``, ``access_control``): put them in a JSON5
-file named by ``zenoh_config``; the keys this module sets (mode, endpoints, scouting)
-are applied over that file. So are the bus credentials (``bus_auth``, services/bus/auth.py):
-by default only sessions that present the stack's user and password join.
+Several hosts: ``zenoh_mode = "client"`` with ``zenoh_connect = ["tls/<router>:7447"]``
+and a router (``zenoh_mode = "router"``, ``piezolab router``). With ``bus_tls_ca`` set the
+stack's own endpoints are TLS ones: clients check the router's certificate against that
+CA, and a router (or a listening peer) presents ``bus_tls_cert`` / ``bus_tls_key``. The
+bus credentials (``bus_auth``, services/bus/auth.py) go into every session, each presenting
+its role's user; a router also gets the access-control rules of services/bus/access.py.
+Other Zenoh keys go in a JSON5 file named by ``zenoh_config``; the keys this module sets
+(mode, endpoints, scouting, TLS, auth, access control) are applied over that file.
 """
 
 from __future__ import annotations
@@ -21,25 +23,27 @@ import json
 
 import zenoh
 
-from services.bus.auth import bus_credentials
+from services.bus.access import access_control
+from services.bus.auth import bus_credentials, dictionary_path
 from services.settings import Settings
 
 
-def zenoh_config(settings: Settings, *, listen: bool | None = None) -> zenoh.Config:
-    """Build the Zenoh config for one process.
+def zenoh_config(settings: Settings, *, listen: bool | None = None, role: str = "tool") -> zenoh.Config:
+    """Build the Zenoh config for one process of ``role`` (services/bus/auth.py's ROLES).
 
     ``listen=False`` makes a pure client of the bus (tools, tests) that does not try to
     take the well-known port; by default peers and routers listen.
     """
     config = zenoh.Config.from_file(str(settings.zenoh_config)) if settings.zenoh_config else zenoh.Config()
     host = "127.0.0.1" if settings.bind in ("0.0.0.0", "::") and settings.zenoh_mode == "peer" else settings.bind
-    well_known = f"tcp/{host}:{settings.zenoh_port}"
+    scheme = settings.bus_scheme
+    well_known = f"{scheme}/{host}:{settings.zenoh_port}"
     connect = [well_known, *settings.zenoh_connect]
     mode = settings.zenoh_mode
     listen = (mode != "client") if listen is None else listen
 
     if mode == "peer":
-        listen_endpoints = [well_known, f"tcp/{host}:0"] if listen else [f"tcp/{host}:0"]
+        listen_endpoints = [well_known, f"{scheme}/{host}:0"] if listen else [f"{scheme}/{host}:0"]
     elif mode == "router":
         listen_endpoints = [well_known]
         connect = list(settings.zenoh_connect)
@@ -62,18 +66,29 @@ def zenoh_config(settings: Settings, *, listen: bool | None = None) -> zenoh.Con
     # #2577): the pair then never gets a link, and in peer-to-peer routing nothing passes
     # between them. It left the backend of about one stack in six unable to query its stage.
     _insert(config, "scouting/gossip/autoconnect_strategy", {"peer": {"to_router": "always", "to_peer": "greater-zid"}})
+    if settings.bus_tls_ca or settings.bus_tls_cert:
+        tls = {"root_ca_certificate": str(settings.bus_tls_ca) if settings.bus_tls_ca else None,
+               "listen_certificate": str(settings.bus_tls_cert) if settings.bus_tls_cert else None,
+               "listen_private_key": str(settings.bus_tls_key) if settings.bus_tls_key else None}
+        _insert(config, "transport/link/tls", {key: value for key, value in tls.items() if value})
     if settings.bus_auth == "usrpwd":
-        # Every session presents the stack's credentials and checks its peers' against the
-        # same dictionary: a session without them cannot open a transport to any of ours.
-        user, password, dictionary = bus_credentials(settings)
-        _insert(config, "transport/auth/usrpwd", {"user": user, "password": password,
-                                                   "dictionary_file": str(dictionary)})
+        if mode == "router":
+            # A router only accepts links (its clients dial it): it checks, it presents nothing,
+            # and it knows each client's role, so it enforces what each role may do.
+            _insert(config, "transport/auth/usrpwd", {"dictionary_file": str(dictionary_path(settings))})
+            _insert(config, "access_control", access_control())
+        else:
+            # Every session presents its role's credentials and checks its peers' against the
+            # same dictionary: a session without them cannot open a transport to any of ours.
+            user, password, dictionary = bus_credentials(settings, role)
+            _insert(config, "transport/auth/usrpwd", {"user": user, "password": password,
+                                                       "dictionary_file": str(dictionary)})
     return config
 
 
-def open_session(settings: Settings, *, listen: bool | None = None) -> zenoh.Session:
+def open_session(settings: Settings, *, listen: bool | None = None, role: str = "tool") -> zenoh.Session:
     """Open a Zenoh session with :func:`zenoh_config`."""
-    return zenoh.open(zenoh_config(settings, listen=listen))
+    return zenoh.open(zenoh_config(settings, listen=listen, role=role))
 
 
 def _insert(config: zenoh.Config, key: str, value: object) -> None:

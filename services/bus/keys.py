@@ -14,6 +14,7 @@ _ID = re.compile(r"^[A-Za-z0-9_-]+$")
 STAGE_INFO = "info"
 STAGE_STATUS = "status"
 STAGE_ALIVE = "alive"
+STAGE_SESSION = "session"  # liveliness token session/<zenoh id>: which session is the stage (issue 13)
 STAGE_ACQUIRE = "acquire"
 STAGE_RELEASE = "release"
 STAGE_PLAYBACK = "playback"
@@ -52,6 +53,11 @@ def stage_id_from_key(key: str) -> str:
     if len(parts) < 4 or parts[0] != PREFIX or parts[1] != "stage":
         raise ValueError(f"{key!r} is not a stage key ({PREFIX}/stage/<id>/<topic>)")
     return parts[2]
+
+
+def stage_session(stage_id: str, zid: object) -> str:
+    """``piezolab/stage/<id>/session/<zid>``: the liveliness token naming the Zenoh session that is the stage."""
+    return stage(stage_id, f"{STAGE_SESSION}/{check_id(str(zid))}")
 
 
 def all_stages(topic: str) -> str:

@@ -11,4 +11,4 @@ def serve_control(settings: Settings) -> int:
     return serve_until_stopped(
         settings, lambda session: ControlService(session, settings.control_id, settings.data_dir,
                                                  ident_id=settings.ident_id),
-        f"control {settings.control_id} ready")
+        f"control {settings.control_id} ready", role="control")

@@ -9,4 +9,4 @@ from services.settings import Settings
 
 def serve_ident(settings: Settings, service_id: str) -> int:
     return serve_until_stopped(settings, lambda session: IdentService(session, service_id, settings.data_dir),
-                               f"ident {service_id} ready")
+                               f"ident {service_id} ready", role="ident")

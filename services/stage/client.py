@@ -61,6 +61,13 @@ def second_replier(key: str, first: Any, other: Any) -> ErrorReply:
                       "session declares a queryable on this stage's key, so the answer cannot be trusted")
 
 
+def not_the_stage(key: str, replier: Any, owners: set[str]) -> ErrorReply:
+    """The error of a query answered by a session that does not hold the stage's session token."""
+    held = f"the stage's session is {', '.join(sorted(owners))}" if owners else "no session holds the stage's token"
+    return ErrorReply(code="internal", message=f"{key}: answered by session {replier}, which is not the stage ({held}: "
+                      f"liveliness token {key.rsplit('/', 1)[0]}/…/{keys.STAGE_SESSION}/<zid>); the answer cannot be trusted")
+
+
 def list_stages(session: zenoh.Session, timeout_s: float = 2.0) -> list[str]:
     """Ids of the stages whose liveliness token is on the bus."""
     replies = session.liveliness().get(keys.all_stages(keys.STAGE_ALIVE), timeout=timeout_s)
@@ -75,9 +82,30 @@ class StageClient:
         self.stage_id = keys.check_id(stage_id)
         self.timeout_s = timeout_s
         self.last_replier: Any = None  # the Zenoh id of the session that answered the last query
+        self._stage_sessions: set[str] | None = None  # Zenoh ids holding the stage's session token, when known
 
     def _key(self, topic: str) -> str:
         return keys.stage(self.stage_id, topic)
+
+    def _owners(self) -> set[str]:
+        replies = self.session.liveliness().get(keys.stage(self.stage_id, f"{keys.STAGE_SESSION}/*"),
+                                                timeout=min(self.timeout_s, 2.0))
+        return {str(reply.ok.key_expr).rsplit("/", 1)[1] for reply in replies if reply.ok is not None}
+
+    def _check_replier(self, topic: str, replier: Any) -> None:
+        """Only the session holding the stage's session token (docs/stage-protocol.md §3) answers for it.
+
+        Its id is asked once and again only when a reply comes from another session (a stage
+        that restarted has a new one); two holders at once are refused like two repliers.
+        """
+        if replier is None:  # a queryable of our own session: no other party involved
+            return
+        if self._stage_sessions is None or str(replier) not in self._stage_sessions:
+            self._stage_sessions = self._owners()
+        if len(self._stage_sessions) > 1:
+            raise StageError(second_replier(self._key(keys.STAGE_SESSION), *sorted(self._stage_sessions)[:2]))
+        if str(replier) not in self._stage_sessions:
+            raise StageError(not_the_stage(self._key(topic), replier, self._stage_sessions))
 
     def _replies(self, topic: str, payload: bytes, encoding: zenoh.Encoding, timeout_s: float) -> Iterator[zenoh.Sample]:
         """The replies of one query, all from one replier: a second one answering on the stage's key
@@ -89,6 +117,7 @@ class StageClient:
             got_any = True
             replier = _session_of(reply)
             if self.last_replier is None:
+                self._check_replier(topic, replier)
                 self.last_replier = replier
             elif replier != self.last_replier:
                 raise StageError(second_replier(self._key(topic), self.last_replier, replier))
@@ -109,6 +138,7 @@ class StageClient:
         handler = self.session.get(self._key(topic), payload=payload, encoding=encoding, timeout=timeout_s,
                                    consolidation=ALL_REPLIES)
         got_any = False
+        self.last_replier = None
         try:
             while True:
                 try:
@@ -121,6 +151,12 @@ class StageClient:
                                                     f"during {topic} (its liveliness token was withdrawn)"))
                     time.sleep(REPLY_POLL_S)
                     continue
+                replier = _session_of(reply)
+                if not got_any:
+                    self._check_replier(topic, replier)
+                    self.last_replier = replier
+                elif replier != self.last_replier:
+                    raise StageError(second_replier(self._key(topic), self.last_replier, replier))
                 got_any = True
                 if reply.ok is None:
                     raise StageError(error_from(reply.err.payload.to_bytes()))

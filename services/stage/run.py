@@ -17,4 +17,4 @@ def serve_stage(settings: Settings) -> int:
     return serve_until_stopped(
         settings, lambda session: StageService(session, settings.stage_id, driver, watchdog_ms=settings.watchdog_ms,
                                                max_samples=settings.max_samples),
-        f"stage {settings.stage_id} ready")
+        f"stage {settings.stage_id} ready", role="stage")

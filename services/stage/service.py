@@ -163,6 +163,8 @@ class StageService:
         watchdog = threading.Thread(target=self._watchdog, name="stage-watchdog", daemon=True)
         watchdog.start()
         self._threads.append(watchdog)
+        # Which session is the stage: a client takes answers on this stage's keys from that session only.
+        self._session_token = session.liveliness().declare_token(keys.stage_session(stage_id, session.info.zid()))
         # Announced last: a client that sees the token finds every queryable ready.
         self._token = session.liveliness().declare_token(keys.stage(stage_id, keys.STAGE_ALIVE))
 
@@ -179,6 +181,7 @@ class StageService:
         for thread in list(self._operations):
             thread.join(timeout=max(0.0, deadline - time.monotonic()))
         self._token.undeclare()
+        self._session_token.undeclare()
         for queryable in self._queryables:
             queryable.undeclare()
         for publisher in self._publishers.values():

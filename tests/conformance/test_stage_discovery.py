@@ -1,4 +1,4 @@
-"""Conformance: liveliness token, info, status, request validation, abort when idle (docs/stage-protocol.md §3, §4, §7, §8, §12)."""
+"""Conformance: liveliness and session tokens, info, status, request validation, abort when idle (docs/stage-protocol.md §3, §4, §7, §8, §12)."""
 
 import json
 import math
@@ -17,6 +17,19 @@ def test_liveliness_token_is_declared_on_the_alive_key(stage):
     # The wildcard discovery of every stage finds it too.
     every = stage.session.liveliness().get(keys.all_stages(keys.STAGE_ALIVE), timeout=10.0)
     assert keys.stage(stage.id, keys.STAGE_ALIVE) in {str(r.ok.key_expr) for r in every if r.ok is not None}
+
+
+def test_session_token_names_the_session_that_answers(stage):
+    # §3: one token piezolab/stage/<id>/session/<zid>, <zid> the Zenoh id of the session that
+    # answers the stage's queries (clients refuse answers from any other session).
+    replies = stage.session.liveliness().get(keys.stage(stage.id, f"{keys.STAGE_SESSION}/*"), timeout=10.0)
+    tokens = [str(reply.ok.key_expr) for reply in replies if reply.ok is not None]
+    assert len(tokens) == 1, f"session tokens found: {tokens} (one expected)"
+    answers = [reply for reply in stage.session.get(keys.stage(stage.id, keys.STAGE_INFO), timeout=10.0)
+               if reply.ok is not None]
+    assert answers and answers[0].replier_id is not None
+    assert tokens[0] == keys.stage_session(stage.id, answers[0].replier_id.zid), \
+        f"token {tokens[0]} does not name the answering session {answers[0].replier_id.zid}"
 
 
 def test_info_validates_and_is_sane(stage):

@@ -18,7 +18,7 @@ import pytest
 import zenoh
 
 from services.bus import keys
-from services.bus.auth import SECRET_FILE, bus_credentials
+from services.bus.auth import ROLES, SECRET_FILE, bus_credentials, user_of
 from services.bus.config import open_session
 from services.launch import free_port, stage_process
 from services.settings import Settings
@@ -50,8 +50,13 @@ def test_the_secret_is_private_and_shared_by_the_stack(stack, tmp_path):
     settings, session = stack
     path = settings.data_dir / SECRET_FILE
     assert path.stat().st_mode & 0o777 == 0o600
-    user, password, dictionary = bus_credentials(settings)
-    assert dictionary == path and path.read_text() == f"{user}:{password}\n" and len(password) >= 32
+    lines = path.read_text().splitlines()
+    # one line per role, each with its own password
+    assert [line.split(":")[0] for line in lines] == [user_of(role) for role in ROLES]
+    assert len({line.split(":", 1)[1] for line in lines}) == len(ROLES)
+    for role in ROLES:
+        user, password, dictionary = bus_credentials(settings, role)
+        assert dictionary == path and f"{user}:{password}" in lines and len(password) >= 32
     assert StageClient(session, settings.stage_id, timeout_s=5).info().id == settings.stage_id
 
 
@@ -98,7 +103,9 @@ def test_a_second_replier_on_the_stage_key_fails_the_operation_loudly(stack):
             time.sleep(0.5)
             with pytest.raises(StageError) as refused:
                 StageClient(session, settings.stage_id, timeout_s=5).status()
-            assert "two repliers" in refused.value.reply.message or "replies to one request" in refused.value.reply.message
+            # whichever answers first: the fake is not the stage's session, or there are two repliers
+            message = refused.value.reply.message
+            assert any(words in message for words in ("two repliers", "replies to one request", "which is not the stage"))
         finally:
             fake.undeclare()
         time.sleep(0.5)
@@ -168,3 +175,32 @@ def test_authenticated_peers_that_meet_by_gossip_all_reach_each_other(tmp_path):
         finally:
             for session in sessions:
                 session.close()
+
+
+@pytest.mark.parametrize("session_token", ["none", "another session's"])
+def test_an_answer_from_a_session_that_is_not_the_stage_is_refused(stack, session_token):
+    """An insider that announces a stage (its alive token) and answers for it, but is not the
+    session named by the stage's session token, is refused: its answer is never used."""
+    settings, session = stack
+    insider = open_session(settings, listen=False)
+    declared = []
+    try:
+        declared.append(insider.liveliness().declare_token(keys.stage("ghost1", keys.STAGE_ALIVE)))
+        if session_token != "none":  # it names the real client's session as the stage's
+            declared.append(insider.liveliness().declare_token(keys.stage_session("ghost1", session.info.zid())))
+        declared.append(insider.declare_queryable(keys.stage("ghost1", keys.STAGE_INFO),
+                                                  lambda query: query.reply(query.key_expr, b"{}")))
+        time.sleep(0.5)
+        assert "ghost1" in list_stages(session, timeout_s=1.0)
+        with pytest.raises(StageError) as refused:
+            StageClient(session, "ghost1", timeout_s=3).info()
+        assert "which is not the stage" in refused.value.reply.message
+        assert str(insider.info.zid()) in refused.value.reply.message
+    finally:
+        for item in declared:
+            item.undeclare()
+        insider.close()
+    # The real stage names its session and is answered as before.
+    client = StageClient(session, settings.stage_id, timeout_s=5)
+    assert client.info().id == settings.stage_id
+    assert client._stage_sessions and len(client._stage_sessions) == 1

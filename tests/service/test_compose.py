@@ -54,7 +54,13 @@ def test_services_reach_each_other_through_the_router():
             continue
         environment = service["environment"]
         assert environment["PIEZOLAB_ZENOH_MODE"] == "client", name
-        assert environment["PIEZOLAB_ZENOH_CONNECT"] == f"tcp/{routers[0]}:{port}", name
+        # TLS to the router, whose certificate the CA on every client checks (test_two_hosts.py runs this set-up)
+        assert environment["PIEZOLAB_ZENOH_CONNECT"] == f"tls/{routers[0]}:{port}", name
+        assert environment["PIEZOLAB_BUS_TLS_CA"] == "/certs/ca.pem", name
+    router = services[routers[0]]["environment"]
+    assert {router.get(f"PIEZOLAB_BUS_TLS_{part}") for part in ("CA", "CERT", "KEY")} == \
+        {"/certs/ca.pem", "/certs/router.pem", "/certs/router.key"}
+    assert all("./certs:/certs:ro" in service["volumes"] for service in services.values())
 
 
 def test_the_image_copies_every_package_the_console_script_needs():

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import zenoh
 
+from services.bus.auth import ROLES, user_of
 from services.launch import free_port
 from services.stage.driver import SimulatedStageDriver
 from services.stage.service import StageService
@@ -40,7 +41,8 @@ def _vendor_config(port: int, secret_file: Path) -> zenoh.Config:
 def test_the_suite_finds_a_stage_that_only_connects_to_the_well_known_port(tmp_path):
     port = free_port()
     secret_file = tmp_path / "bus-secret"
-    secret_file.write_text(f"piezolab:{PASSWORD}\n")
+    # the stack's file as bus_secret writes it: every role's user with that one password
+    secret_file.write_text("".join(f"{user_of(role)}:{PASSWORD}\n" for role in ROLES))
     secret_file.chmod(0o600)
     session = zenoh.open(_vendor_config(port, secret_file))
     service = StageService(session, "lone1", SimulatedStageDriver("xt-stage", seed=0), max_samples=200_000)
@@ -55,4 +57,4 @@ def test_the_suite_finds_a_stage_that_only_connects_to_the_well_known_port(tmp_p
         service.close()
         session.close()
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
-    assert "6 passed" in done.stdout, done.stdout[-2000:]
+    assert "7 passed" in done.stdout, done.stdout[-2000:]
