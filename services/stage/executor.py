@@ -125,7 +125,10 @@ class _RecordStream:
     With ``background`` the telemetry frames are published from a thread of their own,
     in order, while the loop goes on (a compiled block runs without the GIL, so on a
     second core publishing no longer adds to the loop's time); :meth:`finish` waits for
-    the last of them.
+    the last of them. Blocks that wait for that thread go out together, as one frame of
+    consecutive whole blocks: a simulated stage records far faster than real time (a
+    300,000-sample XY loop queued 10,000 frames of 30 rows, 1.3 s of the stage's CPU), while
+    a stage in real time has one block waiting at most and keeps one frame per block.
     """
 
     def __init__(self, recorder: Recorder, telemetry_block: int, chunk_samples: int, on_chunk: BlockSink,
@@ -143,11 +146,26 @@ class _RecordStream:
         self._publisher.start()
 
     def _publish_queued(self) -> None:
-        while (item := self._queue.get()) is not None:
+        finished = False
+        while not finished:
+            waiting = [self._queue.get()]
+            while True:  # everything else already queued joins it
+                try:
+                    waiting.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            if waiting[-1] is None:
+                finished = True
+                waiting.pop()
+            if not waiting:
+                continue
+            start = waiting[0][1]
+            columns = waiting[0][0] if len(waiting) == 1 else {
+                name: np.concatenate([block[name] for block, _ in waiting]) for name in waiting[0][0]}
             try:
-                self.on_telemetry(*item)
+                self.on_telemetry(columns, start)
             except Exception:  # telemetry is for watching: a failed frame must not stop the loop
-                log.exception("telemetry frame at %d not published", item[1])
+                log.exception("telemetry frame at %d not published", start)
 
     def _telemetry(self, columns: Columns, start: int) -> None:
         if self._queue is None:

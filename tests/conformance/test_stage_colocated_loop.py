@@ -43,7 +43,8 @@ def test_a_colocated_pid_loop_streams_its_record_and_telemetry(stage):
     references = _references(stage, n)
     with stage.subscribe(keys.STAGE_TELEMETRY, frames.decode) as telemetry:
         result = _run(stage, references, chunk_samples=chunk, telemetry_block=30)
-        last = telemetry.wait_for(lambda f: f.start_index + f.n_samples >= n, "telemetry of the last block")
+        last = telemetry.wait_for(lambda f: f.start_index + f.n_samples * f.header.get("decimation", 1) >= n,
+                                  "telemetry of the last block")
     assert last is not None and not telemetry.errors, telemetry.errors
     assert [f.start_index for f in result.frames if f.n_samples] == [0, 1000, 2000]
     summary = result.summary
@@ -60,10 +61,13 @@ def test_a_colocated_pid_loop_streams_its_record_and_telemetry(stage):
         measured = result.columns[f"{axis}.measured"]
         replayed = np.array([pid.step(float(y), float(r)) for y, r in zip(measured, reference)])
         assert replayed.tobytes() == result.columns[f"{axis}.command"].tobytes(), f"{axis}: u(k) is the PID of y(k), r(k)"
+    # §15: a frame is one block of 30 rows, or consecutive whole blocks a stage faster than
+    # real time publishes together, decimated by D = ⌈M / 1000⌉.
     for frame in telemetry.items:
-        assert frame.header.get("operation") == "loop/run" and frame.header.get("decimation") == 1, frame.header
-        assert 0 < frame.n_samples <= 30, frame.n_samples
-        rows = frame.start_index + np.arange(frame.n_samples)
+        decimation = frame.header.get("decimation")
+        assert frame.header.get("operation") == "loop/run" and isinstance(decimation, int) and decimation >= 1
+        assert frame.start_index % 30 == 0 and 0 < frame.n_samples <= 1000, (frame.start_index, frame.n_samples)
+        rows = frame.start_index + decimation * np.arange(frame.n_samples)
         for name, values in frame.columns.items():
             assert values.tobytes() == result.columns[name][rows].tobytes(), name
     assert stage.status().state == "idle"
