@@ -6,33 +6,17 @@ machine code, block by block, with the same arithmetic in the same order, so it 
 the same trajectory bit for bit (tests/unit/test_compiled_loop.py). The remote loop's
 two ends are one kernel call per step each: :func:`remote_frame_step` on the stage,
 :func:`client_step` on the controller's side, which runs the co-located loop's row of
-controllers (:func:`_row_commands`), so both placements give the same commands. The controllers'
-Python classes stay the reference implementation; the kernels here mirror them line by
-line, so change both together.
+controllers (:func:`_row_commands`), so both placements give the same commands.
 
-**A compiled controller** (built by :mod:`piezolab.control.compiled`) is ``N_FLOAT_SLOTS``
-float64 arrays and ``N_INT_SLOTS`` int64 arrays; the controllers of all loop axes are
-concatenated into one flat buffer of each with its slot offsets, ``F`` = (float buffer,
-offsets) and ``I`` = (int buffer, offsets); axis c's slot s is number
-``c * N_FLOAT_SLOTS + s`` (:func:`_s`), so one kernel serves any mix of controller types
-on the axes. The slots an IMC uses:
-
-- ``F_*``: the filter F (b, a, z); ``P1_*``, ``PH_*``, ``P2_*``: Ĝ_p = L̂2′ Ĥ L̂1′;
-  ``C2_*``, ``CH_*``, ``C1_*``: G_c = L̂1⁻¹ Ĥ⁻¹ L̂2⁻¹ with saved copies of the states
-  (``*_ZS``, ``CH_SS``) for the back-calculation at clamped samples;
-- ``REF`` the stored reference, ``CFG`` constants, ``ST`` float state, ``I_CFG`` integer
-  constants, ``I_ST`` integer state (``IST_*``).
-
-A PID uses only ``CFG`` = [kp, ki, kd, bias, u_min, u_max], ``ST`` = [I, e_prev] and
-``I_ST``; a feedforward-PID the G_c slots, ``REF``, ``CFG`` = [kp, ki, kd, u_min, u_max]
-and ``ST`` = [I, e_prev, u_ff, s2, s1].
-
-**Hysteresis blocks** are (kind, P, S, L): constants, state, sizes, one flat array each
-(see :func:`_hysteresis_step` for the layouts), stepped with the kernels of
-:mod:`piezolab.control._stepping` on views of P and S.
+**Controllers** are stepped with :func:`~piezolab.control._stepping.controller_step`, the
+kernel their Python ``step`` calls too (one implementation; the slot layout of a compiled
+controller, ``F`` and ``I``, is described in :mod:`piezolab.control._stepping` and
+re-exported here). The loops concatenate the controllers of all their axes into one flat
+buffer of each (:func:`~piezolab.control._stepping.flat`), axis c's slot s being number
+``c * N_FLOAT_SLOTS + s``, so one kernel serves any mix of controller types on the axes.
 
 Cache caveat: numba's on-disk cache notices edits to this file only. The kernels called
-here from :mod:`piezolab.control._stepping`, :mod:`piezolab.plants._kernels`,
+(and inlined) here from :mod:`piezolab.control._stepping` (the controllers' and blocks'), :mod:`piezolab.plants._kernels`,
 :mod:`piezolab.plants._zoo_kernels`, :mod:`piezolab.models.hysteresis_models` and :mod:`piezolab.hysteresis` (the
 models' Bouc–Wen increment) are compiled into these; after editing one of those, touch this file (the bit-for-bit tests fail on a stale kernel).
 """
@@ -44,32 +28,19 @@ import math
 import numpy as np
 from numba import njit
 
-from piezolab.control._stepping import (_bouc_wen_forward_step, _bouc_wen_inverse_step, _gpi_forward_step,
-                                        _gpi_inverse_step, _lti_step, _nn_step)
+# The controllers' kernels and their slot layout (re-exported: piezolab.control.compiled reads them here).
+from piezolab.control._stepping import (  # noqa: F401
+    PID, IMC, FF_PID, BW_FORWARD, BW_INVERSE, GPI_FORWARD, GPI_INVERSE, NN, F_B, F_A, F_Z, P1_B, P1_A, P1_Z,
+    PH_P, PH_S, P2_B, P2_A, P2_Z, C2_B, C2_A, C2_Z, C2_ZS, CH_P, CH_S, CH_SS, C1_B, C1_A, C1_Z, C1_ZS, REF,
+    CFG, ST, N_FLOAT_SLOTS, I_CFG, I_ST, PH_L, CH_L, N_INT_SLOTS, ICFG_PREVIEW, ICFG_TWO_DOF, ICFG_H_KIND,
+    ICFG_H_INV_KIND, IST_FLAG, IST_TRACKING, IST_K, IST_SATURATED, IST_HAS_REF, IST_FAULT, N_INT_STATE,
+    FAULT_NONE, FAULT_INPUT, FAULT_NAN, _s, controller_step, step_controller,
+)
 from piezolab.plants._kernels import cc_run, xt_run
 from piezolab.plants._zoo_kernels import zoo_run
 
-# controller kinds
-PID, IMC, FF_PID = 1, 2, 3
-# hysteresis block kinds
-BW_FORWARD, BW_INVERSE, GPI_FORWARD, GPI_INVERSE, NN = 1, 2, 3, 4, 5
 # plant kernels: xt-stage, cc-actuator (and the cc zoo), the plant zoo
 XT_PLANT, CC_PLANT, ZOO_PLANT = 0, 1, 2
-
-# float slots of one controller
-(F_B, F_A, F_Z,
- P1_B, P1_A, P1_Z, PH_P, PH_S, P2_B, P2_A, P2_Z,
- C2_B, C2_A, C2_Z, C2_ZS, CH_P, CH_S, CH_SS, C1_B, C1_A, C1_Z, C1_ZS,
- REF, CFG, ST) = range(25)
-N_FLOAT_SLOTS = 25
-# int slots of one controller
-I_CFG, I_ST, PH_L, CH_L = range(4)
-N_INT_SLOTS = 4
-# I_CFG entries (IMC, ff-PID)
-ICFG_PREVIEW, ICFG_TWO_DOF, ICFG_H_KIND, ICFG_H_INV_KIND = 0, 1, 2, 3
-# I_ST entries: IST_FLAG is the IMC's "first step" and the PIDs' "has a previous error"
-IST_FLAG, IST_TRACKING, IST_K, IST_SATURATED, IST_HAS_REF = 0, 1, 2, 3, 4
-N_INT_STATE = 5
 # the loop's progress array (kept between blocks); LOOP_ROWS and LOOP_FAULT_AXIS: the remote client's;
 # LOOP_STOP: set (to 1) by another thread to stop the co-located loop at its next stop check;
 # LOOP_CHECKED: the rows done at the co-located loop's last stop check (written by the kernel)
@@ -100,265 +71,6 @@ RF_COMMAND, RF_LAST_APPLIED, RF_R_USED, RF_U1, RF_OUT1, RF_CONSTANTS = range(6)
 N_REMOTE_FLOAT_PIECES = 6
 # record sources other than a row of the plant's output
 SOURCE_REFERENCE, SOURCE_COMMAND = -1, -2
-
-
-# --------------------------------------------------------------------------- blocks
-
-
-@njit(cache=True, inline="always")
-def _s(slots, i):
-    """Slot i of a (buffer, offsets) pair: a view, so kernels update the state in place.
-
-    (One flat buffer rather than a tuple of arrays: indexing a tuple with a run-time index
-    copies the whole tuple each time, which cost microseconds a sample.)
-    """
-    buffer, offsets = slots
-    return buffer[offsets[i]:offsets[i + 1]]
-
-
-@njit(cache=True, inline="always")
-def _hysteresis_step(kind, p, s, lay, x):
-    """One sample of a hysteresis block (forward or inverse) in its flat form.
-
-    BW (both ways): p = [d, α·d, β, γ], s = [w1 or x, h, v]. GPI forward: lay = [n_r, n_c],
-    p = [linear, scale, r, w, coefs]; inverse: p = [scale, p′₀, r′, w′, coefs]; s = the
-    play outputs. NN: lay = [backlash, n_r, m+1, n_hidden, n], p = [bias, r, op_w, x_mean,
-    x_scale, w_hidden (row by row), b_hidden, w_out, c], s = [op_y, prev, xh, ph, oh].
-    """
-    if kind == BW_FORWARD:
-        return _bouc_wen_forward_step(p, s, x)
-    if kind == BW_INVERSE:
-        return _bouc_wen_inverse_step(p, s, x)
-    if kind == GPI_FORWARD or kind == GPI_INVERSE:
-        nr, nc = lay[0], lay[1]
-        r, w, coefs = p[2:2 + nr], p[2 + nr:2 + 2 * nr], p[2 + 2 * nr:2 + 2 * nr + nc]
-        if kind == GPI_FORWARD:
-            return _gpi_forward_step(r, w, p[0], coefs, p[1], s, x)
-        return _gpi_inverse_step(coefs, p[0], r, w, p[1], s, x)
-    backlash, nr, m1, nh, n = lay[0], lay[1], lay[2], lay[3], lay[4]
-    a = 1
-    r, op_w = p[a:a + nr], p[a + nr:a + 2 * nr]
-    a += 2 * nr
-    x_mean, x_scale = p[a:a + 2 * m1], p[a + 2 * m1:a + 4 * m1]
-    a += 4 * m1
-    w_hidden = p[a:a + nh * 2 * m1]
-    a += nh * 2 * m1
-    b_hidden, w_out, c = p[a:a + nh], p[a + nh:a + 2 * nh], p[a + 2 * nh:a + 2 * nh + n]
-    op_y, prev, xh, ph, oh = s[:nr], s[nr:nr + 1], s[nr + 1:nr + 1 + m1], s[nr + 1 + m1:nr + 1 + 2 * m1], \
-        s[nr + 1 + 2 * m1:nr + 1 + 2 * m1 + n]
-    return _nn_step(x, backlash != 0, r, op_w, op_y, prev, xh, ph, x_mean, x_scale, w_hidden, b_hidden, w_out, c,
-                    oh, p[0])
-
-
-@njit(cache=True)
-def _trial(kind, p, s, saved, lay, x, target):
-    s[:] = saved
-    return _hysteresis_step(kind, p, s, lay, x) - target
-
-
-@njit(cache=True)
-def _solve_input(kind, p, s, saved, lay, target, x0, y0):
-    """:func:`piezolab.control._stepping.solve_input` (slope 1, tol 1e−13) on a flat block."""
-    slope, tol = 1.0, 1e-13
-    lo, f_lo = x0, y0 - target
-    if f_lo == 0.0:
-        _trial(kind, p, s, saved, lay, x0, target)
-        return x0
-    step = -f_lo / slope
-    hi = x0 + step
-    f_hi = _trial(kind, p, s, saved, lay, hi, target)
-    bracketed = False
-    for _ in range(60):
-        if f_hi * f_lo <= 0.0:
-            bracketed = True
-            break
-        lo, f_lo = hi, f_hi
-        step *= 2.0
-        hi = x0 + step
-        f_hi = _trial(kind, p, s, saved, lay, hi, target)
-    if not bracketed:
-        _trial(kind, p, s, saved, lay, hi, target)
-        return hi
-    side, mid = 0, hi
-    for _ in range(200):
-        if f_hi == 0.0:
-            mid = hi
-            break
-        mid = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
-        f_mid = _trial(kind, p, s, saved, lay, mid, target)
-        if f_mid == 0.0 or abs(hi - lo) <= tol * (1.0 + abs(mid)):
-            break
-        if f_mid * f_hi > 0.0:
-            hi, f_hi = mid, f_mid
-            if side == -1:
-                f_lo *= 0.5
-            side = -1
-        else:
-            lo, f_lo = mid, f_mid
-            if side == 1:
-                f_hi *= 0.5
-            side = 1
-    _trial(kind, p, s, saved, lay, mid, target)
-    return mid
-
-
-@njit(cache=True, inline="always")
-def _set_steady(b, a, z, gain, x):
-    """:meth:`LTIBlock.set_steady` (``gain`` = its static gain, computed once in Python)."""
-    y = gain * x
-    last = b.shape[0] - 1
-    z[last - 1] = x * b[last] - y * a[last]
-    for i in range(last - 2, -1, -1):
-        z[i] = z[i + 1] + x * b[i + 1] - y * a[i + 1]
-
-
-@njit(cache=True, inline="always")
-def _ahead(ref, ist, preview, r):
-    """:meth:`PreviewReference._ahead`."""
-    if ist[IST_TRACKING] == 0:
-        return r
-    i = ist[IST_K] + preview
-    ist[IST_K] += 1
-    return ref[i] if i < ref.shape[0] else ref[ref.shape[0] - 1]
-
-
-@njit(cache=True, inline="always")
-def _inverse_chain_step(F, I, o, q, target, st, j):
-    """:meth:`InverseChain.step`; s2, s1 go to st[j], st[j + 1]."""
-    _s(F, o + C2_ZS)[:] = _s(F, o + C2_Z)
-    _s(F, o + CH_SS)[:] = _s(F, o + CH_S)
-    _s(F, o + C1_ZS)[:] = _s(F, o + C1_Z)
-    s2 = _lti_step(_s(F, o + C2_B), _s(F, o + C2_A), _s(F, o + C2_Z), target)
-    s1 = _hysteresis_step(_s(I, q + I_CFG)[ICFG_H_INV_KIND], _s(F, o + CH_P), _s(F, o + CH_S), _s(I, q + CH_L), s2)
-    st[j], st[j + 1] = s2, s1
-    return _lti_step(_s(F, o + C1_B), _s(F, o + C1_A), _s(F, o + C1_Z), s1)
-
-
-@njit(cache=True)
-def _back_calculate(F, I, o, q, u, st, j):
-    """:meth:`InverseChain.back_calculate`: redo the last step so that it returns u."""
-    z1 = _s(F, o + C1_Z)
-    z1[:] = _s(F, o + C1_ZS)
-    s1 = (u - z1[0]) / _s(F, o + C1_B)[0]
-    _lti_step(_s(F, o + C1_B), _s(F, o + C1_A), z1, s1)
-    s2 = _solve_input(_s(I, q + I_CFG)[ICFG_H_INV_KIND], _s(F, o + CH_P), _s(F, o + CH_S), _s(F, o + CH_SS), _s(I, q + CH_L),
-                      s1, st[j], st[j + 1])
-    z2 = _s(F, o + C2_Z)
-    z2[:] = _s(F, o + C2_ZS)
-    target = (s2 - z2[0]) / _s(F, o + C2_B)[0]
-    _lti_step(_s(F, o + C2_B), _s(F, o + C2_A), z2, target)
-
-
-@njit(cache=True, inline="always")
-def _model_chain_step(F, I, o, q, u):
-    """:meth:`ModelChain.step`: Ĝ_p with u(k), returning the model's y(k + 1)."""
-    w1 = _lti_step(_s(F, o + P1_B), _s(F, o + P1_A), _s(F, o + P1_Z), u)
-    w2 = _hysteresis_step(_s(I, q + I_CFG)[ICFG_H_KIND], _s(F, o + PH_P), _s(F, o + PH_S), _s(I, q + PH_L), w1)
-    return _lti_step(_s(F, o + P2_B), _s(F, o + P2_A), _s(F, o + P2_Z), w2)
-
-
-# --------------------------------------------------------------------------- controllers
-
-
-@njit(cache=True, inline="always")
-def _pid_step(cfg, st, ist, y, r):
-    """:meth:`PID.step` (docs/stage-protocol.md §14 gives the order of operations)."""
-    error = r - y
-    derivative = 0.0 if ist[IST_FLAG] == 0 else error - st[1]
-    st[1] = error
-    ist[IST_FLAG] = 1
-    integral = st[0] + error
-    u = cfg[3] + cfg[0] * error + cfg[1] * integral + cfg[2] * derivative
-    if u > cfg[5]:
-        u = cfg[5]
-        if error < 0:
-            st[0] = integral
-    elif u < cfg[4]:
-        u = cfg[4]
-        if error > 0:
-            st[0] = integral
-    else:
-        st[0] = integral
-    return u
-
-
-@njit(cache=True, inline="always")
-def _imc_step(F, I, o, q, y, r):
-    """:meth:`IMCController.step`; (u, False) where the Python class raises (NaN from G_c)."""
-    cfg, st, icfg, ist = _s(F, o + CFG), _s(F, o + ST), _s(I, q + I_CFG), _s(I, q + I_ST)
-    d_m = y - st[0]
-    ahead = _ahead(_s(F, o + REF), ist, icfg[ICFG_PREVIEW], r)
-    fb, fa, fz = _s(F, o + F_B), _s(F, o + F_A), _s(F, o + F_Z)
-    if icfg[ICFG_TWO_DOF] == 1:
-        if ist[IST_FLAG] == 1:
-            _set_steady(fb, fa, fz, cfg[2], d_m)
-        target = ahead - _lti_step(fb, fa, fz, d_m)
-    else:
-        x = ahead - d_m
-        if ist[IST_FLAG] == 1:
-            _set_steady(fb, fa, fz, cfg[2], x)
-        target = _lti_step(fb, fa, fz, x)
-    ist[IST_FLAG] = 0
-    u = _inverse_chain_step(F, I, o, q, target, st, 2)
-    u_min, u_max = cfg[0], cfg[1]
-    if u > u_max or u < u_min:
-        u = u_max if u > u_max else u_min
-        _back_calculate(F, I, o, q, u, st, 2)
-        ist[IST_SATURATED] += 1
-    elif u != u:
-        return u, False
-    st[0] = _model_chain_step(F, I, o, q, u)
-    st[1] = d_m
-    return u, True
-
-
-@njit(cache=True, inline="always")
-def _ff_pid_step(F, I, o, q, y, r):
-    """:meth:`FeedforwardPID.step`; (u, False) where the Python class raises."""
-    cfg, st, icfg, ist = _s(F, o + CFG), _s(F, o + ST), _s(I, q + I_CFG), _s(I, q + I_ST)
-    ahead = _ahead(_s(F, o + REF), ist, icfg[ICFG_PREVIEW], r)
-    u_ff = _inverse_chain_step(F, I, o, q, ahead, st, 3)
-    error = r - y
-    derivative = 0.0 if ist[IST_FLAG] == 0 else error - st[1]
-    st[1] = error
-    ist[IST_FLAG] = 1
-    integral = st[0] + error
-    u = u_ff + cfg[0] * error + cfg[1] * integral + cfg[2] * derivative
-    if u > cfg[4]:
-        u = cfg[4]
-        if error < 0:
-            st[0] = integral
-    elif u < cfg[3]:
-        u = cfg[3]
-        if error > 0:
-            st[0] = integral
-    elif u != u:
-        return u, False
-    else:
-        st[0] = integral
-    st[2] = u_ff
-    return u, True
-
-
-@njit(cache=True, inline="always")
-def controller_step(kind, F, I, c, y, r):
-    """u(k) of loop axis c's controller for y(k), r(k); False: the controller failed (NaN)."""
-    o, q = c * N_FLOAT_SLOTS, c * N_INT_SLOTS
-    if kind == PID:
-        return _pid_step(_s(F, o + CFG), _s(F, o + ST), _s(I, q + I_ST), y, r), True
-    if kind == IMC:
-        return _imc_step(F, I, o, q, y, r)
-    return _ff_pid_step(F, I, o, q, y, r)
-
-
-@njit(cache=True)
-def step_controller(kind, f_buffer, f_offsets, i_buffer, i_offsets, y, r):
-    """:func:`controller_step` of one controller, called from Python.
-
-    The slots come as four arrays rather than two tuples: numba types array arguments in
-    C but tuples in Python, which made the call cost more than the step.
-    """
-    return controller_step(kind, (f_buffer, f_offsets), (i_buffer, i_offsets), 0, y, r)
 
 
 @njit(cache=True, inline="always")
@@ -400,6 +112,8 @@ def _preposition_update(ys, targets, band, hold_samples, max_samples, in_band, p
 def _row_commands(kinds, F, I, ys, reference, k, holding, progress, targets, band, hold_samples, max_samples,
                   in_band, r_used, out, out_index):
     """The controllers' row at sample k of a loop, from ``ys`` = y(k) of the loop axes: both placements' logic.
+
+    :class:`piezolab.control.tracking.LoopRows` in numba (the Python loops run that class).
 
     While ``holding`` (pre-positioning), the :class:`PrePositioner` update first (its
     counters in ``progress``, ``in_band``); at k = 0, once not holding, the controllers

@@ -1,20 +1,45 @@
-"""Per-sample forms of the identified blocks, for controllers that run them beside the plant.
+"""Per-sample kernels of the identified blocks and of the controllers that run them: the one implementation.
 
 The models of :mod:`piezolab.models` simulate whole paths (``simulate(u)``); an IMC or a
 feedforward controller needs them one sample at a time. :func:`block_for` turns a model
 into a *block*: ``reset()``, ``step(x) -> float`` (the output at the instant whose input
 is x) and its state in one or a few small float64 arrays updated in place by the numba
-kernels below, so a step allocates nothing and a later compiled loop can call the
-kernels directly. A block stepped along a path gives ``model.simulate(path)``: bit for
-bit for :class:`LTIBlock` (the same transposed direct form II as ``scipy.signal.lfilter``)
-and the Bouc–Wen blocks, to rounding (≲1e−12) for the others (sums in another order).
+kernels below, so a step allocates nothing. A block stepped along a path gives
+``model.simulate(path)``: bit for bit for :class:`LTIBlock` (the same transposed direct
+form II as ``scipy.signal.lfilter``) and the Bouc–Wen blocks, to rounding (≲1e−12) for the
+others (sums in another order).
 
-:func:`solve_input` re-takes a step so that it gives a wanted output (the IMC's
-anti-windup at clamped samples).
+**Controllers.** The PID, IMC and ff-PID keep their constants and state in the slot arrays
+of a :class:`KernelState` (layout below) and their ``step`` is :func:`step_controller`, the
+kernel the compiled loops of :mod:`piezolab.control._compiled` inline for every loop axis
+(:func:`controller_step`): one implementation of each law, wherever it runs. A controller
+is ``N_FLOAT_SLOTS`` float64 arrays and ``N_INT_SLOTS`` int64 arrays, held in one flat
+buffer of each with its slot offsets, ``F`` = (float buffer, offsets) and ``I`` = (int
+buffer, offsets); a loop concatenates the controllers of all its axes, axis c's slot s
+being number ``c * N_FLOAT_SLOTS + s`` (:func:`_s`), so one kernel serves any mix of
+controller types on the axes. The slots an IMC uses:
+
+- ``F_*``: the filter F (b, a, z); ``P1_*``, ``PH_*``, ``P2_*``: Ĝ_p = L̂2′ Ĥ L̂1′;
+  ``C2_*``, ``CH_*``, ``C1_*``: G_c = L̂1⁻¹ Ĥ⁻¹ L̂2⁻¹ with saved copies of the states
+  (``*_ZS``, ``CH_SS``) for the back-calculation at clamped samples;
+- ``REF`` the stored reference, ``CFG`` constants, ``ST`` float state, ``I_CFG`` integer
+  constants, ``I_ST`` integer state (``IST_*``).
+
+A PID uses only ``CFG`` = [kp, ki, kd, bias, u_min, u_max], ``ST`` = [I, e_prev] and
+``I_ST``; a feedforward-PID the G_c slots, ``REF``, ``CFG`` = [kp, ki, kd, u_min, u_max]
+and ``ST`` = [I, e_prev, u_ff, s2, s1]; an IMC ``CFG`` = [u_min, u_max, F(1)], ``ST`` =
+[y_p, d_m, s2, s1].
+
+**Hysteresis blocks** in a controller's slots are (kind, P, S, L): constants, state,
+sizes, one flat array each (:func:`flat_hysteresis`; layouts: :func:`_hysteresis_step`).
+
+:func:`_solve_input` (the one root finder) re-takes a step of a flat hysteresis block so
+that it gives a wanted output: the IMC's and ff-PID's back-calculation at clamped samples.
 
 All kernels live in this module: numba's on-disk cache only notices edits to the file
 that holds the cached function (see :mod:`piezolab.plants._kernels`; the models' Bouc–Wen
-increment lives in :mod:`piezolab.hysteresis`).
+increment lives in :mod:`piezolab.hysteresis`). The compiled loops inline them: after
+editing this file, touch :mod:`piezolab.control._compiled`.
 """
 
 from __future__ import annotations
@@ -34,7 +59,29 @@ from piezolab.models.hysteresis_models import (BoucWenHysteresis, BoucWenInverse
 from piezolab.models.lti import LTIModel
 from piezolab.hysteresis import bouc_wen_increment as bouc_wen_step
 
-__all__ = ["LTIBlock", "block_for", "solve_input"]
+__all__ = ["KernelState", "LTIBlock", "block_for", "flat_hysteresis", "step_controller"]
+
+# controller kinds
+PID, IMC, FF_PID = 1, 2, 3
+# hysteresis block kinds
+BW_FORWARD, BW_INVERSE, GPI_FORWARD, GPI_INVERSE, NN = 1, 2, 3, 4, 5
+# float slots of one controller
+(F_B, F_A, F_Z,
+ P1_B, P1_A, P1_Z, PH_P, PH_S, P2_B, P2_A, P2_Z,
+ C2_B, C2_A, C2_Z, C2_ZS, CH_P, CH_S, CH_SS, C1_B, C1_A, C1_Z, C1_ZS,
+ REF, CFG, ST) = range(25)
+N_FLOAT_SLOTS = 25
+# int slots of one controller
+I_CFG, I_ST, PH_L, CH_L = range(4)
+N_INT_SLOTS = 4
+# I_CFG entries (IMC, ff-PID)
+ICFG_PREVIEW, ICFG_TWO_DOF, ICFG_H_KIND, ICFG_H_INV_KIND = 0, 1, 2, 3
+# I_ST entries: IST_FLAG is the IMC's "first step" and the PIDs' "has a previous error";
+# IST_FAULT: why the last step failed (FAULT_*), written when a step reports a fault
+IST_FLAG, IST_TRACKING, IST_K, IST_SATURATED, IST_HAS_REF, IST_FAULT = 0, 1, 2, 3, 4, 5
+N_INT_STATE = 6
+# a controller's fault (the Controller protocol): a non-finite y or r (nothing changed), NaN from its arithmetic
+FAULT_NONE, FAULT_INPUT, FAULT_NAN = 0, 1, 2
 
 
 # --------------------------------------------------------------------------- kernels
@@ -140,31 +187,323 @@ def _nn_step(x, backlash, r, op_w, op_y, prev, xh, ph, x_mean, x_scale, w_hidden
     return o
 
 
+# --------------------------------------------------------------------------- flat blocks and chains
+
+
+@njit(cache=True, inline="always")
+def _s(slots, i):
+    """Slot i of a (buffer, offsets) pair: a view, so kernels update the state in place.
+
+    (One flat buffer rather than a tuple of arrays: indexing a tuple with a run-time index
+    copies the whole tuple each time, which cost microseconds a sample.)
+    """
+    buffer, offsets = slots
+    return buffer[offsets[i]:offsets[i + 1]]
+
+
+@njit(cache=True, inline="always")
+def _hysteresis_step(kind, p, s, lay, x):
+    """One sample of a hysteresis block (forward or inverse) in its flat form.
+
+    BW (both ways): p = [d, α·d, β, γ], s = [w1 or x, h, v]. GPI forward: lay = [n_r, n_c],
+    p = [linear, scale, r, w, coefs]; inverse: p = [scale, p′₀, r′, w′, coefs]; s = the
+    play outputs. NN: lay = [backlash, n_r, m+1, n_hidden, n], p = [bias, r, op_w, x_mean,
+    x_scale, w_hidden (row by row), b_hidden, w_out, c], s = [op_y, prev, xh, ph, oh].
+    """
+    if kind == BW_FORWARD:
+        return _bouc_wen_forward_step(p, s, x)
+    if kind == BW_INVERSE:
+        return _bouc_wen_inverse_step(p, s, x)
+    if kind == GPI_FORWARD or kind == GPI_INVERSE:
+        nr, nc = lay[0], lay[1]
+        r, w, coefs = p[2:2 + nr], p[2 + nr:2 + 2 * nr], p[2 + 2 * nr:2 + 2 * nr + nc]
+        if kind == GPI_FORWARD:
+            return _gpi_forward_step(r, w, p[0], coefs, p[1], s, x)
+        return _gpi_inverse_step(coefs, p[0], r, w, p[1], s, x)
+    backlash, nr, m1, nh, n = lay[0], lay[1], lay[2], lay[3], lay[4]
+    a = 1
+    r, op_w = p[a:a + nr], p[a + nr:a + 2 * nr]
+    a += 2 * nr
+    x_mean, x_scale = p[a:a + 2 * m1], p[a + 2 * m1:a + 4 * m1]
+    a += 4 * m1
+    w_hidden = p[a:a + nh * 2 * m1]
+    a += nh * 2 * m1
+    b_hidden, w_out, c = p[a:a + nh], p[a + nh:a + 2 * nh], p[a + 2 * nh:a + 2 * nh + n]
+    op_y, prev, xh, ph, oh = s[:nr], s[nr:nr + 1], s[nr + 1:nr + 1 + m1], s[nr + 1 + m1:nr + 1 + 2 * m1], \
+        s[nr + 1 + 2 * m1:nr + 1 + 2 * m1 + n]
+    return _nn_step(x, backlash != 0, r, op_w, op_y, prev, xh, ph, x_mean, x_scale, w_hidden, b_hidden, w_out, c,
+                    oh, p[0])
+
+
+@njit(cache=True)
+def _trial(kind, p, s, saved, lay, x, target):
+    s[:] = saved
+    return _hysteresis_step(kind, p, s, lay, x) - target
+
+
+@njit(cache=True)
+def _solve_input(kind, p, s, saved, lay, target, x0, y0):
+    """Re-take a flat block's step from its ``saved`` state with the input x that gives ``target``; return x.
+
+    ``x0`` is an input already tried from the saved state, with output ``y0``. The output
+    is taken as increasing in x (a hysteresis block or its inverse): the bracket grows by
+    doubling from x0 (first step target − y0, slope 1) until it holds the target, then the
+    Illinois method closes it (tolerance 1e−13, relative); the block is left stepped with
+    the final x. Used at clamped samples only (each trial is a restore and a step).
+    """
+    slope, tol = 1.0, 1e-13
+    lo, f_lo = x0, y0 - target
+    if f_lo == 0.0:
+        _trial(kind, p, s, saved, lay, x0, target)
+        return x0
+    step = -f_lo / slope
+    hi = x0 + step
+    f_hi = _trial(kind, p, s, saved, lay, hi, target)
+    bracketed = False
+    for _ in range(60):
+        if f_hi * f_lo <= 0.0:
+            bracketed = True
+            break
+        lo, f_lo = hi, f_hi
+        step *= 2.0
+        hi = x0 + step
+        f_hi = _trial(kind, p, s, saved, lay, hi, target)
+    if not bracketed:
+        _trial(kind, p, s, saved, lay, hi, target)
+        return hi
+    side, mid = 0, hi
+    for _ in range(200):
+        if f_hi == 0.0:
+            mid = hi
+            break
+        mid = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+        f_mid = _trial(kind, p, s, saved, lay, mid, target)
+        if f_mid == 0.0 or abs(hi - lo) <= tol * (1.0 + abs(mid)):
+            break
+        if f_mid * f_hi > 0.0:
+            hi, f_hi = mid, f_mid
+            if side == -1:
+                f_lo *= 0.5
+            side = -1
+        else:
+            lo, f_lo = mid, f_mid
+            if side == 1:
+                f_hi *= 0.5
+            side = 1
+    _trial(kind, p, s, saved, lay, mid, target)
+    return mid
+
+
+@njit(cache=True, inline="always")
+def _set_steady(b, a, z, gain, x):
+    """The state z of a block b/a that has seen the constant input x forever (output ``gain``·x, gain = G(1))."""
+    y = gain * x
+    last = b.shape[0] - 1
+    z[last - 1] = x * b[last] - y * a[last]
+    for i in range(last - 2, -1, -1):
+        z[i] = z[i + 1] + x * b[i + 1] - y * a[i + 1]
+
+
+@njit(cache=True, inline="always")
+def _ahead(ref, ist, preview, r):
+    """r(k + preview) from the stored reference ``ref`` (its last value past the end), or r when holding.
+
+    ``ist``'s IST_TRACKING says whether the reference is followed (not :meth:`hold`), IST_K
+    is k (advanced here). See :class:`piezolab.control.base.PreviewReference`.
+    """
+    if ist[IST_TRACKING] == 0:
+        return r
+    i = ist[IST_K] + preview
+    ist[IST_K] += 1
+    return ref[i] if i < ref.shape[0] else ref[ref.shape[0] - 1]
+
+
+@njit(cache=True, inline="always")
+def _inverse_chain_step(F, I, o, q, target, st, j):
+    """G_c = L̂1⁻¹ Ĥ⁻¹ L̂2⁻¹ (XT eq. 26–28) stepped with the target for y(k + P); returns u(k).
+
+    The states are saved first (``*_ZS``, ``CH_SS``) for :func:`_back_calculate`; the
+    intermediate signals s2 (into Ĥ⁻¹), s1 (into L̂1⁻¹) go to st[j], st[j + 1].
+    """
+    _s(F, o + C2_ZS)[:] = _s(F, o + C2_Z)
+    _s(F, o + CH_SS)[:] = _s(F, o + CH_S)
+    _s(F, o + C1_ZS)[:] = _s(F, o + C1_Z)
+    s2 = _lti_step(_s(F, o + C2_B), _s(F, o + C2_A), _s(F, o + C2_Z), target)
+    s1 = _hysteresis_step(_s(I, q + I_CFG)[ICFG_H_INV_KIND], _s(F, o + CH_P), _s(F, o + CH_S), _s(I, q + CH_L), s2)
+    st[j], st[j + 1] = s2, s1
+    return _lti_step(_s(F, o + C1_B), _s(F, o + C1_A), _s(F, o + C1_Z), s1)
+
+
+@njit(cache=True)
+def _back_calculate(F, I, o, q, u, st, j):
+    """Redo the last :func:`_inverse_chain_step` so that it returns the clamped u (the IMC's anti-windup).
+
+    Its states then describe the path the plant was really sent, so after a saturated start
+    G_c stays the inverse of G_p (otherwise Ĥ⁻¹'s memory would follow the unreachable demand
+    while Ĝ_p's Ĥ follows the applied command, and the IMC would keep the difference as a
+    tracking error: 0.3 µm after pre-positioning from rest). L̂1⁻¹ and L̂2⁻¹ are inverted
+    exactly (b[0] ≠ 0), Ĥ⁻¹ by :func:`_solve_input`.
+    """
+    z1 = _s(F, o + C1_Z)
+    z1[:] = _s(F, o + C1_ZS)
+    s1 = (u - z1[0]) / _s(F, o + C1_B)[0]
+    _lti_step(_s(F, o + C1_B), _s(F, o + C1_A), z1, s1)
+    s2 = _solve_input(_s(I, q + I_CFG)[ICFG_H_INV_KIND], _s(F, o + CH_P), _s(F, o + CH_S), _s(F, o + CH_SS), _s(I, q + CH_L),
+                      s1, st[j], st[j + 1])
+    z2 = _s(F, o + C2_Z)
+    z2[:] = _s(F, o + C2_ZS)
+    target = (s2 - z2[0]) / _s(F, o + C2_B)[0]
+    _lti_step(_s(F, o + C2_B), _s(F, o + C2_A), z2, target)
+
+
+@njit(cache=True, inline="always")
+def _model_chain_step(F, I, o, q, u):
+    """Ĝ_p (one sample of delay taken out, :class:`piezolab.control.imc.ModelChain`) with u(k): the model's y(k + 1)."""
+    w1 = _lti_step(_s(F, o + P1_B), _s(F, o + P1_A), _s(F, o + P1_Z), u)
+    w2 = _hysteresis_step(_s(I, q + I_CFG)[ICFG_H_KIND], _s(F, o + PH_P), _s(F, o + PH_S), _s(I, q + PH_L), w1)
+    return _lti_step(_s(F, o + P2_B), _s(F, o + P2_A), _s(F, o + P2_Z), w2)
+
+
+# --------------------------------------------------------------------------- controllers
+
+
+@njit(cache=True, inline="always")
+def _pid_law(kp, ki, kd, u_min, u_max, offset, st, ist, error):
+    """The PID law of :mod:`piezolab.control.pid` with u_0 = ``offset``, clamped with conditional integration.
+
+    st = [I, e_prev], ist[IST_FLAG] = "has a previous error" (updated here). At a limit the
+    integral only takes the step's sum when the error points back from it. A NaN sum is
+    returned before the integral takes it (the caller faults). The PID (offset: its bias)
+    and the ff-PID (offset: the feedforward) share it; docs/stage-protocol.md §14 gives the
+    order of operations, which a stage in another language reproduces bit for bit.
+    """
+    derivative = 0.0 if ist[IST_FLAG] == 0 else error - st[1]
+    st[1] = error
+    ist[IST_FLAG] = 1
+    integral = st[0] + error
+    u = offset + kp * error + ki * integral + kd * derivative
+    if u != u:
+        return u
+    if u > u_max:
+        u = u_max
+        if error < 0:
+            st[0] = integral
+    elif u < u_min:
+        u = u_min
+        if error > 0:
+            st[0] = integral
+    else:
+        st[0] = integral
+    return u
+
+
+@njit(cache=True, inline="always")
+def _pid_step(cfg, st, ist, y, r):
+    """:class:`~piezolab.control.pid.PID`: cfg = [kp, ki, kd, bias, u_min, u_max]; NaN only by overflow."""
+    return _pid_law(cfg[0], cfg[1], cfg[2], cfg[4], cfg[5], cfg[3], st, ist, r - y)
+
+
+@njit(cache=True, inline="always")
+def _imc_step(F, I, o, q, y, r):
+    """One step of :class:`~piezolab.control.imc.IMCController` (XT Fig. 4, eq. 26–36; forms, preview: imc.py).
+
+    d_m(k) = y(k) − y_p(k); the target is r(k+p) − F(d_m) (two_dof) or F(r(k+p) − d_m)
+    (one_dof), F starting in steady state at its first input when IST_FLAG is set; u = G_c
+    of it, clamped to [u_min, u_max] with G_c back-calculated to the clamped value; Ĝ_p
+    then steps with the applied u. (u, False) with IST_FAULT = FAULT_NAN when G_c gives NaN.
+    """
+    cfg, st, icfg, ist = _s(F, o + CFG), _s(F, o + ST), _s(I, q + I_CFG), _s(I, q + I_ST)
+    d_m = y - st[0]
+    ahead = _ahead(_s(F, o + REF), ist, icfg[ICFG_PREVIEW], r)
+    fb, fa, fz = _s(F, o + F_B), _s(F, o + F_A), _s(F, o + F_Z)
+    if icfg[ICFG_TWO_DOF] == 1:
+        if ist[IST_FLAG] == 1:
+            _set_steady(fb, fa, fz, cfg[2], d_m)
+        target = ahead - _lti_step(fb, fa, fz, d_m)
+    else:
+        x = ahead - d_m
+        if ist[IST_FLAG] == 1:
+            _set_steady(fb, fa, fz, cfg[2], x)
+        target = _lti_step(fb, fa, fz, x)
+    ist[IST_FLAG] = 0
+    u = _inverse_chain_step(F, I, o, q, target, st, 2)
+    u_min, u_max = cfg[0], cfg[1]
+    if u > u_max or u < u_min:
+        u = u_max if u > u_max else u_min
+        _back_calculate(F, I, o, q, u, st, 2)
+        ist[IST_SATURATED] += 1
+    elif u != u:
+        ist[IST_FAULT] = FAULT_NAN
+        return u, False
+    st[0] = _model_chain_step(F, I, o, q, u)
+    st[1] = d_m
+    return u, True
+
+
+@njit(cache=True, inline="always")
+def _ff_pid_step(F, I, o, q, y, r):
+    """One step of :class:`~piezolab.control.feedforward.FeedforwardPID`: u = G_c(r(k+p)) + PID(r − y).
+
+    The sum is clamped with the PID's conditional integration (:func:`_pid_law`). (u, False)
+    with IST_FAULT = FAULT_NAN when it is NaN (G_c with no answer; the integral keeps its value).
+    """
+    cfg, st, icfg, ist = _s(F, o + CFG), _s(F, o + ST), _s(I, q + I_CFG), _s(I, q + I_ST)
+    ahead = _ahead(_s(F, o + REF), ist, icfg[ICFG_PREVIEW], r)
+    u_ff = _inverse_chain_step(F, I, o, q, ahead, st, 3)
+    u = _pid_law(cfg[0], cfg[1], cfg[2], cfg[3], cfg[4], u_ff, st, ist, r - y)
+    if u != u:
+        ist[IST_FAULT] = FAULT_NAN
+        return u, False
+    st[2] = u_ff
+    return u, True
+
+
+@njit(cache=True, inline="always")
+def controller_step(kind, F, I, c, y, r):
+    """u(k) of loop axis c's controller for y(k), r(k); False: the controller failed, why in ``I_ST[IST_FAULT]``.
+
+    A non-finite y or r fails before anything changes (the Controller protocol's faults).
+    """
+    o, q = c * N_FLOAT_SLOTS, c * N_INT_SLOTS
+    if not (math.isfinite(y) and math.isfinite(r)):
+        _s(I, q + I_ST)[IST_FAULT] = FAULT_INPUT
+        return math.nan, False
+    if kind == PID:
+        ist = _s(I, q + I_ST)
+        u = _pid_step(_s(F, o + CFG), _s(F, o + ST), ist, y, r)
+        if u != u:
+            ist[IST_FAULT] = FAULT_NAN
+            return u, False
+        return u, True
+    if kind == IMC:
+        return _imc_step(F, I, o, q, y, r)
+    return _ff_pid_step(F, I, o, q, y, r)
+
+
+@njit(cache=True)
+def step_controller(kind, f_buffer, f_offsets, i_buffer, i_offsets, y, r):
+    """:func:`controller_step` of one controller, called from Python.
+
+    The slots come as four arrays rather than two tuples: numba types array arguments in
+    C but tuples in Python, which made the call cost more than the step.
+    """
+    return controller_step(kind, (f_buffer, f_offsets), (i_buffer, i_offsets), 0, y, r)
+
+
 # --------------------------------------------------------------------------- blocks
 
 
 class _Block:
-    """State arrays (``_states``) with a saved copy, for :func:`solve_input`'s trial steps."""
+    """A block's state arrays (``_states``)."""
 
-    __slots__ = ("_states", "_saved")
+    __slots__ = ("_states",)
 
     def _init_states(self, *states: np.ndarray) -> None:
         self._states = states
-        self._saved = tuple(np.zeros_like(x) for x in states)
 
     def reset(self) -> None:
         for x in self._states:
             x[:] = 0.0
-
-    def save(self) -> None:
-        """Remember the state (before a step that may have to be taken again)."""
-        for x, keep in zip(self._states, self._saved):
-            keep[:] = x
-
-    def restore(self) -> None:
-        """Back to the state of the last :meth:`save`."""
-        for x, keep in zip(self._states, self._saved):
-            x[:] = keep
 
 
 class LTIBlock(_Block):
@@ -190,15 +529,7 @@ class LTIBlock(_Block):
 
     def set_steady(self, x: float) -> None:
         """The state of a block that has seen the constant input x forever (output G(1)·x)."""
-        y = self.static_gain * x
-        last = len(self.b) - 1
-        self.z[last - 1] = x * self.b[last] - y * self.a[last]
-        for i in range(last - 2, -1, -1):
-            self.z[i] = self.z[i + 1] + x * self.b[i + 1] - y * self.a[i + 1]
-
-    def input_for(self, y: float) -> float:
-        """The input x for which the next :meth:`step` returns y (b[0] ≠ 0)."""
-        return (y - self.z[0]) / self.b[0]
+        _set_steady(self.b, self.a, self.z, self.static_gain, x)
 
     def step(self, x: float) -> float:
         return _lti_step(self.b, self.a, self.z, x)
@@ -256,58 +587,111 @@ class _NNBlock(_Block):
         return _nn_step(x, self.backlash, *self.args, self.bias)
 
 
-def solve_input(block, target: float, x0: float, y0: float, *, slope: float = 1.0, tol: float = 1e-13) -> float:
-    """Step ``block`` from its saved state with the input x that gives ``target``; return x.
 
-    ``x0`` is an input already tried from the saved state, with output ``y0``. The output
-    is taken as increasing in x (a hysteresis block or its inverse): the bracket grows by
-    doubling from x0 (first step (target − y0)/``slope``) until it holds the target, then
-    the Illinois method closes it; the block is left stepped with the final x. Used at
-    clamped samples only (each trial is a restore and a step).
+
+# --------------------------------------------------------------------------- controllers' state
+
+
+NON_FINITE_INPUT = "the measurement or the reference is not finite"
+
+
+def non_finite_input(name: str) -> str:
+    """The fault message of a ``step`` given a non-finite y or r (:class:`piezolab.control.base.Controller`)."""
+    return f"{name}: {NON_FINITE_INPUT}"
+
+
+def _f(values) -> np.ndarray:
+    return np.array(values, dtype=np.float64).reshape(-1)
+
+
+def _i(values) -> np.ndarray:
+    return np.array(values, dtype=np.int64).reshape(-1)
+
+
+def empty_slots() -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """A controller's ``N_FLOAT_SLOTS`` float and ``N_INT_SLOTS`` int slots, all empty (to be filled)."""
+    return [np.zeros(0)] * N_FLOAT_SLOTS, [np.zeros(0, dtype=np.int64)] * N_INT_SLOTS
+
+
+def flat(arrays: list[np.ndarray], dtype) -> tuple[np.ndarray, np.ndarray]:
+    """(one buffer holding copies of ``arrays`` back to back, the offsets of each): a kernel's slots."""
+    offsets = np.zeros(len(arrays) + 1, dtype=np.int64)
+    offsets[1:] = np.cumsum([len(a) for a in arrays])
+    buffer = np.concatenate([np.asarray(a, dtype=dtype) for a in arrays]) if arrays else np.zeros(0, dtype)
+    return buffer.astype(dtype), offsets
+
+
+def flat_hysteresis(block) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """(kind, P, S, L) of a per-sample hysteresis block, its state copied (layouts: :func:`_hysteresis_step`)."""
+    if isinstance(block, _BoucWenBlock):
+        kind = BW_FORWARD if block._kernel is _bouc_wen_forward_step else BW_INVERSE
+        return kind, _f(block.p), _f(block.s), _i([0])
+    if isinstance(block, _GPIBlock):
+        m = block.model
+        head = [m.v_scale, block.p_inv] if block.inverse else [m.linear, m.v_scale]
+        p = np.concatenate([_f(head), _f(block.r), _f(block.w), _f(block.coefs)])
+        return (GPI_INVERSE if block.inverse else GPI_FORWARD), p, _f(block.y), _i([len(block.r), len(block.coefs)])
+    if isinstance(block, _NNBlock):
+        (r, op_w, op_y, prev, xh, ph, x_mean, x_scale, w_hidden, b_hidden, w_out, c, oh) = block.args
+        p = np.concatenate([_f([block.bias]), r, op_w, x_mean, x_scale, w_hidden, b_hidden, w_out, c])
+        s = np.concatenate([op_y, prev, xh, ph, oh])
+        return NN, p, s, _i([int(block.backlash), len(r), len(xh), len(b_hidden), len(oh)])
+    raise TypeError(f"no flat form for the hysteresis block {type(block).__name__}")
+
+
+def lti_slots(block: LTIBlock, floats: list[np.ndarray], b: int, a: int, z: int, saved: int | None = None) -> None:
+    """An :class:`LTIBlock`'s coefficients and state into slots ``b``, ``a``, ``z`` (and a saved copy's, ``saved``)."""
+    floats[b], floats[a], floats[z] = _f(block.b), _f(block.a), _f(block.z)
+    if saved is not None:
+        floats[saved] = np.zeros_like(floats[z])
+
+
+class KernelState:
+    """A controller's constants and state: the slot arrays :func:`step_controller` steps, in two flat buffers.
+
+    Built from the slot lists at rest (:func:`empty_slots`, filled); :meth:`reset` goes
+    back to that. :meth:`slots` are views of the buffers (the controller's own arrays,
+    which a compiled loop copies when it packs its axes). ``name`` and ``nan_message``
+    give the protocol's fault messages (:meth:`fault`).
     """
 
-    def g(x: float) -> float:
-        block.restore()
-        return block.step(x) - target
+    __slots__ = ("kind", "name", "nan_message", "floats", "ints", "_rest", "_args", "_ist")
 
-    lo, f_lo = x0, y0 - target
-    if f_lo == 0.0:
-        g(x0)
-        return x0
-    step = -f_lo / slope
-    hi = x0 + step
-    f_hi = g(hi)
-    for _ in range(60):
-        if f_hi * f_lo <= 0.0:
-            break
-        lo, f_lo = hi, f_hi
-        step *= 2.0
-        hi = x0 + step
-        f_hi = g(hi)
-    else:
-        g(hi)
-        return hi
-    side, mid = 0, hi
-    for _ in range(200):
-        if f_hi == 0.0:
-            mid = hi
-            break
-        mid = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
-        f_mid = g(mid)
-        if f_mid == 0.0 or abs(hi - lo) <= tol * (1.0 + abs(mid)):
-            break
-        if f_mid * f_hi > 0.0:
-            hi, f_hi = mid, f_mid
-            if side == -1:
-                f_lo *= 0.5
-            side = -1
-        else:
-            lo, f_lo = mid, f_mid
-            if side == 1:
-                f_hi *= 0.5
-            side = 1
-    g(mid)
-    return mid
+    def __init__(self, kind: int, name: str, nan_message: str, floats: list[np.ndarray],
+                 ints: list[np.ndarray]) -> None:
+        self.kind, self.name, self.nan_message = kind, name, nan_message
+        self.floats, self.ints = flat(floats, np.float64), flat(ints, np.int64)
+        self._rest = (self.floats[0].copy(), self.ints[0].copy())
+        self._args = (kind, *self.floats, *self.ints)  # built once: the arrays are updated in place
+        self._ist = self.int_slot(I_ST)
+
+    def float_slot(self, slot: int) -> np.ndarray:
+        buffer, offsets = self.floats
+        return buffer[offsets[slot]:offsets[slot + 1]]
+
+    def int_slot(self, slot: int) -> np.ndarray:
+        buffer, offsets = self.ints
+        return buffer[offsets[slot]:offsets[slot + 1]]
+
+    def slots(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        return [self.float_slot(j) for j in range(N_FLOAT_SLOTS)], [self.int_slot(j) for j in range(N_INT_SLOTS)]
+
+    def reset(self) -> None:
+        self.floats[0][:] = self._rest[0]
+        self.ints[0][:] = self._rest[1]
+
+    def step(self, y: float, r: float) -> float:
+        """u(k) for y(k), r(k) (one kernel call); a fault raises the protocol's :class:`FloatingPointError`."""
+        u, ok = step_controller(*self._args, float(y), float(r))
+        if not ok:
+            raise FloatingPointError(self.fault(self._ist))
+        return u
+
+    def fault(self, int_state: np.ndarray) -> str:
+        """The message of the fault a kernel reported, from the controller's ``I_ST`` slot (``IST_FAULT``)."""
+        if int_state[IST_FAULT] == FAULT_INPUT:
+            return non_finite_input(self.name)
+        return self.nan_message
 
 
 def block_for(model):

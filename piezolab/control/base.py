@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
+
+from piezolab.control._stepping import IST_K, IST_TRACKING, NON_FINITE_INPUT, non_finite_input  # noqa: F401
 
 CONTROLLER_TYPES: dict[str, Callable[[dict[str, Any]], "Controller"]] = {}
 
@@ -15,7 +18,16 @@ class Controller(Protocol):
 
     ``step(y, r)`` receives the measured output y(k) and the reference r(k) (µm) and
     returns the command u(k) (V). It must be deterministic: the same sequence of calls
-    gives the same commands bit for bit, wherever the controller runs.
+    gives the same commands bit for bit, wherever the controller runs; ``reset()`` makes
+    it start over (the same calls then give the same commands again).
+
+    **Faults.** ``step`` never returns a non-finite command. A non-finite y or r (NaN,
+    ±inf: a sensor dropout, a corrupt reference) raises :class:`FloatingPointError` with
+    :func:`non_finite_input`'s message *before* any state changes, so the controller is
+    as it was; NaN from the controller's own arithmetic (an inverse model with no answer)
+    raises it too. Every runner takes an :class:`ArithmeticError` from ``step`` as the
+    controller's fault: the loop ends and the stage goes to its safe state. A compiled
+    form (:mod:`piezolab.control.compiled`) reports the same faults with the same messages.
     """
 
     def reset(self) -> None: ...
@@ -29,6 +41,12 @@ class Controller(Protocol):
     # calls them through tracking.begin_hold / begin_reference.
 
     def to_json(self) -> dict[str, Any]: ...
+
+
+def check_inputs(name: str, y: float, r: float) -> None:
+    """Raise the protocol's :class:`FloatingPointError` unless y and r are both finite."""
+    if not (math.isfinite(y) and math.isfinite(r)):
+        raise FloatingPointError(non_finite_input(name))
 
 
 def register_controller(type_name: str) -> Callable[[type], type]:
@@ -80,8 +98,11 @@ class PreviewReference:
     """Mixin of controllers that know the reference in advance and look ``preview_samples`` ahead.
 
     The class sets ``reference`` (1-D array or None) and ``preview_samples``; a controller
-    name for messages in ``_preview_name``. Until :meth:`start_reference` (or after
-    :meth:`hold`) the r given to ``step`` is taken as held constant.
+    name for messages in ``_preview_name``; and ``_ist``, its integer state slot
+    (:class:`~piezolab.control._stepping.KernelState`), where the kernel's ``_ahead`` reads
+    whether it follows the reference (``IST_TRACKING``) and at which sample (``IST_K``).
+    Until :meth:`start_reference` (or after :meth:`hold`) the r given to ``step`` is taken
+    as held constant; after a reset the stored reference is followed from its sample 0.
     """
 
     _preview_name = "controller"
@@ -95,25 +116,25 @@ class PreviewReference:
                                            or not np.all(np.isfinite(self.reference))):
             raise ValueError(f"{self._preview_name}.reference: a finite, non-empty 1-D array (µm) is required")
 
-    def _reset_preview(self) -> None:
-        self._k = 0
-        self._tracking = self.reference is not None
+    def _preview_state(self) -> list[int]:
+        """The preview's entries of the integer state at rest: (IST_TRACKING, IST_K, IST_HAS_REF)."""
+        has = int(self.reference is not None)
+        return [has, 0, has]
+
+    @property
+    def _tracking(self) -> bool:
+        return bool(self._ist[IST_TRACKING])
+
+    @property
+    def _k(self) -> int:
+        return int(self._ist[IST_K])
 
     def hold(self) -> None:
         """From the next step on, take the r passed to ``step`` as held constant (no preview)."""
-        self._tracking = False
+        self._ist[IST_TRACKING] = 0
 
     def start_reference(self) -> None:
         """From the next step on, follow ``reference`` from its sample 0 (with preview)."""
         if self.reference is None:
             raise ValueError(f"{self._preview_name}.start_reference: the controller has no reference")
-        self._tracking, self._k = True, 0
-
-    def _ahead(self, r: float) -> float:
-        """r(k + preview) from the stored reference (its last value past the end), or r when holding."""
-        if not self._tracking:
-            return r
-        ref = self.reference
-        i = self._k + self.preview_samples
-        self._k += 1
-        return ref[i] if i < ref.shape[0] else ref[-1]
+        self._ist[IST_TRACKING], self._ist[IST_K] = 1, 0

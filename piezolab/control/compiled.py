@@ -1,8 +1,9 @@
 """Compiled forms of the controllers, the compiled co-located loop that runs them, and both ends of the remote loop's step.
 
-:func:`compiled_form` packs a controller's constants and current state into the flat
-arrays the kernels of :mod:`piezolab.control._compiled` step (a snapshot: the Python
-object does not follow the compiled run). Controllers with a compiled form: ``pid``,
+:func:`compiled_form` hands out a controller's own constant and state arrays — the
+controllers keep them in the slots their kernels step, and their Python ``step`` is that
+kernel (:mod:`piezolab.control._stepping`) — which a loop packs copies of (a snapshot: the
+Python object does not follow the compiled run). Controllers with a compiled form: ``pid``,
 ``imc`` (sandwich or Hammerstein model; Ĥ and Ĥ⁻¹ of the Bouc–Wen, generalised-PI and
 expanded-input NN families) and ``ff_pid``. Others (``compound``) return None, and the
 stage executor steps them from Python.
@@ -27,9 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from piezolab.control import _compiled as K
-from piezolab.control._stepping import LTIBlock, _BoucWenBlock, _bouc_wen_forward_step, _GPIBlock, _NNBlock
-from piezolab.control.feedforward import FeedforwardPID
-from piezolab.control.imc import IMCController, InverseChain
+from piezolab.control._stepping import KernelState, flat, non_finite_input
 from piezolab.control.pid import PID
 from piezolab.control.tracking import PrePositioner
 from piezolab.plants import _kernels as plant_kernels
@@ -48,7 +47,6 @@ CLIENT_DONE, CLIENT_LAYOUT, CLIENT_FAULT = K.CLIENT_DONE, K.CLIENT_LAYOUT, K.CLI
 # CompiledLoop.run's status when a stop was requested (request_stop); it looks every STOP_CHECK_SAMPLES rows
 LOOP_STOPPED, STOP_CHECK_SAMPLES = K.STOPPED, K.STOP_CHECK_SAMPLES
 
-_EMPTY_F = np.zeros(0)
 _PRE_STATES = {K.PRE_MOVING: "moving", K.PRE_SETTLED: "settled", K.PRE_TIMEOUT: "timeout"}
 
 
@@ -59,7 +57,14 @@ class CompiledController:
     kind: int
     floats: list[np.ndarray]
     ints: list[np.ndarray]
-    fault_message: str  # what the Python class raises where the kernel reports a controller fault
+    name: str  # the controller's type, for the fault messages
+    fault_message: str  # what the controller raises where its arithmetic gives NaN (``K.FAULT_NAN``)
+
+    def fault(self, int_state: np.ndarray) -> str:
+        """The message of the fault a kernel reported, from the controller's ``I_ST`` slot (``K.IST_FAULT``)."""
+        if int_state[K.IST_FAULT] == K.FAULT_INPUT:
+            return non_finite_input(self.name)
+        return self.fault_message
 
 
 def _f(values) -> np.ndarray:
@@ -70,110 +75,18 @@ def _i(values) -> np.ndarray:
     return np.array(values, dtype=np.int64).reshape(-1)
 
 
-def _slots() -> tuple[list[np.ndarray], list[np.ndarray]]:
-    return [_EMPTY_F] * K.N_FLOAT_SLOTS, [np.zeros(0, dtype=np.int64)] * K.N_INT_SLOTS
-
-
-def _hysteresis(block) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
-    """(kind, P, S, L) of a per-sample hysteresis block, state copied (layouts: ``_hysteresis_step``)."""
-    if isinstance(block, _BoucWenBlock):
-        kind = K.BW_FORWARD if block._kernel is _bouc_wen_forward_step else K.BW_INVERSE
-        return kind, _f(block.p), _f(block.s), _i([0])
-    if isinstance(block, _GPIBlock):
-        m = block.model
-        if block.inverse:
-            head = [m.v_scale, block.p_inv]
-        else:
-            head = [m.linear, m.v_scale]
-        p = np.concatenate([_f(head), _f(block.r), _f(block.w), _f(block.coefs)])
-        return (K.GPI_INVERSE if block.inverse else K.GPI_FORWARD), p, _f(block.y), _i([len(block.r), len(block.coefs)])
-    if isinstance(block, _NNBlock):
-        (r, op_w, op_y, prev, xh, ph, x_mean, x_scale, w_hidden, b_hidden, w_out, c, oh) = block.args
-        p = np.concatenate([_f([block.bias]), r, op_w, x_mean, x_scale, w_hidden, b_hidden, w_out, c])
-        s = np.concatenate([op_y, prev, xh, ph, oh])
-        lay = _i([int(block.backlash), len(r), len(xh), len(b_hidden), len(oh)])
-        return K.NN, p, s, lay
-    raise TypeError(f"no compiled form for the hysteresis block {type(block).__name__}")
-
-
-def _lti(block: LTIBlock, floats: list[np.ndarray], b: int, a: int, z: int, saved: int | None = None) -> None:
-    floats[b], floats[a], floats[z] = _f(block.b), _f(block.a), _f(block.z)
-    if saved is not None:
-        floats[saved] = np.zeros_like(floats[z])
-
-
-def _inverse_chain(gc: InverseChain, floats: list[np.ndarray], ints: list[np.ndarray]) -> int:
-    _lti(gc.l2_inv, floats, K.C2_B, K.C2_A, K.C2_Z, K.C2_ZS)
-    _lti(gc.l1_inv, floats, K.C1_B, K.C1_A, K.C1_Z, K.C1_ZS)
-    kind, p, s, lay = _hysteresis(gc.h_inv)
-    floats[K.CH_P], floats[K.CH_S], floats[K.CH_SS] = p, s, np.zeros_like(s)
-    ints[K.CH_L] = lay
-    return kind
-
-
-def _preview_state(controller, flag: int, saturated: int = 0) -> np.ndarray:
-    has_reference = controller.reference is not None
-    return _i([flag, int(controller._tracking), controller._k, saturated, int(has_reference)])
-
-
-def _pid(pid: PID) -> CompiledController:
-    floats, ints = _slots()
-    floats[K.CFG] = _f([pid.kp, pid.ki, pid.kd, pid.bias, pid.u_min, pid.u_max])
-    previous = pid._previous_error
-    floats[K.ST] = _f([pid._integral, 0.0 if previous is None else previous])
-    ints[K.I_ST] = _i([0 if previous is None else 1, 0, 0, 0, 0])
-    return CompiledController(K.PID, floats, ints, "")
-
-
-def _imc(imc: IMCController) -> CompiledController:
-    floats, ints = _slots()
-    _lti(imc._filter, floats, K.F_B, K.F_A, K.F_Z)
-    gp = imc._gp
-    _lti(gp.l1, floats, K.P1_B, K.P1_A, K.P1_Z)
-    _lti(gp.l2, floats, K.P2_B, K.P2_A, K.P2_Z)
-    h_kind, floats[K.PH_P], floats[K.PH_S], ints[K.PH_L] = _hysteresis(gp.h)
-    h_inv_kind = _inverse_chain(imc._gc, floats, ints)
-    floats[K.REF] = _f(imc.reference) if imc.reference is not None else _f([0.0])
-    floats[K.CFG] = _f([imc.u_min, imc.u_max, imc._filter.static_gain])
-    floats[K.ST] = _f([imc._yp, imc.last_d_m, imc._gc._s2, imc._gc._s1])
-    ints[K.I_CFG] = _i([imc.preview_samples, int(imc._two_dof), h_kind, h_inv_kind])
-    ints[K.I_ST] = _preview_state(imc, int(imc._first), imc.saturated)
-    return CompiledController(K.IMC, floats, ints, IMCController.NAN_MESSAGE)
-
-
-def _ff_pid(ff: FeedforwardPID) -> CompiledController:
-    floats, ints = _slots()
-    h_inv_kind = _inverse_chain(ff._gc, floats, ints)
-    floats[K.REF] = _f(ff.reference) if ff.reference is not None else _f([0.0])
-    floats[K.CFG] = _f([ff.kp, ff.ki, ff.kd, ff.u_min, ff.u_max])
-    previous = ff._previous_error
-    floats[K.ST] = _f([ff._integral, 0.0 if previous is None else previous, ff.last_feedforward,
-                       ff._gc._s2, ff._gc._s1])
-    ints[K.I_CFG] = _i([ff.preview_samples, 0, 0, h_inv_kind])
-    ints[K.I_ST] = _preview_state(ff, 0 if previous is None else 1)
-    return CompiledController(K.FF_PID, floats, ints, FeedforwardPID.NAN_MESSAGE)
-
-
-_PACKERS = {PID: _pid, IMCController: _imc, FeedforwardPID: _ff_pid}
-
-
 def compiled_form(controller) -> CompiledController | None:
-    """The controller's compiled form (its current state included), or None if it has none."""
-    pack = _PACKERS.get(type(controller))
-    if pack is None:
-        return None
-    try:
-        return pack(controller)
-    except TypeError:  # a model block without a compiled form
-        return None
+    """The controller's compiled form, or None if it has none (``compound``: stepped from Python).
 
-
-def _flat(arrays: list[np.ndarray], dtype) -> tuple[np.ndarray, np.ndarray]:
-    """(one buffer holding ``arrays`` back to back, the offsets of each): a kernel's slots."""
-    offsets = np.zeros(len(arrays) + 1, dtype=np.int64)
-    offsets[1:] = np.cumsum([len(a) for a in arrays])
-    buffer = np.concatenate([np.asarray(a, dtype=dtype) for a in arrays]) if arrays else np.zeros(0, dtype)
-    return buffer.astype(dtype), offsets
+    The slots are views of the controller's own state arrays (a :class:`~piezolab.control._stepping.KernelState`:
+    its ``step`` is the same kernel); a loop or a :class:`CompiledStepper` packs copies of
+    them, so the Python object does not follow the compiled run.
+    """
+    state = getattr(controller, "_kernel", None)
+    if not isinstance(state, KernelState):
+        return None
+    floats, ints = state.slots()
+    return CompiledController(state.kind, floats, ints, state.name, state.nan_message)
 
 
 def plant_kind(plant) -> int | None:
@@ -376,7 +289,6 @@ class CompiledRemoteClient:
         if len(request_prefix) % 8:
             raise ValueError("request_prefix: a frame's data starts on a multiple of 8 bytes")
         self.request = bytearray(request_prefix + bytes(8 * n_loop))
-        self.fault_messages = [c.fault_message for c in controllers]
         self._pack(y0, np.arange(n_loop) + len(request_prefix) // 8, b"", -1, np.zeros(n_loop))
 
     def _pack(self, ys, request_positions, reply_prefix: bytes, reply_length: int, reply_positions) -> None:
@@ -409,7 +321,8 @@ class CompiledRemoteClient:
         return int(self.plan.progress[K.LOOP_ROWS])
 
     def fault_message(self) -> str:
-        return self.fault_messages[int(self.plan.progress[K.LOOP_FAULT_AXIS])]
+        """The message of the controller fault the last :attr:`step` reported (``CLIENT_FAULT``)."""
+        return self.plan.fault_message(int(self.plan.progress[K.LOOP_FAULT_AXIS]))
 
     def sync_preposition(self) -> None:
         self.plan.sync_preposition()
@@ -430,8 +343,8 @@ class _LoopPlan:
         # A writable copy: a read-only array is another numba type, which would compile the kernel anew.
         self.reference = np.array(reference, dtype=np.float64, order="C").reshape(-1, n_loop)
         self.kinds = _i([c.kind for c in controllers])
-        self.floats = _flat([a for c in controllers for a in c.floats], np.float64)
-        self.ints = _flat([a for c in controllers for a in c.ints], np.int64)
+        self.floats = flat([a for c in controllers for a in c.floats], np.float64)
+        self.ints = flat([a for c in controllers for a in c.ints], np.int64)
         self.preposition = preposition
         self.progress = np.zeros(K.N_PROGRESS, dtype=np.int64)
         if preposition is not None:
@@ -452,6 +365,12 @@ class _LoopPlan:
     def k(self) -> int:
         """Index into the reference of the next sample (the run proper)."""
         return int(self.progress[K.LOOP_K])
+
+    def fault_message(self, axis: int) -> str:
+        """The message of loop axis ``axis``'s controller fault (a kernel's ``CONTROLLER_FAULT``)."""
+        buffer, offsets = self.ints
+        slot = axis * K.N_INT_SLOTS + K.I_ST
+        return self.controllers[axis].fault(buffer[offsets[slot]:offsets[slot + 1]])
 
     def sync_preposition(self) -> None:
         pre = self.preposition
@@ -497,6 +416,10 @@ class CompiledLoop(_PlantRow):
     def stop_requested(self) -> bool:
         return bool(self.plan.progress[K.LOOP_STOP])
 
+    def fault_message(self, axis: int) -> str:
+        """The message of loop axis ``axis``'s controller fault (:meth:`run`'s ``CONTROLLER_FAULT``)."""
+        return self.plan.fault_message(axis)
+
     def run(self, record: np.ndarray, row0: int, max_rows: int) -> tuple[int, int, int, float]:
         """Up to ``max_rows`` samples into columns ``row0…`` of ``record``: (rows, status, axis, value).
 
@@ -519,21 +442,22 @@ class CompiledLoop(_PlantRow):
 
 
 class CompiledStepper:
-    """A controller stepped through its compiled form: ``step(y, r)`` is one kernel call.
+    """A copy of a controller's compiled form, stepped: ``step(y, r)`` is one kernel call.
 
-    Gives the commands of the controller it was made from bit for bit (the kernels mirror
-    the Python classes; tests/unit/test_compiled_loop.py), for runners that step a
-    controller from Python one sample at a time, such as the remote loop's client. Has
-    the optional ``hold()`` / ``start_reference()`` of the controller protocol.
+    Gives the commands of the controller it was made from bit for bit (the same kernel on a
+    copy of its state; tests/unit/test_controller_suite.py), for runners that step a
+    controller from Python one sample at a time, such as the remote loop's client, without
+    moving the controller itself. Has the optional ``hold()`` / ``start_reference()`` of
+    the controller protocol.
     """
 
     def __init__(self, controller, form: CompiledController) -> None:
         self.controller = controller
         self.reference = getattr(controller, "reference", None)
         self.kind = form.kind
-        self.fault_message = form.fault_message
-        self.floats = _flat(form.floats, np.float64)
-        self.ints = _flat(form.ints, np.int64)
+        self.form = form
+        self.floats = flat(form.floats, np.float64)
+        self.ints = flat(form.ints, np.int64)
         buffer, offsets = self.ints
         self._int_state = buffer[offsets[K.I_ST]:offsets[K.I_ST + 1]]
         self._kernel_args = (self.kind, *self.floats, *self.ints)  # built once: the arrays are updated in place
@@ -546,7 +470,7 @@ class CompiledStepper:
     def step(self, y: float, r: float) -> float:
         u, ok = K.step_controller(*self._kernel_args, y, r)
         if not ok:
-            raise FloatingPointError(self.fault_message)
+            raise FloatingPointError(self.form.fault(self._int_state))
         return u
 
     def hold(self) -> None:
@@ -572,7 +496,7 @@ def warm_up(plant_type: type[Plant]) -> None:
     n_axes = len(plant.axes)
     loop_axes = list(range(n_axes))  # the kernels' types do not depend on the number of loop axes
     names = [f"{plant.axes[j]}.{signal}" for j in loop_axes for signal in ("reference", "command", "measured")]
-    loop = CompiledLoop(plant, loop_axes, [_pid(PID(kp=0.0)) for _ in loop_axes], np.zeros((2, n_axes)),
+    loop = CompiledLoop(plant, loop_axes, [compiled_form(PID(kp=0.0)) for _ in loop_axes], np.zeros((2, n_axes)),
                         input_range=plant.input_range, command=np.zeros(n_axes), record_names=names)
     loop.run(np.zeros((len(names), 2)), 0, 2)
     record = np.zeros((len(names) - 1, 2))
@@ -587,7 +511,7 @@ def warm_up(plant_type: type[Plant]) -> None:
 
 def warm_up_client() -> None:
     """Compile (or load from numba's cache) :class:`CompiledRemoteClient`'s kernel, as the first remote loop would."""
-    client = CompiledRemoteClient([_pid(PID(kp=0.0))], np.zeros((2, 1)), [0.0], bytes(8))
+    client = CompiledRemoteClient([compiled_form(PID(kp=0.0))], np.zeros((2, 1)), [0.0], bytes(8))
     client.learn_reply(bytes(8), 16, [1])
     client.step(b"")
     client.step(bytes(16))

@@ -67,7 +67,7 @@ import numpy as np
 from scipy.linalg import solve_continuous_are
 from scipy.signal import cont2discrete, place_poles
 
-from piezolab.control.base import register_controller
+from piezolab.control.base import check_inputs, register_controller
 from piezolab.control.pid import clamp_with_conditional_integration
 from piezolab.hysteresis import dahl_increment
 
@@ -314,8 +314,11 @@ class CompoundController:
         f = self._op(x)
         return (x, f) if self.inputs == "paper" else (x, f, v)
 
+    NAN_MESSAGE = "compound: the command is NaN"
+
     def step(self, y: float, r: float) -> float:
         y, r = float(y), float(r)
+        check_inputs("compound", y, r)
         # observer correction with y(k)
         innovation = y - self._xhat
         gain = self._obs_gain
@@ -344,6 +347,8 @@ class CompoundController:
         else:
             phi, u3 = None, 0.0
         u = u1 + u2 + u3
+        if u != u:  # only by overflow, the inputs being finite: before the integral and the weights take it
+            raise FloatingPointError(self.NAN_MESSAGE)
         clamped = u > self.u_max or u < self.u_min
         u, integrate = clamp_with_conditional_integration(u, e, self.u_min, self.u_max)
         if integrate:

@@ -19,9 +19,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
+from piezolab.control import _stepping as S
 from piezolab.control.base import PreviewReference, from_json_checked, register_controller
 from piezolab.control.imc import InverseChain, as_sandwich_model
-from piezolab.control.pid import pid_update
 
 __all__ = ["FeedforwardPID"]
 
@@ -30,7 +32,12 @@ _FIELDS = ("model", "kp", "ki", "kd", "preview", "reference", "u_min", "u_max")
 
 @register_controller("ff_pid")
 class FeedforwardPID(PreviewReference):
-    """u = G_c(r) + PID(r − y); ``model`` a :class:`SandwichModel` (or JSON) with Ĥ⁻¹."""
+    """u = G_c(r) + PID(r − y); ``model`` a :class:`SandwichModel` (or JSON) with Ĥ⁻¹.
+
+    Stepped by the kernel :func:`piezolab.control._stepping._ff_pid_step` on the controller's
+    own state arrays (G_c's blocks, the PID's memories, the preview), which the compiled
+    loops run too.
+    """
 
     _preview_name = "ff_pid"
     NAN_MESSAGE = "ff_pid: the inverse model returned NaN"
@@ -45,25 +52,39 @@ class FeedforwardPID(PreviewReference):
             raise ValueError(f"ff_pid.u_min: must be below u_max={u_max}, got {u_min}")
         self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
         self.u_min, self.u_max = float(u_min), float(u_max)
-        self._gc = InverseChain(self.model)
-        self._set_preview(preview, self._gc.delay, reference)
-        self.reset()
+        floats, ints = S.empty_slots()
+        gc = InverseChain(self.model)
+        h_inv_kind = gc.slots(floats, ints)
+        self._set_preview(preview, gc.delay, reference)
+        floats[S.REF] = self.reference if self.reference is not None else np.zeros(1)
+        floats[S.CFG] = np.array([self.kp, self.ki, self.kd, self.u_min, self.u_max])
+        floats[S.ST] = np.zeros(5)  # [I, e_prev, u_ff, s2, s1]
+        ints[S.I_CFG] = np.array([self.preview_samples, 0, 0, h_inv_kind], dtype=np.int64)
+        tracking, k, has_reference = self._preview_state()
+        ints[S.I_ST] = np.array([0, tracking, k, 0, has_reference, S.FAULT_NONE], dtype=np.int64)
+        self._kernel = S.KernelState(S.FF_PID, "ff_pid", self.NAN_MESSAGE, floats, ints)
+        self._st, self._ist = self._kernel.float_slot(S.ST), self._kernel.int_slot(S.I_ST)
+
+    @property
+    def _integral(self) -> float:
+        return float(self._st[0])
+
+    @property
+    def _previous_error(self) -> float | None:
+        return float(self._st[1]) if self._ist[S.IST_FLAG] else None
+
+    @property
+    def last_feedforward(self) -> float:
+        """G_c's output at the last step (V)."""
+        return float(self._st[2])
 
     def reset(self) -> None:
-        self._gc.reset()
-        self._integral = 0.0
-        self._previous_error = None
-        self._reset_preview()
-        self.last_feedforward = 0.0
+        """Rest: G_c and the PID at 0; following the reference from its sample 0 (if any)."""
+        self._kernel.reset()
 
     def step(self, y: float, r: float) -> float:
-        ahead = self._ahead(r)
-        u_ff = self._gc.step(ahead)
-        u = pid_update(self, r - y, u_ff)
-        if u != u:
-            raise FloatingPointError(self.NAN_MESSAGE)
-        self.last_feedforward = u_ff
-        return u
+        """u(k); a fault (non-finite y or r, NaN from G_c) raises FloatingPointError (the Controller protocol)."""
+        return self._kernel.step(y, r)
 
     def to_json(self) -> dict[str, Any]:
         return {"type": "ff_pid", "model": self.model.to_json(), "kp": self.kp, "ki": self.ki, "kd": self.kd,

@@ -29,9 +29,14 @@ preview. F starts in steady state at its first input (``filter_start="steady"``)
 forms give the same commands for a constant r; ``"rest"`` starts it at 0.
 
 Commands are clamped to [``u_min``, ``u_max``]; the model sees the clamped value and G_c
-is back-calculated to it (:meth:`InverseChain.back_calculate`), so a saturated start winds
-up neither d_m nor the inverse's hysteresis memory. F is left alone (it has no integrator),
-so the two forms agree for a constant r with or without saturation.
+is back-calculated to it (:func:`piezolab.control._stepping._back_calculate`), so a
+saturated start winds up neither d_m nor the inverse's hysteresis memory. F is left alone
+(it has no integrator), so the two forms agree for a constant r with or without saturation.
+
+**One implementation.** The controller's state — F, Ĝ_p, G_c, the preview — lives in the
+slot arrays of a :class:`~piezolab.control._stepping.KernelState`, and :meth:`~IMCController.step`
+is the kernel the compiled loops run on their copies of those arrays
+(:func:`piezolab.control._stepping._imc_step`).
 """
 
 from __future__ import annotations
@@ -42,7 +47,8 @@ from typing import Any
 
 import numpy as np
 
-from piezolab.control._stepping import LTIBlock, block_for, solve_input
+from piezolab.control import _stepping as S
+from piezolab.control._stepping import LTIBlock, block_for
 from piezolab.control.base import PreviewReference, from_json_checked, register_controller, resolve_preview
 from piezolab.control.imc_filter import imc_filter
 from piezolab.models import model_from_json
@@ -144,7 +150,11 @@ def without_one_delay(l1: LTIModel, l2: LTIModel) -> tuple[LTIModel, LTIModel]:
 
 
 class ModelChain:
-    """G_p stepped with u(k), returning the model's y(k + 1) (one sample of delay taken out)."""
+    """G_p stepped with u(k), returning the model's y(k + 1) (one sample of delay taken out).
+
+    Per-sample blocks (:func:`block_for`); :meth:`slots` puts them, at rest, into a
+    controller's kernel slots (``P1_*``, ``PH_*``, ``P2_*``), where the IMC's kernel steps them.
+    """
 
     __slots__ = ("l1", "h", "l2")
 
@@ -159,19 +169,25 @@ class ModelChain:
     def step(self, u: float) -> float:
         return self.l2.step(self.h.step(self.l1.step(u)))
 
+    def slots(self, floats: list[np.ndarray], ints: list[np.ndarray]) -> int:
+        """Ĝ_p's coefficients and state into a controller's slots; returns Ĥ's kind."""
+        S.lti_slots(self.l1, floats, S.P1_B, S.P1_A, S.P1_Z)
+        S.lti_slots(self.l2, floats, S.P2_B, S.P2_A, S.P2_Z)
+        kind, floats[S.PH_P], floats[S.PH_S], ints[S.PH_L] = S.flat_hysteresis(self.h)
+        return kind
+
 
 class InverseChain:
     """G_c = L̂1⁻¹ Ĥ⁻¹ L̂2⁻¹ with both delays taken out: stepped with the target for y(k + P),
-    it returns u(k). ``delay`` = P.
+    it returns u(k). ``delay`` = P; ``inverses`` the two :class:`ApproximateInverse`.
 
-    :meth:`back_calculate` re-takes the last step as if the chain had returned the clamped
-    command: its states then describe the path the plant was really sent, so after a
-    saturated start G_c stays the inverse of G_p (otherwise Ĥ⁻¹'s memory would follow the
-    unreachable demand while Ĝ_p's Ĥ follows the applied command, and the IMC would keep
-    the difference as a tracking error: 0.3 µm after pre-positioning from rest).
+    Per-sample blocks, open loop; :meth:`slots` puts them, at rest, into a controller's
+    kernel slots (``C2_*``, ``CH_*``, ``C1_*``), where the IMC's kernel steps them and
+    back-calculates them to the clamped command at saturated samples
+    (:func:`piezolab.control._stepping._back_calculate`).
     """
 
-    __slots__ = ("l2_inv", "h_inv", "l1_inv", "delay", "inverses", "_s2", "_s1")
+    __slots__ = ("l2_inv", "h_inv", "l1_inv", "delay", "inverses")
 
     def __init__(self, model: SandwichModel) -> None:
         i1, i2 = approximate_inverse(model.l1), approximate_inverse(model.l2)
@@ -179,32 +195,21 @@ class InverseChain:
         self.delay = i1.delay + i2.delay
         self.l2_inv, self.l1_inv = LTIBlock(i2.b, i2.a), LTIBlock(i1.b, i1.a)
         self.h_inv = block_for(h_inverse_of(model))
-        self._s2 = self._s1 = 0.0
 
     def reset(self) -> None:
         for block in (self.l2_inv, self.h_inv, self.l1_inv):
             block.reset()
 
     def step(self, target: float) -> float:
-        self.l2_inv.save()
-        self.h_inv.save()
-        self.l1_inv.save()
-        self._s2 = s2 = self.l2_inv.step(target)
-        self._s1 = s1 = self.h_inv.step(s2)
-        return self.l1_inv.step(s1)
+        return self.l1_inv.step(self.h_inv.step(self.l2_inv.step(target)))
 
-    def back_calculate(self, u: float) -> float:
-        """Redo the last step so that it returns ``u``; returns the target that gives it."""
-        l1 = self.l1_inv
-        l1.restore()
-        s1 = l1.input_for(u)
-        l1.step(s1)
-        s2 = solve_input(self.h_inv, s1, self._s2, self._s1)
-        l2 = self.l2_inv
-        l2.restore()
-        target = l2.input_for(s2)
-        l2.step(target)
-        return target
+    def slots(self, floats: list[np.ndarray], ints: list[np.ndarray]) -> int:
+        """G_c's coefficients and state (and room for their saved copies) into a controller's slots; returns Ĥ⁻¹'s kind."""
+        S.lti_slots(self.l2_inv, floats, S.C2_B, S.C2_A, S.C2_Z, S.C2_ZS)
+        S.lti_slots(self.l1_inv, floats, S.C1_B, S.C1_A, S.C1_Z, S.C1_ZS)
+        kind, p, state, lay = S.flat_hysteresis(self.h_inv)
+        floats[S.CH_P], floats[S.CH_S], floats[S.CH_SS], ints[S.CH_L] = p, state, np.zeros_like(state), lay
+        return kind
 
 
 @register_controller("imc")
@@ -235,53 +240,51 @@ class IMCController(PreviewReference):
         self.a_f, self.n, self.form, self.filter_start = float(a_f), int(n), form, filter_start
         self.u_min, self.u_max = float(u_min), float(u_max)
         b, a = imc_filter(self.a_f, self.n)  # checks a_F in [0, 1) and n ≥ 1
-        self._filter = LTIBlock(b, a)
-        self._gp = ModelChain(self.model)
-        self._gc = InverseChain(self.model)
-        self._set_preview(preview, self._gc.delay, reference)
+        f = LTIBlock(b, a)
+        floats, ints = S.empty_slots()
+        S.lti_slots(f, floats, S.F_B, S.F_A, S.F_Z)
+        h_kind = ModelChain(self.model).slots(floats, ints)
+        gc = InverseChain(self.model)
+        h_inv_kind = gc.slots(floats, ints)
+        self._set_preview(preview, gc.delay, reference)
         self._two_dof = form == "two_dof"
-        self.reset()
+        floats[S.REF] = self.reference if self.reference is not None else np.zeros(1)
+        floats[S.CFG] = np.array([self.u_min, self.u_max, f.static_gain])
+        floats[S.ST] = np.zeros(4)  # [y_p, d_m, s2, s1]
+        ints[S.I_CFG] = np.array([self.preview_samples, int(self._two_dof), h_kind, h_inv_kind], dtype=np.int64)
+        tracking, k, has_reference = self._preview_state()
+        first = int(self.filter_start == "steady")  # IST_FLAG: F starts in steady state at its first input
+        ints[S.I_ST] = np.array([first, tracking, k, 0, has_reference, S.FAULT_NONE], dtype=np.int64)
+        # The whole state lives here, stepped by the kernel the compiled loops run (_stepping._imc_step).
+        self._kernel = S.KernelState(S.IMC, "imc", self.NAN_MESSAGE, floats, ints)
+        self._st, self._ist = self._kernel.float_slot(S.ST), self._kernel.int_slot(S.I_ST)
 
     # ------------------------------------------------------------------ modes
 
     def reset(self) -> None:
         """Rest: model, inverse and filter at 0; following the reference from its sample 0 (if any)."""
-        self._gp.reset()
-        self._gc.reset()
-        self._filter.reset()
-        self._yp = 0.0
-        self._first = self.filter_start == "steady"
-        self._reset_preview()
-        self.last_d_m = 0.0
-        self.saturated = 0
+        self._kernel.reset()
+
+    @property
+    def saturated(self) -> int:
+        """The clamped samples since the last reset."""
+        return int(self._ist[S.IST_SATURATED])
+
+    @property
+    def last_d_m(self) -> float:
+        """d_m(k) = y(k) − y_p(k) at the last step (µm)."""
+        return float(self._st[1])
+
+    @property
+    def _yp(self) -> float:
+        return float(self._st[0])
 
     # ------------------------------------------------------------------ running
 
     def step(self, y: float, r: float) -> float:
-        d_m = y - self._yp
-        ahead = self._ahead(r)
-        f = self._filter
-        if self._two_dof:
-            if self._first:
-                f.set_steady(d_m)
-            target = ahead - f.step(d_m)
-        else:
-            x = ahead - d_m
-            if self._first:
-                f.set_steady(x)
-            target = f.step(x)
-        self._first = False
-        gc = self._gc
-        u = gc.step(target)
-        if u > self.u_max or u < self.u_min:
-            u = self.u_max if u > self.u_max else self.u_min
-            gc.back_calculate(u)
-            self.saturated += 1
-        elif u != u:
-            raise FloatingPointError(self.NAN_MESSAGE)
-        self._yp = self._gp.step(u)
-        self.last_d_m = d_m
-        return u
+        """u(k) (:func:`piezolab.control._stepping._imc_step`); a fault (non-finite y or r, NaN from G_c) raises
+        FloatingPointError (the Controller protocol)."""
+        return self._kernel.step(y, r)
 
     # ------------------------------------------------------------------ JSON
 

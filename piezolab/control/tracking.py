@@ -10,7 +10,10 @@ The loop, for all axes together (axes without a controller hold 0 V)::
     y = plant.measure(); u[axis] = controller.step(y[axis], r[axis]); plant.run(u[None, :])
 
 :class:`PrePositioner` is the state machine alone — targets, band, hold, time-out —
-independent of any plant, so the stage's executor can run the same logic. Controllers
+independent of any plant; :class:`LoopRows` is the loop's per-sample logic around it
+(pre-positioning, the reference's start, the controllers' steps), written once and run by
+:func:`run_tracking`, the stage executor's Python loop and the remote client's Python loop
+(the compiled loops run the same logic in numba). Controllers
 that preview a stored reference (IMC, ff-PID) are switched with their optional
 ``hold()`` (pre-positioning: r is held constant) and ``start_reference()`` (the reference
 begins) methods; controllers without them (PID) just see the r passed to ``step``.
@@ -23,7 +26,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["PrePositioner", "TrackingRecord", "begin_reference", "begin_hold", "run_tracking"]
+__all__ = ["LoopRows", "PrePositioner", "TrackingRecord", "begin_reference", "begin_hold", "run_tracking"]
 
 SIGNALS = ("reference", "command", "applied", "measured", "position", "true")
 
@@ -89,6 +92,69 @@ def begin_reference(controller) -> None:
         start()
 
 
+class LoopRows:
+    """The per-sample logic of a closed loop, written once: pre-positioning, the reference's start, the controllers.
+
+    ``controllers``, one per loop axis (``step``; the optional ``hold`` / ``start_reference``),
+    follow ``reference`` ((n, n_loop) µm) after pre-positioning with ``preposition`` (a
+    :class:`PrePositioner`, or None: the reference from the first sample). Every runner's
+    loop is::
+
+        while not rows.done:
+            r, u = rows.commands(y(k) of the loop axes)   # measure → step
+            apply u (and record r, u, …)                  # the runner's own: plant, stage, bus
+            rows.advance()
+
+    :meth:`commands`: while holding, the :class:`PrePositioner` update first (settled or
+    timed out: this instant is k = 0, nothing is held), r = its targets; at k = 0 the
+    controllers start their stored references (:func:`begin_reference`); else r =
+    ``reference[k]``; then u_c = step(y_c, r_c). A controller's fault (an
+    :class:`ArithmeticError`, the Controller protocol's) propagates, :attr:`axis` says
+    whose. :func:`run_tracking`, the stage executor's Python loop and the remote client's
+    Python loop run it; the compiled loops run the same logic in numba
+    (:func:`piezolab.control._compiled._row_commands`).
+    """
+
+    __slots__ = ("controllers", "preposition", "holding", "k", "axis", "_steps", "_rows", "_targets")
+
+    def __init__(self, controllers: Sequence[Any], reference, preposition: PrePositioner | None = None) -> None:
+        self.controllers = list(controllers)
+        n_loop = len(self.controllers)
+        self._rows = np.asarray(reference, dtype=np.float64).reshape(-1, n_loop).tolist()  # floats for the steps
+        self._steps = [controller.step for controller in self.controllers]
+        self.preposition = preposition
+        self.holding = preposition is not None
+        self._targets = preposition.targets.tolist() if preposition is not None else None
+        self.k = 0  # the reference's next sample
+        self.axis = -1  # the loop axis being stepped (whose controller a fault is)
+        if self.holding:
+            for controller in self.controllers:
+                begin_hold(controller)
+
+    @property
+    def done(self) -> bool:
+        return self.k >= len(self._rows)
+
+    def commands(self, y) -> tuple[list[float], list[float]]:
+        """(r(k), u(k)) of the loop axes for ``y`` = y(k) of the loop axes."""
+        if self.holding and self.preposition.update(y):
+            self.holding = False  # settled (or timed out): this instant is k = 0
+        if self.k == 0 and not self.holding:
+            for controller in self.controllers:
+                begin_reference(controller)
+        r = self._targets if self.holding else self._rows[self.k]
+        u = []
+        for c, step in enumerate(self._steps):
+            self.axis = c
+            u.append(step(float(y[c]), r[c]))
+        return r, u
+
+    def advance(self) -> None:
+        """The row was applied: the next sample (the reference moves on unless pre-positioning)."""
+        if not self.holding:
+            self.k += 1
+
+
 @dataclass
 class TrackingRecord:
     """One tracking run: ``columns["<axis>.<signal>"]`` over pre-positioning and tracking.
@@ -144,7 +210,6 @@ def run_tracking(plant, controllers: Mapping[str, Any], references: Mapping[str,
     n = lengths.pop() if lengths else 0
     fs = float(plant.fs)
     index = [axes.index(a) for a in controlled]
-    steppers = [controllers[a].step for a in controlled]
     for a in controlled:
         controllers[a].reset()
 
@@ -153,22 +218,18 @@ def run_tracking(plant, controllers: Mapping[str, Any], references: Mapping[str,
         targets = [float(refs[a][0]) - float(initial_offset_um) for a in controlled]
         pre = PrePositioner(targets, band_um=band_um, hold_samples=max(1, round(hold_s * fs)),
                             max_samples=round(max_preposition_s * fs))
-        for a in controlled:
-            begin_hold(controllers[a])
+    reference = np.column_stack([refs[a] for a in controlled]) if controlled else np.zeros((n, 0))
+    rows = LoopRows([controllers[a] for a in controlled], reference, pre)
     capacity = n + (pre.max_samples + 1 if pre is not None else 0)
     cols = {f"{a}.{s}": np.zeros(capacity) for a in axes for s in SIGNALS}
     views = [[cols[f"{a}.{s}"] for s in SIGNALS] for a in axes]
     u = np.zeros((1, len(axes)))
     row = 0
-
     true_signal = "sensor_true" if "sensor_true" in getattr(plant, "internal_signals", ()) else "position"
     true_names = [f"{a}.{true_signal}" for a in axes]
-
-    def one_sample(targets_now) -> None:
-        nonlocal row
-        y = plant.measure()
-        for j, (i, stepper) in enumerate(zip(index, steppers)):
-            u[0, i] = stepper(float(y[i]), targets_now[j])
+    while not rows.done:
+        r, commands = rows.commands(plant.measure()[index])
+        u[0, index] = commands
         record = plant.run(u).columns
         for i, a in enumerate(axes):
             v = views[i]
@@ -178,19 +239,10 @@ def run_tracking(plant, controllers: Mapping[str, Any], references: Mapping[str,
             v[4][row] = record[f"{a}.position"][0]
             v[5][row] = record[true_names[i]][0]
         for j, i in enumerate(index):
-            views[i][0][row] = targets_now[j]
+            views[i][0][row] = r[j]
         row += 1
-
-    if pre is not None:
-        held = pre.targets.tolist()
-        while not pre.update(plant.measure()[index]):
-            one_sample(held)
-        for a in controlled:
-            begin_reference(controllers[a])
-    start = row
-    ref_rows = [refs[a] for a in controlled]
-    for k in range(n):
-        one_sample([r[k] for r in ref_rows])
+        rows.advance()
+    start = pre.samples if pre is not None else 0  # the rows recorded while pre-positioning
     cols = {name: values[:row].copy() for name, values in cols.items()}
     spec = {"plant": getattr(plant, "name", type(plant).__name__), "seed": getattr(plant, "seed", None),
             "initial_offset_um": initial_offset_um, "band_um": band_um, "hold_s": hold_s,

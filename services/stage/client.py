@@ -15,7 +15,7 @@ import zenoh
 from piezolab.control import Controller, controller_from_json
 from piezolab.control.compiled import (CLIENT_DONE, CLIENT_FAULT, CompiledRemoteClient, CompiledStepper, compiled_form,
                                        warm_up_client)
-from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
+from piezolab.control.tracking import LoopRows, PrePositioner, begin_hold
 from services.bus import frames, keys
 from services.bus.rpc import RemoteError, error_from
 from services.bus.messages import (
@@ -378,6 +378,9 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
     loop runs, and once more with the rest, with ``<axis>.command``, ``<axis>.measured``
     and ``<axis>.reference`` of the rows recorded since the last call (row k: u(k) as
     sent, y(k) as received, r(k) used), ``start`` being the first row's index.
+
+    A controller's fault (an :class:`ArithmeticError`) aborts the loop — the stage goes to
+    its safe state — and is raised here.
     """
     loops = {axis: controller_from_json(c) if isinstance(c, dict) else c for axis, c in controllers.items()}
     stage_axes = [axis.name for axis in client.info().axes]
@@ -401,6 +404,11 @@ def run_remote_loop(client: StageClient, controllers: Mapping[str, Controller | 
             _run_compiled_client(loop, forms, references, prepositioner, book)
         else:
             _run_python_client(loop, [loops[axis] for axis in axes], references, prepositioner, book)
+    except ArithmeticError:
+        # A controller's fault (piezolab.control.base.Controller: a non-finite y or r, NaN from its arithmetic):
+        # the loop ends and the stage goes to its safe state, as a co-located loop's controller fault does.
+        client.abort()
+        raise
     except StageError as error:
         # The stage ended the loop (an abort, its watchdog, a fault). Its record and summary
         # come with the close: an abort returns them; a fault is raised with them attached.
@@ -502,33 +510,21 @@ def _run_compiled_client(loop: RemoteLoop, forms: list, references: np.ndarray,
 
 def _run_python_client(loop: RemoteLoop, controllers: list, references: np.ndarray,
                        prepositioner: PrePositioner | None, book: _RemoteRows) -> None:
-    """The remote loop with a controller stepped from Python (the compound controller): the same rows."""
+    """The remote loop with a controller stepped from Python (the compound controller): the same rows (:class:`LoopRows`)."""
     n_samples, n_axes = references.shape
-    steppers = [CompiledStepper.of(controller) or controller for controller in controllers]
-    step_fns = [stepper.step for stepper in steppers]
+    rows = LoopRows([CompiledStepper.of(controller) or controller for controller in controllers], references,
+                    prepositioner)
     extra = prepositioner.max_samples + 1 if prepositioner is not None else 0
     book.record = record = np.zeros((3 * n_axes, n_samples + extra))
-    refs = references.tolist()
     measured = loop.measured_values
-    rows = 0
-
-    def step(targets) -> Any:
-        nonlocal rows
-        commands = tuple(step_fns[i](measured[i], targets[i]) for i in range(n_axes))
-        pending = loop.send_values(commands)
-        record[:, rows] = (*targets, *commands, *measured)  # while the step is on the wire
-        rows += 1
-        book.rows = rows
-        if rows - book.handed > REMOTE_CHUNK_SAMPLES:
-            book.hand_out(rows - 1)  # the last row's u(k) may not reach the stage (hand out what it applied)
-        return pending
-
-    if prepositioner is not None and n_samples:  # pre-positioning: the controllers hold the targets
-        targets = tuple(float(target) for target in prepositioner.targets)
-        while not prepositioner.update(np.array(measured)):  # until settled (or timed out): then k = 0
-            measured = loop.receive_values(step(targets))
-    if n_samples:
-        for controller in steppers:
-            begin_reference(controller)
-    for k in range(n_samples):
-        measured = loop.receive_values(step(refs[k]))
+    row = 0
+    while not rows.done:
+        targets, commands = rows.commands(measured)
+        pending = loop.send_values(tuple(commands))
+        record[:, row] = (*targets, *commands, *measured)  # while the step is on the wire
+        row += 1
+        book.rows = row
+        if row - book.handed > REMOTE_CHUNK_SAMPLES:
+            book.hand_out(row - 1)  # the last row's u(k) may not reach the stage (hand out what it applied)
+        measured = loop.receive_values(pending)
+        rows.advance()

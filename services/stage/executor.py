@@ -28,7 +28,7 @@ from piezolab.control import Controller
 from piezolab.control._compiled import COMMAND_FAULT, CONTROLLER_FAULT
 from piezolab.control.compiled import (LOOP_STOPPED, STOP_CHECK_SAMPLES, CompiledLoop, CompiledRow, compiled_form,
                                        plant_kind, warm_up)
-from piezolab.control.tracking import PrePositioner, begin_hold, begin_reference
+from piezolab.control.tracking import LoopRows, PrePositioner, begin_hold
 from services.stage.driver import StageDriver
 from services.stage.safety import CommandFault, CommandGuard
 
@@ -451,36 +451,27 @@ class Executor:
 
     def _run_stepped(self, controllers, loop_axes, reference, include_internal, preposition, recorder, saturated,
                      stream) -> tuple[str | None, bool, int]:
-        """The co-located loop in Python, one sample at a time: (fault, aborted, k)."""
-        steppers = [controllers[axis].step for axis in controllers]
+        """The co-located loop in Python, one sample at a time (:class:`LoopRows`): (fault, aborted, k)."""
         names = list(controllers)
+        rows = LoopRows(list(controllers.values()), reference, preposition)
         command = self.last_applied.copy()
-        targets = preposition.targets if preposition is not None else None
-        holding = preposition is not None
-        total = len(reference)
-        k = 0  # index into the reference (the run proper)
-        while k < total:
+        while not rows.done:
             if self._abort.is_set():
-                return None, True, k
+                return None, True, rows.k
             y = self.driver.measure()
-            if holding and preposition.update(y[loop_axes]):
-                holding = False  # settled (or timed out): this instant is k = 0
-            if k == 0 and not holding:
-                for controller in controllers.values():
-                    begin_reference(controller)
-            row = targets if holding else reference[k]
-            for column, axis_index in enumerate(loop_axes):
-                try:
-                    command[axis_index] = steppers[column](float(y[axis_index]), float(row[column]))
-                except ArithmeticError as error:  # e.g. an inverse model that returned NaN
-                    return controller_fault(names[column], error), False, k
             try:
-                self._apply_row(command, row, loop_axes, recorder, saturated, include_internal)
+                r, u = rows.commands(y[loop_axes])
+            except ArithmeticError as error:  # the Controller protocol's faults: NaN in, NaN from an inverse model
+                return controller_fault(names[rows.axis], error), False, rows.k
+            command[loop_axes] = u
+            try:
+                self._apply_row(command, r, loop_axes, recorder, saturated, include_internal)
             except CommandFault as error:
-                return str(error), False, k
-            k += 0 if holding else 1
-            stream.emit(lambda rows: k)
-        return None, False, k
+                return str(error), False, rows.k
+            rows.advance()
+            k = rows.k
+            stream.emit(lambda done: k)
+        return None, False, rows.k
 
     def _compiled_loop(self, controllers, loop_axes, reference, names, preposition) -> CompiledLoop | None:
         """The compiled form of this loop, or None (real driver, or a controller without one)."""
@@ -523,7 +514,7 @@ class Executor:
             if status == COMMAND_FAULT:
                 fault = str(CommandFault(self.axes[axis], 0, value))
             elif status == CONTROLLER_FAULT:
-                fault = controller_fault(names[axis], FloatingPointError(loop.controllers[axis].fault_message))
+                fault = controller_fault(names[axis], FloatingPointError(loop.fault_message(axis)))
             stream.emit(k_after)
             if fault:
                 break

@@ -129,13 +129,13 @@ def test_an_xy_loop_of_compiled_controllers_is_the_same_in_both_placements(stage
             assert colocated.columns[name].tobytes() == remote.columns[name].tobytes(), name
 
 
-def test_a_non_finite_command_from_the_compiled_client_faults_the_loop(stage):
-    from services.stage.client import StageError
-
+def test_a_non_finite_reference_is_a_controller_fault_that_sends_the_stage_safe(stage):
+    # The compiled client's PID refuses the NaN (the Controller protocol's faults): the client aborts the loop, the
+    # stage ramps to its safe state, the fault is raised. (A NaN command sent to the stage: tests/conformance.)
     controller = {"type": "pid", "kp": 0.02, "ki": 0.02, "kd": 0.0}
-    reference = np.concatenate([np.full(50, 20.0), [np.nan], np.full(10, 20.0)])  # the PID passes NaN on
-    with pytest.raises(StageError) as error:
+    reference = np.concatenate([np.full(50, 20.0), [np.nan], np.full(10, 20.0)])
+    with pytest.raises(FloatingPointError, match="pid: the measurement or the reference is not finite"):
         run_remote_loop(stage, {"x": controller}, {"x": reference}, watchdog_ms=5_000, reset=True)
-    assert error.value.reply.code == "fault" and "not finite" in error.value.reply.message
-    assert stage.status().state == "fault"
-    stage.abort()  # clears the fault for the next test
+    assert stage.status().state == "idle"
+    record = stage.last_record()
+    assert record.header["n_samples"] == 50 and not record.header["running"]

@@ -140,11 +140,12 @@ def test_two_axes_with_different_controllers_and_feedforward_pid():
                  include_internal=False)
 
 
-def test_a_non_finite_command_faults_alike_and_goes_safe():
+def test_a_non_finite_reference_is_a_controller_fault_alike_and_goes_safe():
     reference = np.full(3000, 20.0)
-    reference[1700] = np.nan  # the PID's error, then its command, is NaN at k = 1700
+    reference[1700] = np.nan  # the PID refuses it at k = 1700 (the Controller protocol's faults)
     outcome, chunks = _assert_same(lambda: {"x": PID(kp=0.05, ki=0.02)}, reference[:, None])
-    assert outcome.fault and "x[0] = nan" in outcome.fault and outcome.n_samples == 1700
+    assert outcome.fault == "controller x: pid: the measurement or the reference is not finite: axis goes to its safe state"
+    assert outcome.n_samples == 1700
     assert outcome.safe_ramp_samples > 0 and sum(len(c["x.command"]) for _, c in chunks) == 1700
 
 
@@ -172,13 +173,19 @@ def test_controllers_without_a_compiled_form_are_stepped_from_python():
                  plant="cc-actuator")
 
 
+def _client_command(controller, y, r) -> float:
+    """u(k) as a remote client sends it; where r is NaN, a NaN command (a faulty client: the stage must fault it —
+    the project's controllers refuse a NaN reference themselves)."""
+    return float(r) if r != r else controller.step(float(y[0]), float(r))
+
+
 def _remote(compiled: bool, controller, reference):
     executor = Executor(SimulatedStageDriver("xt-stage", seed=0), compiled_loops=compiled)
     loop, y = executor.open_remote(["x"], watchdog_ms=60_000, reset=True)
     fault = None
     for r in reference:
         try:
-            y = executor.step_remote(loop.token, {"x": controller.step(float(y[0]), float(r))})
+            y = executor.step_remote(loop.token, {"x": _client_command(controller, y, r)})
         except Exception as error:  # the stage's fault, as the service would report it
             fault = str(error)
             break
@@ -244,7 +251,7 @@ def _remote_frames(controller, reference):
     statuses = {STEP_OK: 0, STEP_CLAMPED: 0, STEP_DECLINED: 0}
     fault = None
     for r in reference:
-        u = controller.step(float(y[0]), float(r))
+        u = _client_command(controller, y, r)
         reply = bytearray(reply_template)
         status = row.frame_step(prefix + np.float64(u).tobytes(), reply)
         statuses[status] += 1
