@@ -8,15 +8,15 @@ two ends are one kernel call per step each: :func:`remote_frame_step` on the sta
 :func:`client_step` on the controller's side, which runs the co-located loop's row of
 controllers (:func:`_row_commands`), so both placements give the same commands.
 
-**Controllers** are stepped with :func:`~piezolab.control._stepping.controller_step`, the
-kernel their Python ``step`` calls too (one implementation; the slot layout of a compiled
+**Controllers** are stepped with :func:`~piezolab.control._stepping.controller_step`, whose
+per-kind steps their Python ``step`` runs too (one implementation; the slot layout of a compiled
 controller, ``F`` and ``I``, is described in :mod:`piezolab.control._stepping` and
 re-exported here). The loops concatenate the controllers of all their axes into one flat
 buffer of each (:func:`~piezolab.control._stepping.flat`), axis c's slot s being number
 ``c * N_FLOAT_SLOTS + s``, so one kernel serves any mix of controller types on the axes.
 
 Cache caveat: numba's on-disk cache notices edits to this file only. The kernels called
-(and inlined) here from :mod:`piezolab.control._stepping` (the controllers' and blocks'), :mod:`piezolab.plants._kernels`,
+(some inlined) here from :mod:`piezolab.control._stepping` (the controllers' and blocks'), :mod:`piezolab.plants._kernels`,
 :mod:`piezolab.plants._zoo_kernels`, :mod:`piezolab.models.hysteresis_models` and :mod:`piezolab.hysteresis` (the
 models' Bouc–Wen increment) are compiled into these; after editing one of those, touch this file (the bit-for-bit tests fail on a stale kernel).
 """
@@ -34,7 +34,7 @@ from piezolab.control._stepping import (  # noqa: F401
     PH_P, PH_S, P2_B, P2_A, P2_Z, C2_B, C2_A, C2_Z, C2_ZS, CH_P, CH_S, CH_SS, C1_B, C1_A, C1_Z, C1_ZS, REF,
     CFG, ST, N_FLOAT_SLOTS, I_CFG, I_ST, PH_L, CH_L, N_INT_SLOTS, ICFG_PREVIEW, ICFG_TWO_DOF, ICFG_H_KIND,
     ICFG_H_INV_KIND, IST_FLAG, IST_TRACKING, IST_K, IST_SATURATED, IST_HAS_REF, IST_FAULT, N_INT_STATE,
-    FAULT_NONE, FAULT_INPUT, FAULT_NAN, _s, controller_step, step_controller,
+    FAULT_NONE, FAULT_INPUT, FAULT_NAN, _s, controller_step,
 )
 from piezolab.plants._kernels import cc_run, xt_run
 from piezolab.plants._zoo_kernels import zoo_run

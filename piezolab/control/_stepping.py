@@ -10,8 +10,9 @@ form II as ``scipy.signal.lfilter``) and the Bouc–Wen blocks, to rounding (≲
 others (sums in another order).
 
 **Controllers.** The PID, IMC and ff-PID keep their constants and state in the slot arrays
-of a :class:`KernelState` (layout below) and their ``step`` is :func:`step_controller`, the
-kernel the compiled loops of :mod:`piezolab.control._compiled` inline for every loop axis
+of a :class:`KernelState` (layout below) and their ``step`` is their kind's kernel
+(:data:`STEP_KERNELS`: :func:`step_pid`, :func:`step_imc`, :func:`step_ff_pid`), the same
+law the compiled loops of :mod:`piezolab.control._compiled` call for every loop axis
 (:func:`controller_step`): one implementation of each law, wherever it runs. A controller
 is ``N_FLOAT_SLOTS`` float64 arrays and ``N_INT_SLOTS`` int64 arrays, held in one flat
 buffer of each with its slot offsets, ``F`` = (float buffer, offsets) and ``I`` = (int
@@ -36,10 +37,24 @@ sizes, one flat array each (:func:`flat_hysteresis`; layouts: :func:`_hysteresis
 :func:`_solve_input` (the one root finder) re-takes a step of a flat hysteresis block so
 that it gives a wanted output: the IMC's and ff-PID's back-calculation at clamped samples.
 
+**Compile time.** A cold compile is paid per function, and a function's cost includes
+optimising every kernel it calls once more, so the controllers' kernels are shaped for it:
+the Python steps have one entry kernel per kind (a PID compiles its law in ~1 s, not the
+IMC's and ff-PID's chains); the big steps (:func:`controller_step`, :func:`_imc_step`,
+:func:`_ff_pid_step`, the chains, :func:`_hysteresis_step`) are functions the loops call,
+compiled once and shared by the Python steps and both loop kernels, rather than inlined
+into each; no literal integer is passed to them (:func:`_int`); copies are loops
+(:func:`_copy`). On a cold cache the three Python steps take ~23 s together (the IMC ~20 s:
+Ĥ and Ĥ⁻¹ of every hysteresis family), the loops' kernels ~27 s more (33.6 s for each
+process's first step, whatever the kind, when one kernel served all three).
+:mod:`piezolab.control.warm` (``make setup``) fills the cache; the services load it before
+they say ready.
+
 All kernels live in this module: numba's on-disk cache only notices edits to the file
 that holds the cached function (see :mod:`piezolab.plants._kernels`; the models' Bouc–Wen
-increment lives in :mod:`piezolab.hysteresis`). The compiled loops inline them: after
-editing this file, touch :mod:`piezolab.control._compiled`.
+increment lives in :mod:`piezolab.hysteresis`). The compiled loops call them: after
+editing this file, touch :mod:`piezolab.control._compiled`; after editing
+:mod:`piezolab.hysteresis` or :mod:`piezolab.models.hysteresis_models`, touch this file too.
 """
 
 from __future__ import annotations
@@ -59,7 +74,8 @@ from piezolab.models.hysteresis_models import (BoucWenHysteresis, BoucWenInverse
 from piezolab.models.lti import LTIModel
 from piezolab.hysteresis import bouc_wen_increment as bouc_wen_step
 
-__all__ = ["KernelState", "LTIBlock", "block_for", "flat_hysteresis", "step_controller"]
+__all__ = ["KernelState", "LTIBlock", "STEP_KERNELS", "block_for", "flat_hysteresis", "step_ff_pid", "step_imc",
+           "step_pid"]
 
 # controller kinds
 PID, IMC, FF_PID = 1, 2, 3
@@ -201,7 +217,7 @@ def _s(slots, i):
     return buffer[offsets[i]:offsets[i + 1]]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _hysteresis_step(kind, p, s, lay, x):
     """One sample of a hysteresis block (forward or inverse) in its flat form.
 
@@ -235,9 +251,32 @@ def _hysteresis_step(kind, p, s, lay, x):
                     oh, p[0])
 
 
+@njit(cache=True, inline="always")
+def _int(value):
+    """``value`` as an int64 variable, for a constant argument of a kernel that is not inlined.
+
+    numba compiles a function anew for each literal integer it is called with (the type
+    ``Literal[int](2)`` is not ``int64``): ``_inverse_chain_step(…, 2)`` from the IMC and
+    ``(…, 3)`` from the ff-PID, or the Python steps' axis 0 beside the loops' computed axis,
+    were compiled twice each on a cold cache.
+    """
+    return np.int64(value)
+
+
+@njit(cache=True, inline="always")
+def _copy(dst, src):
+    """dst[:] = src for two arrays of one length, as a loop.
+
+    (``dst[:] = src`` compiles numba's broadcasting with its shape-mismatch error, whose
+    message formatting pulls in the unicode machinery: ~4 s of a cold compile for a copy.)
+    """
+    for i in range(dst.shape[0]):
+        dst[i] = src[i]
+
+
 @njit(cache=True)
 def _trial(kind, p, s, saved, lay, x, target):
-    s[:] = saved
+    _copy(s, saved)
     return _hysteresis_step(kind, p, s, lay, x) - target
 
 
@@ -318,16 +357,16 @@ def _ahead(ref, ist, preview, r):
     return ref[i] if i < ref.shape[0] else ref[ref.shape[0] - 1]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _inverse_chain_step(F, I, o, q, target, st, j):
     """G_c = L̂1⁻¹ Ĥ⁻¹ L̂2⁻¹ (XT eq. 26–28) stepped with the target for y(k + P); returns u(k).
 
     The states are saved first (``*_ZS``, ``CH_SS``) for :func:`_back_calculate`; the
     intermediate signals s2 (into Ĥ⁻¹), s1 (into L̂1⁻¹) go to st[j], st[j + 1].
     """
-    _s(F, o + C2_ZS)[:] = _s(F, o + C2_Z)
-    _s(F, o + CH_SS)[:] = _s(F, o + CH_S)
-    _s(F, o + C1_ZS)[:] = _s(F, o + C1_Z)
+    _copy(_s(F, o + C2_ZS), _s(F, o + C2_Z))
+    _copy(_s(F, o + CH_SS), _s(F, o + CH_S))
+    _copy(_s(F, o + C1_ZS), _s(F, o + C1_Z))
     s2 = _lti_step(_s(F, o + C2_B), _s(F, o + C2_A), _s(F, o + C2_Z), target)
     s1 = _hysteresis_step(_s(I, q + I_CFG)[ICFG_H_INV_KIND], _s(F, o + CH_P), _s(F, o + CH_S), _s(I, q + CH_L), s2)
     st[j], st[j + 1] = s2, s1
@@ -345,18 +384,18 @@ def _back_calculate(F, I, o, q, u, st, j):
     exactly (b[0] ≠ 0), Ĥ⁻¹ by :func:`_solve_input`.
     """
     z1 = _s(F, o + C1_Z)
-    z1[:] = _s(F, o + C1_ZS)
+    _copy(z1, _s(F, o + C1_ZS))
     s1 = (u - z1[0]) / _s(F, o + C1_B)[0]
     _lti_step(_s(F, o + C1_B), _s(F, o + C1_A), z1, s1)
     s2 = _solve_input(_s(I, q + I_CFG)[ICFG_H_INV_KIND], _s(F, o + CH_P), _s(F, o + CH_S), _s(F, o + CH_SS), _s(I, q + CH_L),
                       s1, st[j], st[j + 1])
     z2 = _s(F, o + C2_Z)
-    z2[:] = _s(F, o + C2_ZS)
+    _copy(z2, _s(F, o + C2_ZS))
     target = (s2 - z2[0]) / _s(F, o + C2_B)[0]
     _lti_step(_s(F, o + C2_B), _s(F, o + C2_A), z2, target)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _model_chain_step(F, I, o, q, u):
     """Ĝ_p (one sample of delay taken out, :class:`piezolab.control.imc.ModelChain`) with u(k): the model's y(k + 1)."""
     w1 = _lti_step(_s(F, o + P1_B), _s(F, o + P1_A), _s(F, o + P1_Z), u)
@@ -403,7 +442,7 @@ def _pid_step(cfg, st, ist, y, r):
     return _pid_law(cfg[0], cfg[1], cfg[2], cfg[4], cfg[5], cfg[3], st, ist, r - y)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _imc_step(F, I, o, q, y, r):
     """One step of :class:`~piezolab.control.imc.IMCController` (XT Fig. 4, eq. 26–36; forms, preview: imc.py).
 
@@ -426,11 +465,11 @@ def _imc_step(F, I, o, q, y, r):
             _set_steady(fb, fa, fz, cfg[2], x)
         target = _lti_step(fb, fa, fz, x)
     ist[IST_FLAG] = 0
-    u = _inverse_chain_step(F, I, o, q, target, st, 2)
+    u = _inverse_chain_step(F, I, o, q, target, st, _int(2))
     u_min, u_max = cfg[0], cfg[1]
     if u > u_max or u < u_min:
         u = u_max if u > u_max else u_min
-        _back_calculate(F, I, o, q, u, st, 2)
+        _back_calculate(F, I, o, q, u, st, _int(2))
         ist[IST_SATURATED] += 1
     elif u != u:
         ist[IST_FAULT] = FAULT_NAN
@@ -440,7 +479,7 @@ def _imc_step(F, I, o, q, y, r):
     return u, True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _ff_pid_step(F, I, o, q, y, r):
     """One step of :class:`~piezolab.control.feedforward.FeedforwardPID`: u = G_c(r(k+p)) + PID(r − y).
 
@@ -449,7 +488,7 @@ def _ff_pid_step(F, I, o, q, y, r):
     """
     cfg, st, icfg, ist = _s(F, o + CFG), _s(F, o + ST), _s(I, q + I_CFG), _s(I, q + I_ST)
     ahead = _ahead(_s(F, o + REF), ist, icfg[ICFG_PREVIEW], r)
-    u_ff = _inverse_chain_step(F, I, o, q, ahead, st, 3)
+    u_ff = _inverse_chain_step(F, I, o, q, ahead, st, _int(3))
     u = _pid_law(cfg[0], cfg[1], cfg[2], cfg[3], cfg[4], u_ff, st, ist, r - y)
     if u != u:
         ist[IST_FAULT] = FAULT_NAN
@@ -459,35 +498,81 @@ def _ff_pid_step(F, I, o, q, y, r):
 
 
 @njit(cache=True, inline="always")
+def _finite_inputs(I, q, y, r):
+    """True when y and r are both finite; else IST_FAULT = FAULT_INPUT (nothing else changes)."""
+    if math.isfinite(y) and math.isfinite(r):
+        return True
+    _s(I, q + I_ST)[IST_FAULT] = FAULT_INPUT
+    return False
+
+
+@njit(cache=True, inline="always")
+def _pid_controller_step(F, I, o, q, y, r):
+    """One step of :class:`~piezolab.control.pid.PID` in its slots: (u, False) with IST_FAULT = FAULT_NAN on NaN."""
+    ist = _s(I, q + I_ST)
+    u = _pid_step(_s(F, o + CFG), _s(F, o + ST), ist, y, r)
+    if u != u:
+        ist[IST_FAULT] = FAULT_NAN
+        return u, False
+    return u, True
+
+
+@njit(cache=True)
 def controller_step(kind, F, I, c, y, r):
     """u(k) of loop axis c's controller for y(k), r(k); False: the controller failed, why in ``I_ST[IST_FAULT]``.
 
     A non-finite y or r fails before anything changes (the Controller protocol's faults).
+    The loops' dispatch on the kind at run time: a loop kernel compiles every controller
+    (once, in this function: the loops call it rather than inline it).
     """
     o, q = c * N_FLOAT_SLOTS, c * N_INT_SLOTS
-    if not (math.isfinite(y) and math.isfinite(r)):
-        _s(I, q + I_ST)[IST_FAULT] = FAULT_INPUT
+    if not _finite_inputs(I, q, y, r):
         return math.nan, False
     if kind == PID:
-        ist = _s(I, q + I_ST)
-        u = _pid_step(_s(F, o + CFG), _s(F, o + ST), ist, y, r)
-        if u != u:
-            ist[IST_FAULT] = FAULT_NAN
-            return u, False
-        return u, True
+        return _pid_controller_step(F, I, o, q, y, r)
     if kind == IMC:
         return _imc_step(F, I, o, q, y, r)
     return _ff_pid_step(F, I, o, q, y, r)
 
 
-@njit(cache=True)
-def step_controller(kind, f_buffer, f_offsets, i_buffer, i_offsets, y, r):
-    """:func:`controller_step` of one controller, called from Python.
+# One kernel per kind for a controller stepped from Python (KernelState.step, the compiled
+# stepper): a PID's first step compiles the PID's law only, not the IMC's and ff-PID's chains
+# with every hysteresis family (that took 33 s on a cold cache, for every kind). The slots come
+# as four arrays rather than two tuples: numba types array arguments in C but tuples in Python,
+# which made the call cost more than the step. The arithmetic is controller_step's, bit for bit.
 
-    The slots come as four arrays rather than two tuples: numba types array arguments in
-    C but tuples in Python, which made the call cost more than the step.
-    """
-    return controller_step(kind, (f_buffer, f_offsets), (i_buffer, i_offsets), 0, y, r)
+
+@njit(cache=True)
+def step_pid(f_buffer, f_offsets, i_buffer, i_offsets, y, r):
+    """:func:`controller_step` of one PID, called from Python."""
+    F, I = (f_buffer, f_offsets), (i_buffer, i_offsets)
+    if not _finite_inputs(I, 0, y, r):
+        return math.nan, False
+    first = _int(0)  # axis 0's slots
+    return _pid_controller_step(F, I, first, first, y, r)
+
+
+@njit(cache=True)
+def step_imc(f_buffer, f_offsets, i_buffer, i_offsets, y, r):
+    """:func:`controller_step` of one IMC, called from Python."""
+    F, I = (f_buffer, f_offsets), (i_buffer, i_offsets)
+    if not _finite_inputs(I, 0, y, r):
+        return math.nan, False
+    first = _int(0)  # axis 0's slots
+    return _imc_step(F, I, first, first, y, r)
+
+
+@njit(cache=True)
+def step_ff_pid(f_buffer, f_offsets, i_buffer, i_offsets, y, r):
+    """:func:`controller_step` of one feedforward-PID, called from Python."""
+    F, I = (f_buffer, f_offsets), (i_buffer, i_offsets)
+    if not _finite_inputs(I, 0, y, r):
+        return math.nan, False
+    first = _int(0)  # axis 0's slots
+    return _ff_pid_step(F, I, first, first, y, r)
+
+
+STEP_KERNELS = {PID: step_pid, IMC: step_imc, FF_PID: step_ff_pid}
 
 
 # --------------------------------------------------------------------------- blocks
@@ -647,7 +732,7 @@ def lti_slots(block: LTIBlock, floats: list[np.ndarray], b: int, a: int, z: int,
 
 
 class KernelState:
-    """A controller's constants and state: the slot arrays :func:`step_controller` steps, in two flat buffers.
+    """A controller's constants and state: the slot arrays its kernel (:data:`STEP_KERNELS`) steps, in two flat buffers.
 
     Built from the slot lists at rest (:func:`empty_slots`, filled); :meth:`reset` goes
     back to that. :meth:`slots` are views of the buffers (the controller's own arrays,
@@ -655,14 +740,15 @@ class KernelState:
     give the protocol's fault messages (:meth:`fault`).
     """
 
-    __slots__ = ("kind", "name", "nan_message", "floats", "ints", "_rest", "_args", "_ist")
+    __slots__ = ("kind", "name", "nan_message", "floats", "ints", "_rest", "_kernel", "_args", "_ist")
 
     def __init__(self, kind: int, name: str, nan_message: str, floats: list[np.ndarray],
                  ints: list[np.ndarray]) -> None:
         self.kind, self.name, self.nan_message = kind, name, nan_message
         self.floats, self.ints = flat(floats, np.float64), flat(ints, np.int64)
         self._rest = (self.floats[0].copy(), self.ints[0].copy())
-        self._args = (kind, *self.floats, *self.ints)  # built once: the arrays are updated in place
+        self._kernel = STEP_KERNELS[kind]
+        self._args = (*self.floats, *self.ints)  # built once: the arrays are updated in place
         self._ist = self.int_slot(I_ST)
 
     def float_slot(self, slot: int) -> np.ndarray:
@@ -682,7 +768,7 @@ class KernelState:
 
     def step(self, y: float, r: float) -> float:
         """u(k) for y(k), r(k) (one kernel call); a fault raises the protocol's :class:`FloatingPointError`."""
-        u, ok = step_controller(*self._args, float(y), float(r))
+        u, ok = self._kernel(*self._args, float(y), float(r))
         if not ok:
             raise FloatingPointError(self.fault(self._ist))
         return u

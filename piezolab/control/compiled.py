@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from piezolab.control import _compiled as K
-from piezolab.control._stepping import KernelState, flat, non_finite_input
+from piezolab.control._stepping import STEP_KERNELS, KernelState, flat, non_finite_input
 from piezolab.control.pid import PID
 from piezolab.control.tracking import PrePositioner
 from piezolab.plants import _kernels as plant_kernels
@@ -38,7 +38,7 @@ from piezolab.plants.base import Plant
 __all__ = ["CLIENT_DONE", "CLIENT_FAULT", "CLIENT_LAYOUT", "LOOP_STOPPED", "STEP_CLAMPED", "STEP_DECLINED", "STEP_OK",
            "STOP_CHECK_SAMPLES",
            "CompiledController", "CompiledLoop", "CompiledRemoteClient", "CompiledRow", "CompiledStepper",
-           "compiled_form", "plant_kind", "warm_up", "warm_up_client"]
+           "compiled_form", "plant_kind", "warm_up", "warm_up_client", "warm_up_steps"]
 
 # CompiledRow.frame_step's status: applied; applied with a command clamped (count it); declined (take the general path)
 STEP_OK, STEP_CLAMPED, STEP_DECLINED = K.STEP_OK, K.STEP_CLAMPED, K.STEP_DECLINED
@@ -460,7 +460,8 @@ class CompiledStepper:
         self.ints = flat(form.ints, np.int64)
         buffer, offsets = self.ints
         self._int_state = buffer[offsets[K.I_ST]:offsets[K.I_ST + 1]]
-        self._kernel_args = (self.kind, *self.floats, *self.ints)  # built once: the arrays are updated in place
+        self._kernel = STEP_KERNELS[self.kind]  # the kind's own kernel (one law compiled, not all three)
+        self._kernel_args = (*self.floats, *self.ints)  # built once: the arrays are updated in place
 
     @classmethod
     def of(cls, controller) -> "CompiledStepper | None":
@@ -468,7 +469,7 @@ class CompiledStepper:
         return None if form is None else cls(controller, form)
 
     def step(self, y: float, r: float) -> float:
-        u, ok = K.step_controller(*self._kernel_args, y, r)
+        u, ok = self._kernel(*self._kernel_args, y, r)
         if not ok:
             raise FloatingPointError(self.form.fault(self._int_state))
         return u
@@ -485,13 +486,17 @@ class CompiledStepper:
         return self.controller.to_json()
 
 
-def warm_up(plant_type: type[Plant]) -> None:
+def warm_up(plant_type: type[Plant] | None = None) -> None:
     """Compile (or load from numba's cache) the stage's kernels: the loop and the remote loop's steps.
 
-    Runs a few samples of a PID loop on a throwaway plant of ``plant_type``, so that the
-    first real loop does not wait for the compiler (~25 s on a cold cache, ~0.2 s from the
-    cache). The remote client's kernel: :func:`warm_up_client`.
+    Runs a few samples of a PID loop on a throwaway plant of ``plant_type`` (default: the
+    xt-stage; every reference plant's kernel arrays have the same numba types, so one plant
+    compiles the kernels for all of them), so that the first real loop does not wait for the
+    compiler. The remote client's kernel: :func:`warm_up_client`; the controllers' Python
+    steps: :func:`warm_up_steps`; all of them, timed: :mod:`piezolab.control.warm`.
     """
+    if plant_type is None:
+        from piezolab.plants.xt_stage import XTStage as plant_type  # the default: a reference plant
     plant = plant_type()
     n_axes = len(plant.axes)
     loop_axes = list(range(n_axes))  # the kernels' types do not depend on the number of loop axes
@@ -515,3 +520,25 @@ def warm_up_client() -> None:
     client.learn_reply(bytes(8), 16, [1])
     client.step(b"")
     client.step(bytes(16))
+
+
+def warm_up_steps() -> None:
+    """Compile (or load from numba's cache) the Python step of every controller kind with a kernel (``STEP_KERNELS``).
+
+    One step of a PID, an IMC and a feedforward-PID on a small Bouc–Wen sandwich (the
+    kernels' types do not depend on the model: one IMC compiles Ĥ's and Ĥ⁻¹'s kernels of
+    every family), through the controllers' own ``step`` and a :class:`CompiledStepper`
+    (the same kernels, called alike), as a loop stepped from Python (a mix with the compound
+    controller, the stage executor's general path) or a test would.
+    """
+    from piezolab.control.feedforward import FeedforwardPID  # here: compiled.py is imported by the stage at start
+    from piezolab.control.imc import IMCController
+    from piezolab.models import LTIModel, SandwichModel
+    from piezolab.models.hysteresis_models import BoucWenHysteresis
+
+    h = BoucWenHysteresis(1.0, 0.5, 0.1, 0.1)
+    model = SandwichModel(LTIModel((0.0, 0.5), (1.0, -0.5)), h, LTIModel((0.0, 0.5), (1.0, -0.5)), h.inverse())
+    for controller in (PID(kp=0.0), IMCController(model, reference=np.zeros(2)),
+                       FeedforwardPID(model, kp=0.0, reference=np.zeros(2))):
+        controller.step(0.0, 0.0)
+        CompiledStepper.of(controller).step(0.0, 0.0)
