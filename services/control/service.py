@@ -23,8 +23,7 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
-from piezolab.control.compiled import CompiledStepper, warm_up_client
-from piezolab.control.pid import PID
+from piezolab.control.compiled import warm_up_client, warm_up_steps
 from services.bus import frames, rpc
 from services.control.messages import RecordRequest, TrackingRequest
 from services.control.runner import run_tracking
@@ -37,10 +36,12 @@ ROLE = "control"
 
 def compile_remote_stepper() -> None:
     """Compile (or load from numba's cache) the kernels the remote placement steps controllers
-    with, before the service says it is ready: at their first use they take ~25 s on a cold
-    cache, which inside an open lockstep loop trips the stage's watchdog."""
+    with, before the service says it is ready (its liveliness token and ready line come after):
+    on a cold cache they take ~30 s (``python -m piezolab.control.warm``, which ``make setup``
+    runs, fills the cache: then ~0.5 s), which inside an open lockstep loop would trip the
+    stage's watchdog, and before a queued run would hold ``runs/submit``'s first job."""
     warm_up_client()  # all axes' controllers compiled
-    CompiledStepper.of(PID(kp=0.0)).step(0.0, 0.0)  # a mix of compiled and Python controllers
+    warm_up_steps()  # a mix of compiled and Python controllers (each kind's own kernel)
 
 
 class ControlService(JobService):

@@ -27,7 +27,7 @@ import numpy as np
 from piezolab.control import Controller
 from piezolab.control._compiled import COMMAND_FAULT, CONTROLLER_FAULT
 from piezolab.control.compiled import (LOOP_STOPPED, STOP_CHECK_SAMPLES, CompiledLoop, CompiledRow, compiled_form,
-                                       plant_kind, warm_up)
+                                       plant_kind, warm_up, warm_up_steps)
 from piezolab.control.tracking import LoopRows, PrePositioner, begin_hold
 from services.stage.driver import StageDriver
 from services.stage.safety import CommandFault, CommandGuard
@@ -201,8 +201,13 @@ class Executor:
         self.driver = driver
         self.compiled_loops = compiled_loops  # False: always step co-located controllers from Python
         plant = getattr(driver, "compiled_plant", None)
+        # Compile now (or load from numba's cache), before the service says it is ready, not
+        # inside the first loop: the compiled loop's kernels on a simulated stage, and whatever
+        # the driver, the controllers' Python steps (a loop with a compound controller is stepped
+        # from Python, its PID, IMC or ff-PID axes through their kernels).
         if compiled_loops and plant_kind(plant) is not None:
-            warm_up(type(plant))  # compile now, not inside the first loop/run
+            warm_up(type(plant))
+        warm_up_steps()
         self.info = driver.info
         self.axes = driver.info.axes
         self.guard = CommandGuard(self.axes, driver.info.input_range)
