@@ -129,13 +129,25 @@ def test_an_xy_loop_of_compiled_controllers_is_the_same_in_both_placements(stage
             assert colocated.columns[name].tobytes() == remote.columns[name].tobytes(), name
 
 
-def test_a_non_finite_reference_is_a_controller_fault_that_sends_the_stage_safe(stage):
-    # The compiled client's PID refuses the NaN (the Controller protocol's faults): the client aborts the loop, the
-    # stage ramps to its safe state, the fault is raised. (A NaN command sent to the stage: tests/conformance.)
-    controller = {"type": "pid", "kp": 0.02, "ki": 0.02, "kd": 0.0}
+@pytest.mark.parametrize("mix", ["compiled", "python"])
+def test_a_non_finite_reference_is_a_controller_fault_that_sends_the_stage_safe(stage, mix):
+    # The client's PID refuses the NaN (the Controller protocol's faults): the client aborts the loop, the stage
+    # ramps to its safe state (0 V), the fault is raised. A client that only closed the loop would leave the stage
+    # holding the PID's last command. "python": a compound controller on y, so the client steps both axes from
+    # Python (LoopRows). (A NaN command sent to the stage: tests/conformance.)
+    from piezolab.control.compound import CompoundController
+
+    controllers = {"x": {"type": "pid", "kp": 0.02, "ki": 0.02, "kd": 0.0}}
     reference = np.concatenate([np.full(50, 20.0), [np.nan], np.full(10, 20.0)])
+    references = {"x": reference}
+    if mix == "python":
+        controllers["y"] = CompoundController(k_over_T=2.0e5, c_over_T=12.6, m_over_T=0.02).to_json()
+        references["y"] = np.full(len(reference), 20.0)
     with pytest.raises(FloatingPointError, match="pid: the measurement or the reference is not finite"):
-        run_remote_loop(stage, {"x": controller}, {"x": reference}, watchdog_ms=5_000, reset=True)
-    assert stage.status().state == "idle"
+        run_remote_loop(stage, controllers, references, watchdog_ms=5_000, reset=True)
+    status = stage.status()
+    assert status.state == "idle"
+    assert all(value == 0.0 for value in status.last_applied.values()), status.last_applied  # the safe ramp ran
     record = stage.last_record()
     assert record.header["n_samples"] == 50 and not record.header["running"]
+    assert np.max(record.columns["x.applied"]) > 1.0  # it was holding a command when the fault came

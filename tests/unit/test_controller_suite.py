@@ -29,7 +29,8 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from piezolab.control import CONTROLLER_TYPES, CompoundController, FeedforwardPID, IMCController, controller_from_json
+from piezolab.control import (CONTROLLER_TYPES, PID, CompoundController, FeedforwardPID, IMCController,
+                              controller_from_json)
 from piezolab.control.compiled import CompiledStepper, compiled_form
 from piezolab.control.imc import ModelChain
 from piezolab.control.tracking import begin_hold, begin_reference
@@ -275,6 +276,21 @@ def test_a_non_finite_input_is_a_fault_that_leaves_the_state_alone(case, bad):
                 controller.step(y, r)
         # the fault changed nothing: the controller goes on as if it had not been called
         assert same(replay(controller, ys, rs, start=cut), us[cut:])
+
+
+def test_a_nan_command_by_overflow_is_a_pid_fault_that_leaves_the_integral_alone():
+    # Finite y and r, gains whose terms overflow to +inf and −inf: u is NaN (docs/stage-protocol.md §14, "only by
+    # overflow"). The PID faults and its integral keeps its value: the NaN step's sum (5) is not taken, as a NaN
+    # input's is not (main's compiled PID stored it: nothing stopped a NaN u at the conditional integration).
+    for subject in (PID(kp=1e308, ki=1e-3, kd=-1e308), CompiledStepper.of(PID(kp=1e308, ki=1e-3, kd=-1e308))):
+        assert subject.step(0.0, 2.0) == 10.0  # first step (no derivative), kp·e = +inf: clamped at u_max, not integrated
+        with pytest.raises(FloatingPointError, match="pid: the command is NaN"):
+            subject.step(0.0, 5.0)  # kp·e = +inf, kd·(5 − 2) = −inf
+    pid = PID(kp=1e308, ki=1e-3, kd=-1e308)
+    pid.step(0.0, 2.0)
+    with pytest.raises(FloatingPointError):
+        pid.step(0.0, 5.0)
+    assert pid._integral == 0.0
 
 
 def _integral(controller) -> float:
