@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test setup bench reproduce clean-venv
+.PHONY: run test setup warm bench reproduce clean-venv
 
 # The browser console: npm packages from frontend/package-lock.json, built into frontend/dist.
 NODE_STAMP := frontend/node_modules/.installed
@@ -15,19 +15,16 @@ CONSOLE_SOURCES := $(shell find frontend/src frontend/tools -type f 2>/dev/null)
 BACKEND_SOURCES := $(shell find backend -name '*.py' 2>/dev/null)
 # Debian's chromium drives the browser tests (tests/browser); pip's playwright brings no browser.
 CHROMIUM   := /usr/bin/chromium
+
+setup: $(STAMP) warm $(CONSOLE)
+
 # numba's on-disk cache (__pycache__/*.nbi, *.nbc beside the sources; empty on a fresh clone),
-# filled once in one process: every stage, control service and test process then loads the
-# controllers' and loops' kernels (~0.5 s) instead of each compiling them (~1 min cold), several
-# at once on the same cores. Again when a file of numba kernels changes.
-WARM := $(VENV)/.numba-warm
-KERNEL_SOURCES := $(shell grep -rlE --include='*.py' '@(numba\.)?njit' piezolab services 2>/dev/null)
-
-setup: $(STAMP) $(WARM) $(CONSOLE)
-
-# The numba cache (WARM above): python -m piezolab.control.warm compiles the kernels into it.
-$(WARM): $(STAMP) $(KERNEL_SOURCES)
+# filled in one process: every stage, control service and test process then loads the
+# controllers' and loops' kernels (~0.6 s) instead of each compiling them (~1 min cold), several
+# at once on the same cores. Run every time (~3 s when the cache is full): numba itself knows
+# which kernels are missing or stale (a deleted cache, an edited kernel file), a stamp would not.
+warm: $(STAMP)
 	$(BIN)/python -m piezolab.control.warm
-	@touch $(WARM)
 
 # Reinstall when the package list can change: the editable install maps each top-level package.
 $(STAMP): pyproject.toml $(wildcard */__init__.py)

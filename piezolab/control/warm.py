@@ -1,6 +1,6 @@
 """Fill numba's on-disk cache with the kernels the services compile before they say ready.
 
-``python -m piezolab.control.warm`` (``make setup`` runs it once after installing) compiles,
+``python -m piezolab.control.warm`` (``make setup`` runs it after installing; ~3 s on a full cache) compiles,
 in one process, what every stage, control service and test process would otherwise compile
 for itself at its start: the controllers' Python steps (:func:`~piezolab.control.compiled.warm_up_steps`),
 the stage's compiled loop and remote row (:func:`~piezolab.control.compiled.warm_up`) and the
