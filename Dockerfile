@@ -19,4 +19,8 @@ COPY experiments ./experiments
 COPY --from=console /app/frontend/dist ./frontend/dist
 # Editable, so that the backend finds the console at /app/frontend/dist beside its package.
 RUN pip install --no-cache-dir -e .
+# numba's cache of the services' kernels, in the image (as make setup does): otherwise each
+# container compiles them before it reports ready (a stage ~1 min on 2 cores, past the
+# launchers' 60 s). A host with another CPU model recompiles (numba keys the cache by it).
+RUN python -m piezolab.control.warm
 ENTRYPOINT []
