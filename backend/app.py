@@ -22,7 +22,7 @@ from backend.memory import trim_after_runs
 from backend.routes import batches, console, datasets, halt, health, models, registry, runs, signals, stages
 from backend.panels.viser_app import start_panels
 from backend.runs.manager import RunManager
-from backend.runs.recovery import complete_interrupted_logs
+from backend.runs.recovery import complete_interrupted_logs, stop_orphaned_jobs
 from backend.runs.store import RunStore
 from piezolab import decimation
 from services.bus.config import open_session
@@ -40,6 +40,7 @@ def create_app(settings: Settings) -> FastAPI:
         app.state.store = RunStore(Path(settings.data_dir) / STORE_FILE)
         app.state.runs = RunManager(app.state.session, settings, app.state.store)
         app.state.runs.subscribe(trim_after_runs)  # a run's record leaves the arenas when it ends
+        stop_orphaned_jobs(app.state.session, settings, app.state.store)  # before any new run can be queued
         complete_interrupted_logs(app.state.session, settings, app.state.store)
         panels = start_panels(settings, app.state.runs)
         panels.signal_panel.add_stages(extra.stage_id for extra in settings.extra_stage_settings())

@@ -7,6 +7,7 @@ import uvicorn
 from backend.app import create_app
 from backend.memory import limit_malloc_arenas
 from services.settings import Settings
+from services.standby import wait_for_takeover
 
 
 GRACEFUL_SHUTDOWN_S = 5.0
@@ -23,10 +24,14 @@ class _Server(uvicorn.Server):
         print(f"backend ready at http://{host}:{port}/api/", flush=True)
 
 
-def serve_backend(settings: Settings) -> int:
+def serve_backend(settings: Settings, *, spare: bool = False) -> int:
+    """Serve the API; a ``spare`` builds the app first (no port, no bus, no store open), then waits to take over."""
     limit_malloc_arenas()  # before uvicorn and Zenoh start their threads (backend/memory.py)
+    app = create_app(settings)  # the lifespan (bus session, run store, recovery) runs once uvicorn starts
+    if spare and not wait_for_takeover("backend"):
+        return 0
     # A bounded graceful stop: requests still open after it are cut, so SIGTERM always ends the process.
-    config = uvicorn.Config(create_app(settings), host=settings.bind, port=settings.http_port,
+    config = uvicorn.Config(app, host=settings.bind, port=settings.http_port,
                             log_level="info", lifespan="on", timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
     _Server(config).run()
     return 0

@@ -40,7 +40,7 @@ from services.launch import free_port, start_service, stop_process
 from services.logs.read import RunLogError, read_run, recover
 from services.settings import Settings
 from services.stage.client import StageClient, list_stages
-from services.supervise import children_of
+from services.supervise import serving_child
 
 KILLS = ("control", "stage", "backend")
 PLACEMENTS = ("colocated", "remote")
@@ -109,8 +109,7 @@ class _Stack:
         self.watch = _StageWatch(self.session)
 
     def child(self, role: str) -> int | None:
-        return next((pid for pid, command in children_of(self.up.pid).items() if f"services.cli {role}" in command),
-                    None)
+        return serving_child(self.settings.data_dir, role)  # the serving process, not its spare
 
     def run(self, run_id: str) -> dict | None:
         try:

@@ -33,6 +33,9 @@ _SETTINGS_FLAGS = {
     "--zenoh-config": "zenoh_config", "--stage-id": "stage_id", "--ident-id": "ident_id", "--control-id": "control_id", "--plant": "plant", "--seed": "seed",
     "--watchdog-ms": "watchdog_ms", "--max-samples": "max_samples", "--api-token": "api_token",
     "--extra-stages": "extra_stages", "--api-auth": "api_auth", "--max-upload-bytes": "max_upload_bytes",
+    "--allowed-hosts": "allowed_hosts", "--bus-auth": "bus_auth", "--bus-secret": "bus_secret",
+    "--bus-tls-ca": "bus_tls_ca", "--bus-tls-cert": "bus_tls_cert", "--bus-tls-key": "bus_tls_key",
+    "--standby": "standby",
 }
 
 
@@ -46,8 +49,9 @@ def _add_settings_flags(parser: argparse.ArgumentParser) -> None:
 
 def _settings(args: argparse.Namespace) -> Settings:
     overrides = {field: getattr(args, field, None) for field in _SETTINGS_FLAGS.values()}
-    if overrides.get("zenoh_connect") is not None:
-        overrides["zenoh_connect"] = [item for item in overrides["zenoh_connect"].split(",") if item]
+    for listed in ("zenoh_connect", "extra_stages", "allowed_hosts"):
+        if isinstance(overrides.get(listed), str):
+            overrides[listed] = [item.strip() for item in overrides[listed].split(",") if item.strip()]
     try:
         return load_settings(**overrides)
     except ValueError as error:
@@ -57,26 +61,26 @@ def _settings(args: argparse.Namespace) -> Settings:
 def cmd_stage(args: argparse.Namespace) -> int:
     from services.stage.run import serve_stage
 
-    return serve_stage(_settings(args))
+    return serve_stage(_settings(args), spare=args.spare)
 
 
 def cmd_ident(args: argparse.Namespace) -> int:
     from services.ident.run import serve_ident
 
     settings = _settings(args)
-    return serve_ident(settings, settings.ident_id)
+    return serve_ident(settings, settings.ident_id, spare=args.spare)
 
 
 def cmd_control(args: argparse.Namespace) -> int:
     from services.control.run import serve_control
 
-    return serve_control(_settings(args))
+    return serve_control(_settings(args), spare=args.spare)
 
 
 def cmd_backend(args: argparse.Namespace) -> int:
     from backend.run import serve_backend
 
-    return serve_backend(_settings(args))
+    return serve_backend(_settings(args), spare=args.spare)
 
 
 def cmd_stages(args: argparse.Namespace) -> int:
@@ -141,7 +145,7 @@ def _wait_until_backend_sees(settings: Settings, stage_ids: list[str], timeout_s
 def cmd_up(args: argparse.Namespace) -> int:
     """Start the stack's processes, print where to find them, stop them on Ctrl-C or SIGTERM."""
     from services.bus.config import open_session
-    from services.supervise import Child, Supervisor
+    from services.supervise import STATE_FILE, Child, Supervisor
 
     settings = _settings(args)
     settings.data_dir.mkdir(parents=True, exist_ok=True)
@@ -156,7 +160,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     children += [Child("ident", settings, f"ident {settings.ident_id} ready"),
                  Child("control", settings, f"control {settings.control_id} ready"),
                  Child("backend", settings, "backend ready at")]
-    supervisor = Supervisor(children)
+    supervisor = Supervisor(children, standby=settings.standby, state_path=settings.data_dir / STATE_FILE)
     try:
         if not supervisor.start_all(stop.is_set):
             return 0
@@ -171,8 +175,10 @@ def cmd_up(args: argparse.Namespace) -> int:
         print(f"  REST API: http://{settings.bind}:{settings.http_port}/api/docs   (OpenAPI at /api/openapi.json)")
         print(f"  console:  http://{settings.bind}:{settings.http_port}/")
         print(f"  viser:    http://{settings.bind}:{settings.viser_port}/   (signal design, 3D view of the XY stage)")
-        print("  a child that dies is restarted (services/supervise.py)")
+        print("  a child that dies is restarted (services/supervise.py)"
+              + ("; a spare of each stands by to take over at once" if settings.standby else ""))
         print("Ctrl-C stops the stack.", flush=True)
+        supervisor.start_spares()
         while not stop.wait(0.2):
             supervisor.check()
         return 0
@@ -247,6 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     for sub in (up, stage, ident, control, backend, stages, router, bench):
         _add_settings_flags(sub)
+    for sub in (stage, ident, control, backend):
+        sub.add_argument("--spare", action="store_true",
+                         help="start, prepare, say 'standing by' and wait for 'take over' on stdin (services/standby.py)")
     return parser
 
 

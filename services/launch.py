@@ -64,7 +64,7 @@ def settings_env(settings: Settings) -> dict[str, str]:
     return env
 
 
-def _stop_with_parent() -> None:
+def stop_child_with_parent() -> None:
     """In the child: get SIGTERM when the parent dies, even by SIGKILL (Linux), so no service is orphaned."""
     if sys.platform.startswith("linux"):
         import ctypes
@@ -85,7 +85,7 @@ def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: 
     """
     process = subprocess.Popen(
         [*(prefix or []), sys.executable, "-m", "services.cli", role, *(extra_args or [])], env=settings_env(settings),
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=_stop_with_parent,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=stop_child_with_parent,
     )
     deadline = time.monotonic() + timeout_s
     seen: list[str] = []

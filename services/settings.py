@@ -67,6 +67,8 @@ class Settings(BaseSettings):
                           "(several hosts; docs/architecture.md).")
     bus_tls_cert: Path | None = Field(None, description="Certificate a router (or listening peer) presents on TLS links.")
     bus_tls_key: Path | None = Field(None, description="Private key of bus_tls_cert (keep it mode 0600).")
+    standby: bool = Field(True, description="piezolab up keeps a spare of each service started and prepared, "
+                          "which takes over at once when the service dies (services/standby.py).")
     max_upload_bytes: int = Field(64 << 20, gt=0, le=512 << 20, description="Largest dataset file accepted, bytes.")
 
     @field_validator("zenoh_connect", "extra_stages", "allowed_hosts", mode="before")

@@ -116,6 +116,18 @@ class Recorder:
         return {name: data[i, start:stop] for i, name in enumerate(self.names)}
 
 
+def prepare_executor(driver, compiled_loops: bool = True) -> None:
+    """Compile now (or load from numba's cache), before the service says it is ready, not
+    inside the first loop: the compiled loop's kernels on a simulated stage, and whatever the
+    driver, the controllers' Python steps (a loop with a compound controller is stepped from
+    Python, its PID, IMC or ff-PID axes through their kernels). A spare stage calls it before
+    it stands by (services/standby.py); done twice, the second is instant."""
+    plant = getattr(driver, "compiled_plant", None)
+    if compiled_loops and plant_kind(plant) is not None:
+        warm_up(type(plant))
+    warm_up_steps()
+
+
 class _RecordStream:
     """Hands a growing loop record out as telemetry blocks and reply chunks.
 
@@ -218,14 +230,7 @@ class Executor:
     ) -> None:
         self.driver = driver
         self.compiled_loops = compiled_loops  # False: always step co-located controllers from Python
-        plant = getattr(driver, "compiled_plant", None)
-        # Compile now (or load from numba's cache), before the service says it is ready, not
-        # inside the first loop: the compiled loop's kernels on a simulated stage, and whatever
-        # the driver, the controllers' Python steps (a loop with a compound controller is stepped
-        # from Python, its PID, IMC or ff-PID axes through their kernels).
-        if compiled_loops and plant_kind(plant) is not None:
-            warm_up(type(plant))
-        warm_up_steps()
+        prepare_executor(driver, compiled_loops)
         self.info = driver.info
         self.axes = driver.info.axes
         self.guard = CommandGuard(self.axes, driver.info.input_range)

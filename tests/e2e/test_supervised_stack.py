@@ -9,6 +9,7 @@ anything.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import time
@@ -21,15 +22,23 @@ from services.launch import free_port, start_service, stop_process
 from services.logs.read import read_run
 from services.settings import Settings
 from services.stage.client import StageClient, list_stages
-from services.supervise import children_of
+from services.supervise import serving_child
 
 pytestmark = pytest.mark.service
 
 TERMINAL = ("succeeded", "failed", "aborted", "interrupted")
 
 
-def child_pid(up_pid: int, role: str) -> int | None:
-    return next((pid for pid, command in children_of(up_pid).items() if f"services.cli {role}" in command), None)
+def child_pid(settings: Settings, role: str) -> int | None:
+    return serving_child(settings.data_dir, role)
+
+
+def up_state(settings: Settings) -> dict[str, dict]:
+    """``up``'s own account of its children (<data_dir>/up.json), by name."""
+    try:
+        return {child["name"]: child for child in json.loads((settings.data_dir / "up.json").read_text())["children"]}
+    except (OSError, ValueError):
+        return {}
 
 
 def until(condition, what: str, timeout_s: float = 120.0):
@@ -68,8 +77,12 @@ def test_a_killed_control_service_is_restarted_and_its_run_ends_with_the_true_re
     status, run, _ = request(base, "POST", "/api/runs", pid_run(3_000_000))
     assert status == 201, run
     until(lambda: get_run(base, run["id"])["samples"] > 0, "the run never recorded")
-    control = child_pid(up.pid, "control")
+    control = child_pid(settings, "control")
     assert control is not None
+    # Its spare, started once the stack was up, stands by (imports done, kernels loaded).
+    spare = until(lambda: (c := up_state(settings).get("control", {})).get("spare_ready") and c["spare_pid"],
+                  "the control service's spare never stood by")
+    assert up_state(settings)["control"]["pid"] == control and spare != control
     os.kill(control, signal.SIGKILL)
     ended = until(lambda: (r := get_run(base, run["id"]))["status"] in TERMINAL and r, "the run never ended")
     assert ended["status"] == "failed", ended
@@ -90,9 +103,11 @@ def test_a_killed_control_service_is_restarted_and_its_run_ends_with_the_true_re
     log = read_run(settings.data_dir / "runs" / f"{run['id']}.mcap")
     for name in ("x.command", "x.applied", "x.measured", "x.position"):
         assert log.columns[name].tobytes() == kept.columns[name].tobytes(), name
-    restarted = until(lambda: (pid := child_pid(up.pid, "control")) not in (None, control) and pid,
+    restarted = until(lambda: (pid := child_pid(settings, "control")) not in (None, control) and pid,
                       "up did not start the control service again")
-    assert restarted != control
+    assert restarted == spare  # the spare took over (no fresh start)
+    until(lambda: (c := up_state(settings)["control"])["pid"] == spare and c["spare_pid"] not in (None, spare),
+          "no new spare behind the one that took over")
 
     def next_run_succeeds():
         status, again, _ = request(base, "POST", "/api/runs", pid_run(1500))
@@ -106,7 +121,7 @@ def test_a_killed_control_service_is_restarted_and_its_run_ends_with_the_true_re
 
 
 def test_models_identified_before_the_ident_service_restarts_still_control_after_it(stack):
-    up, base, _ = stack
+    up, base, settings = stack
     status, run, _ = request(base, "POST", "/api/runs", {
         "kind": "identification", "stage": "xt1", "methods": ["sandwich"],
         "axes": {"x": {"signals": {"validation": {"type": "xt_validation", "params": {"n_samples": 3000}}}}}})
@@ -115,9 +130,9 @@ def test_models_identified_before_the_ident_service_restarts_still_control_after
                        timeout_s=400)
     assert identified["status"] == "succeeded", identified["reason"]
     model_id = identified["models"]["x"]["sandwich"]
-    ident = child_pid(up.pid, "ident")
+    ident = child_pid(settings, "ident")
     os.kill(ident, signal.SIGKILL)  # its jobs (the REST model ids) were in memory only
-    until(lambda: child_pid(up.pid, "ident") not in (None, ident), "up did not start the ident service again")
+    until(lambda: child_pid(settings, "ident") not in (None, ident), "up did not start the ident service again")
     tracking = {"kind": "tracking", "stage": "xt1",
                 "axes": {"x": {"controller": {"type": "imc", "model": model_id, "a_f": 0.355, "reference": "auto"},
                                "reference": {"type": "xt_reference", "params": {"n_samples": 1500}}}}}
@@ -135,11 +150,11 @@ def test_models_identified_before_the_ident_service_restarts_still_control_after
 
 def test_a_killed_backend_comes_back_and_completes_the_log_of_the_run_it_was_writing(stack):
     up, base, settings = stack
-    status, run, _ = request(base, "POST", "/api/runs", pid_run(1_000_000))
+    status, run, _ = request(base, "POST", "/api/runs", pid_run(3_000_000))
     assert status == 201, run
     until(lambda: get_run(base, run["id"])["samples"] > 0, "the run never recorded")
-    backend = child_pid(up.pid, "backend")
-    os.kill(backend, signal.SIGKILL)  # its log is torn; its control job goes on
+    backend = child_pid(settings, "backend")
+    os.kill(backend, signal.SIGKILL)  # its log is torn; its control job plays on with nobody watching
 
     def after_restart():
         try:
@@ -156,7 +171,9 @@ def test_a_killed_backend_comes_back_and_completes_the_log_of_the_run_it_was_wri
         kept = stage.last_record()
     finally:
         session.close()
-    assert kept.n_samples == 1_000_000
+    # The backend that came back stopped the orphaned job before serving anything (its run is
+    # over: interrupted), and the stage kept what it had recorded.
+    assert 0 < kept.n_samples < 3_000_000
     completed = until(lambda: (r := get_run(base, run["id"]))["samples"] == kept.n_samples and r,
                       "the log was not completed", timeout_s=180)
     assert completed["status"] == "interrupted" and "completed" in completed["message"]
