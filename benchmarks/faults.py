@@ -13,7 +13,9 @@ the stack's children (control service, stage, backend) by its PID; the superviso
 * ``samples_recorded``: what the stage recorded of the run (its kept record, or, for a
   killed stage, the last telemetry it published); ``samples_logged``: the rows of the
   run's MCAP log (recovered if torn);
-* ``next_run_s``: from the kill to the end of a short run that succeeded afterwards.
+* ``next_run_s``: from the kill to the end of a short run that succeeded afterwards, submitted
+  as soon as the killed run ended (again every 0.2 s until one succeeds), less ``bench_read_s``:
+  the bench's own read of what the stage kept, which has to come before the next run.
 
 ``lost_samples_total`` sums recorded − logged over the cases. ``stop``: the wall time from
 a REST abort (and a header STOP, ``/halt``) to the stage's ``safe_state`` event, co-located
@@ -180,24 +182,29 @@ def _case(stack: _Stack, kill: str, placement: str, sig: signal.Signals, rng: ra
     os.kill(pid, sig)
     safe_ms = stack.watch.safe_after(t_kill) if kill != "stage" else None
     ended = stack.wait_end(run["id"])
+    # What the stage kept, read before the next run replaces it: the bench's own read, not
+    # the stack's time, so it is left out of next_run_s (and reported as bench_read_s).
+    read_start = time.monotonic()
     recorded = _recorded(stack, kill, f"control:{stack.settings.control_id}:")
+    bench_read_s = time.monotonic() - read_start
+    next_s = None
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline:  # an operator's next run, submitted as soon as the last one ended
+        again = stack.submit(_pid_run("colocated", 1500))
+        if again is not None and stack.wait_end(again["id"])["status"] == "succeeded":
+            next_s = time.monotonic() - t_kill - bench_read_s
+            break
+        time.sleep(0.2)
     if kill == "backend":  # the restarted backend completes the torn log from the control service's record
         try:
             stack._until(lambda: (r := stack.run(run["id"])) is not None and r["samples"] >= recorded, 120)
         except TimeoutError:
             pass
     logged = _logged(stack, ended)
-    next_s = None
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline:
-        again = stack.submit(_pid_run("colocated", 1500))
-        if again is not None and stack.wait_end(again["id"])["status"] == "succeeded":
-            next_s = time.monotonic() - t_kill
-            break
-        time.sleep(0.2)
     return {"kill": f"{kill}:{sig.name}", "placement": placement, "run_status": ended["status"],
             "reason": ended["reason"], "stage_safe_ms": None if safe_ms is None else round(safe_ms, 1),
-            "samples_recorded": recorded, "samples_logged": logged, "next_run_s": None if next_s is None else round(next_s, 2)}
+            "samples_recorded": recorded, "samples_logged": logged, "next_run_s": None if next_s is None else round(next_s, 2),
+            "bench_read_s": round(bench_read_s, 2)}
 
 
 def _stop_ms(stack: _Stack, placement: str, how: str) -> float | None:

@@ -186,27 +186,32 @@ class _RecordStream:
             self._queue.put((columns, start))
 
     def emit(self, k_after: Callable[[int], int]) -> None:
-        """Send what is complete; ``k_after(rows)`` is the reference index once ``rows`` rows are recorded."""
+        """Send what is complete; ``k_after(rows)`` is the reference index once ``rows`` rows are recorded.
+
+        Reply chunks first, and telemetry only of rows already sent in them: a watcher never
+        sees a row that a stage killed at that moment would take with it (as in playback).
+        """
         recorder = self.recorder
-        while recorder.length - self.published >= self.telemetry_block:
-            stop = self.published + self.telemetry_block
-            self._telemetry(recorder.columns(self.published, stop), self.published)
-            self.published = stop
         while recorder.length - self.sent >= self.chunk_samples:
             stop = self.sent + self.chunk_samples
             self.on_chunk(recorder.columns(self.sent, stop), self.sent)
             self.sent = stop
             self.on_progress(k_after(stop))
+        while self.sent - self.published >= self.telemetry_block:
+            stop = self.published + self.telemetry_block
+            self._telemetry(recorder.columns(self.published, stop), self.published)
+            self.published = stop
 
     def finish(self, k: int) -> None:
         recorder = self.recorder
+        if recorder.length > self.sent:
+            self.on_chunk(recorder.columns(self.sent), self.sent)
+            self.sent = recorder.length
         if recorder.length > self.published:
             self._telemetry(recorder.columns(self.published), self.published)
         if self._queue is not None:
             self._queue.put(None)
             self._publisher.join()
-        if recorder.length > self.sent:
-            self.on_chunk(recorder.columns(self.sent), self.sent)
         self.on_progress(k)
 
 

@@ -79,10 +79,17 @@ def _assert_same(make_controllers, reference, compiled=True, **kwargs):
         assert list(ca) == list(cb)
         for name in ca:
             assert ca[name].tobytes() == cb[name].tobytes(), name
-    assert len(tel_a) == len(tel_b) and [s for s, _ in tel_a] == [s for s, _ in tel_b]
-    for (_, ta), (_, tb) in zip(tel_a, tel_b):
-        for name in ta:
-            assert ta[name].tobytes() == tb[name].tobytes(), name
+    # Telemetry: the same rows in both (the compiled loop's publisher may merge waiting blocks
+    # into one frame), consecutive from row 0, each frame on a block's first row.
+    for telemetry in (tel_a, tel_b):
+        starts = [start for start, _ in telemetry]
+        sizes = [len(next(iter(columns.values()))) for _, columns in telemetry]
+        assert starts == [sum(sizes[:i]) for i in range(len(sizes))]
+    if tel_a or tel_b:
+        rows_a, rows_b = _columns(tel_a), _columns(tel_b)
+        assert list(rows_a) == list(rows_b)
+        for name in rows_a:
+            assert rows_a[name].tobytes() == rows_b[name].tobytes(), name
     assert ex_a.guard.saturation_counts == ex_b.guard.saturation_counts
     assert ex_a.last_applied.tobytes() == ex_b.last_applied.tobytes()
     assert ex_a.driver.plant.saturation_counts == ex_b.driver.plant.saturation_counts
