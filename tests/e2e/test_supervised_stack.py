@@ -150,6 +150,9 @@ def test_models_identified_before_the_ident_service_restarts_still_control_after
 
 def test_a_killed_backend_comes_back_and_completes_the_log_of_the_run_it_was_writing(stack):
     up, base, settings = stack
+    # The backend's spare stands by (imports done, app built): the backend is back within about a
+    # second of its death, while the 3,000,000-sample job (~8 s of loop) still plays.
+    until(lambda: up_state(settings).get("backend", {}).get("spare_ready"), "the backend's spare never stood by")
     status, run, _ = request(base, "POST", "/api/runs", pid_run(3_000_000))
     assert status == 201, run
     until(lambda: get_run(base, run["id"])["samples"] > 0, "the run never recorded")
