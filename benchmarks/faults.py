@@ -1,10 +1,12 @@
 """``piezolab bench faults``: services killed mid-run on a real stack, and what the run and the stage did.
 
-One ``piezolab up`` stack on free ports. Each case starts a tracking run (PID on x; a
-1,000,000-sample co-located run, or a 100,000-sample remote one), waits until it is
-recording, waits a random moment more (seeded), then sends SIGKILL or SIGTERM to one of
-the stack's children (control service, stage, backend) by its PID; the supervisor in
-``up`` restarts it. Measured per case:
+One ``piezolab up`` stack on free ports. Each case waits for the stack's steady state (every
+child up and every spare standing by: a single fault strikes a stack that has recovered
+from the last one), starts a tracking run (PID on x; a 1,000,000-sample co-located run, or a
+100,000-sample remote one), waits until it is recording, waits a random moment more
+(seeded), then sends SIGKILL or SIGTERM to one of the stack's children (control service,
+stage, backend) by its PID; the supervisor in ``up`` hands over to its spare (or restarts
+it). Measured per case:
 
 * ``run_status``, ``reason``: how the run ended (for a killed backend: as the restarted
   backend marked it);
@@ -42,7 +44,7 @@ from services.launch import free_port, start_service, stop_process
 from services.logs.read import RunLogError, read_run, recover
 from services.settings import Settings
 from services.stage.client import StageClient, list_stages
-from services.supervise import serving_child
+from services.supervise import STATE_FILE, serving_child
 
 KILLS = ("control", "stage", "backend")
 PLACEMENTS = ("colocated", "remote")
@@ -128,9 +130,18 @@ class _Stack:
         except (OSError, RuntimeError):
             return None
 
+    def spares_ready(self) -> bool:
+        """Every child's spare stands by (up.json): the steady state a single fault strikes."""
+        try:
+            children = json.loads((self.settings.data_dir / STATE_FILE).read_text())["children"]
+        except (OSError, ValueError, KeyError):
+            return False
+        return all(child["spare_ready"] for child in children)
+
     def healthy(self) -> bool:
         try:
             return (self.child("control") is not None and self.child("stage") is not None
+                    and (not self.settings.standby or self.spares_ready())
                     and bool(_request(self.base, "GET", "/api/stages", timeout_s=5)["count"])
                     and StageClient(self.session, "xt1", timeout_s=2).status().state == "idle")
         except Exception:  # anything not up yet
