@@ -44,7 +44,7 @@ from services.launch import free_port, start_service, stop_process
 from services.logs.read import RunLogError, read_run, recover
 from services.settings import Settings
 from services.stage.client import StageClient, list_stages
-from services.supervise import STATE_FILE, serving_child
+from services.supervise import read_state, serving_child
 
 KILLS = ("control", "stage", "backend")
 PLACEMENTS = ("colocated", "remote")
@@ -132,11 +132,8 @@ class _Stack:
 
     def spares_ready(self) -> bool:
         """Every child's spare stands by (up.json): the steady state a single fault strikes."""
-        try:
-            children = json.loads((self.settings.data_dir / STATE_FILE).read_text())["children"]
-        except (OSError, ValueError, KeyError):
-            return False
-        return all(child["spare_ready"] for child in children)
+        children = read_state(self.settings.data_dir)
+        return bool(children) and all(child["spare_ready"] for child in children)
 
     def healthy(self) -> bool:
         try:

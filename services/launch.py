@@ -14,7 +14,7 @@ import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 from services.settings import Settings
 
@@ -74,6 +74,36 @@ def stop_child_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
+def spawn_service(role: str, settings: Settings, *, extra_args: list[str] | None = None,
+                  prefix: list[str] | None = None, stdin: int | None = None) -> subprocess.Popen:
+    """Start ``piezolab <role>`` with exactly ``settings``, its output on one text pipe; do not wait."""
+    return subprocess.Popen(
+        [*(prefix or []), sys.executable, "-m", "services.cli", role, *(extra_args or [])], env=settings_env(settings),
+        stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
+        preexec_fn=stop_child_with_parent,
+    )
+
+
+def drain_output(process: subprocess.Popen, name: str, echo: bool,
+                 on_line: Callable[[str], None] | None = None) -> threading.Thread:
+    """Read the child's output to its end on a thread of its own (the child never blocks on a full
+    pipe), handing each line to ``on_line`` and, with ``echo``, to our output prefixed with ``name``."""
+    def drain() -> None:
+        forward = echo
+        for line in process.stdout:
+            if on_line is not None:
+                on_line(line)
+            if forward:
+                try:
+                    print(f"[{name}] {line}", end="", flush=True)
+                except (BrokenPipeError, ValueError):  # our own stdout went away: keep draining
+                    forward = False
+
+    thread = threading.Thread(target=drain, name=f"output {name}", daemon=True)
+    thread.start()
+    return thread
+
+
 def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: float = 60.0,
                   extra_args: list[str] | None = None, echo: bool = False,
                   prefix: list[str] | None = None) -> subprocess.Popen:
@@ -83,10 +113,7 @@ def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: 
     ``prefix`` runs it through a command that then executes it (``ip netns exec NAME``: the
     child keeps the process id, so stopping it stops the service).
     """
-    process = subprocess.Popen(
-        [*(prefix or []), sys.executable, "-m", "services.cli", role, *(extra_args or [])], env=settings_env(settings),
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=stop_child_with_parent,
-    )
+    process = spawn_service(role, settings, extra_args=extra_args, prefix=prefix)
     deadline = time.monotonic() + timeout_s
     seen: list[str] = []
     while time.monotonic() < deadline:
@@ -97,19 +124,9 @@ def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: 
             continue
         seen.append(line)
         if ready_line in line:
-            # Keep draining so the child never blocks on a full pipe.
-            def drain() -> None:
-                forward = echo
-                for rest in process.stdout:
-                    if forward:
-                        try:
-                            print(f"[{role}] {rest}", end="", flush=True)
-                        except (BrokenPipeError, ValueError):  # our own stdout went away: keep draining
-                            forward = False
-
             if echo:
                 print("".join(f"[{role}] {early}" for early in seen), end="", flush=True)
-            threading.Thread(target=drain, daemon=True).start()
+            drain_output(process, role, echo)
             return process
     stop_process(process)
     raise RuntimeError(f"piezolab {role} did not become ready within {timeout_s} s:\n{''.join(seen)}")

@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.files import atomic_write
-from services.launch import settings_env, start_service, stop_child_with_parent, stop_process
+from services.launch import drain_output, spawn_service, start_service, stop_process
 from services.settings import Settings
 from services.standby import TAKE_OVER
 
@@ -52,23 +51,10 @@ class Spare:
     """A ``piezolab <role> --spare`` process: started now, ready once it says it stands by."""
 
     def __init__(self, child: Child, echo: bool) -> None:
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "services.cli", child.role, "--spare"], env=settings_env(child.settings),
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
-            preexec_fn=stop_child_with_parent)
+        self.process = spawn_service(child.role, child.settings, extra_args=["--spare"], stdin=subprocess.PIPE)
         self.standing_by = threading.Event()
-        threading.Thread(target=self._read, args=(child.name, echo), name=f"spare {child.name}", daemon=True).start()
-
-    def _read(self, name: str, echo: bool) -> None:
-        forward = echo
-        for line in self.process.stdout:  # drained to the end: the child never blocks on a full pipe
-            if line.rstrip().endswith("standing by"):
-                self.standing_by.set()
-            if forward:
-                try:
-                    print(f"[{name}] {line}", end="", flush=True)
-                except (BrokenPipeError, ValueError):
-                    forward = False
+        drain_output(self.process, child.name, echo,
+                     on_line=lambda line: self.standing_by.set() if line.rstrip().endswith("standing by") else None)
 
     @property
     def ready(self) -> bool:
@@ -178,14 +164,18 @@ class Supervisor:
 STATE_FILE = "up.json"
 
 
+def read_state(data_dir: Path) -> list[dict]:
+    """``Supervisor.state()`` as the ``piezolab up`` of ``data_dir`` last wrote it (empty before its first write)."""
+    try:
+        return json.loads((Path(data_dir) / STATE_FILE).read_text())["children"]
+    except (OSError, ValueError, KeyError):
+        return []
+
+
 def serving_child(data_dir: Path, name: str) -> int | None:
     """The process id serving child ``name`` of the ``piezolab up`` whose data directory is ``data_dir``
     (from its ``up.json``; a spare that took over still has ``--spare`` in its command line), or None."""
-    try:
-        children = json.loads((Path(data_dir) / STATE_FILE).read_text())["children"]
-    except (OSError, ValueError, KeyError):
-        return None
-    pid = next((child["pid"] for child in children if child["name"] == name), None)
+    pid = next((child["pid"] for child in read_state(data_dir) if child["name"] == name), None)
     return pid if pid is not None and Path(f"/proc/{pid}").exists() else None
 
 

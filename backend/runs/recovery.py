@@ -38,11 +38,16 @@ MEET_CONTROL_S = 3.0
 JOB_WAIT_S = 900.0  # a job that could not be stopped at the restart plays to its end first
 
 
+def _interrupted_tracking_runs(store: RunStore) -> list[dict[str, Any]]:
+    """The tracking runs marked ``interrupted`` at this start-up whose control job is known."""
+    return [run for run in map(store.run, store.interrupted)
+            if run is not None and run["kind"] == "tracking" and (run.get("result") or {}).get("control_job")]
+
+
 def stop_orphaned_jobs(session: zenoh.Session, settings: Settings, store: RunStore) -> list[str]:
     """Cancel and abort the control jobs of runs this backend marked interrupted that still run (their ids)."""
     stopped = []
-    runs = [run for run in map(store.run, store.interrupted)
-            if run is not None and run["kind"] == "tracking" and (run.get("result") or {}).get("control_job")]
+    runs = _interrupted_tracking_runs(store)
     if runs:  # a session just opened meets its peers a moment later: wait (briefly) for the control service
         alive = keys.service("control", settings.control_id, "alive")
         deadline = time.monotonic() + MEET_CONTROL_S
@@ -68,13 +73,12 @@ def stop_orphaned_jobs(session: zenoh.Session, settings: Settings, store: RunSto
 def complete_interrupted_logs(session: zenoh.Session, settings: Settings, store: RunStore) -> list[threading.Thread]:
     """Start one thread per interrupted tracking run with a known control job (returns them)."""
     threads = []
-    for run_id in store.interrupted:
-        run = store.run(run_id)
-        job = (run.get("result") or {}).get("control_job") if run else None
-        if run is None or run["kind"] != "tracking" or not job or not run.get("log"):
+    for run in _interrupted_tracking_runs(store):
+        job = run["result"]["control_job"]
+        if not run.get("log"):
             continue
         thread = threading.Thread(target=_complete, args=(session, settings, store, run, job),
-                                  name=f"recover-{run_id}", daemon=True)
+                                  name=f"recover-{run['id']}", daemon=True)
         thread.start()
         threads.append(thread)
     return threads

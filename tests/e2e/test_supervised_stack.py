@@ -9,7 +9,6 @@ anything.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import time
@@ -22,7 +21,7 @@ from services.launch import free_port, start_service, stop_process
 from services.logs.read import read_run
 from services.settings import Settings
 from services.stage.client import StageClient, list_stages
-from services.supervise import serving_child
+from services.supervise import read_state, serving_child
 
 pytestmark = pytest.mark.service
 
@@ -35,10 +34,7 @@ def child_pid(settings: Settings, role: str) -> int | None:
 
 def up_state(settings: Settings) -> dict[str, dict]:
     """``up``'s own account of its children (<data_dir>/up.json), by name."""
-    try:
-        return {child["name"]: child for child in json.loads((settings.data_dir / "up.json").read_text())["children"]}
-    except (OSError, ValueError):
-        return {}
+    return {child["name"]: child for child in read_state(settings.data_dir)}
 
 
 def until(condition, what: str, timeout_s: float = 120.0):

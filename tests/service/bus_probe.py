@@ -58,7 +58,7 @@ def bus(role: str, stage_id: str) -> dict:
                               "reference": {"type": "xt_reference", "params": {"n_samples": 3_000}}}}}
         try:  # a job submission, as only the backend may send it
             outcome["control_job"] = call(session, f"piezolab/control/{settings.control_id}/runs/submit", job,
-                                          timeout_s=2.0).get("id")
+                                          timeout_s=2.0).get("job")
             outcome["control_answered"] = True
         except RemoteError as error:
             outcome["control_answered"] = False
