@@ -33,6 +33,10 @@ ALL_REPLIES = zenoh.ConsolidationMode.NONE
 REMOTE_CHUNK_SAMPLES = 1000
 # How often a long operation's reply wait looks at whether the stage is still there.
 REPLY_POLL_S = 0.002
+# A stage stopped mid-loop sends the rest of its record, and the withdrawal of its token can
+# overtake those frames (Zenoh sends declarations ahead of data): a watched operation keeps
+# draining after the withdrawal and says the stage went away once nothing came for this long.
+GONE_GRACE_S = 0.25
 # A step's error codes that mean the stage has ended the loop (its record is still there to close).
 LOOP_ENDED_BY_STAGE = ("aborted", "fault", "watchdog")
 
@@ -139,6 +143,7 @@ class StageClient:
                                    consolidation=ALL_REPLIES)
         got_any = False
         self.last_replier = None
+        gone_at = None
         try:
             while True:
                 try:
@@ -146,11 +151,15 @@ class StageClient:
                 except zenoh.ZError:  # the query is over
                     break
                 if reply is None:
-                    if gone.is_set():
+                    if gone.is_set() and gone_at is None:
+                        gone_at = time.monotonic()
+                    if gone_at is not None and time.monotonic() - gone_at > GONE_GRACE_S:
                         raise StageError(ErrorReply(code="not_found", message=f"stage {self.stage_id!r} went away "
                                                     f"during {topic} (its liveliness token was withdrawn)"))
                     time.sleep(REPLY_POLL_S)
                     continue
+                if gone_at is not None:  # still coming after the withdrawal: keep draining
+                    gone_at = time.monotonic()
                 replier = _session_of(reply)
                 if not got_any:
                     self._check_replier(topic, replier)
