@@ -145,6 +145,11 @@ class RunActivity:
         if self.log is not None:
             self.log.write_progress(fraction, 1.0)
 
+    def waiting(self, message: str) -> None:
+        """While the run waits for a service to come on the bus: abortable, and saying what it waits for."""
+        self.check_abort()
+        self.progress(0.0, message)
+
     def event(self, state: str, reason: str = "") -> None:
         if self.log is not None:
             self.log.write_event(state, reason)

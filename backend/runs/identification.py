@@ -48,7 +48,7 @@ def execute(activity: RunActivity) -> dict[str, Any]:
     # finds nobody. Its liveliness token says when it serves.
     ident_key = keys.service("ident", settings.ident_id, "alive")
     if not wait_for_token(activity.session, ident_key, IDENT_WAIT_S,
-                          lambda: activity.progress(0.0, f"waiting for the ident service {settings.ident_id!r}")):
+                          lambda: activity.waiting(f"waiting for the ident service {settings.ident_id!r}")):
         raise RunEnded(f"the ident service {settings.ident_id!r} is not on the bus (no liveliness token "
                        f"{ident_key} within {IDENT_WAIT_S:.0f} s)")
 

@@ -132,8 +132,9 @@ class RunManager:
                 return public
             activity = self._active.get(run_id)
         if activity is not None:
-            activity.request_abort()
+            # The message first: the abort may end the run at once, and its end writes the last word.
             self.store.update_run(run_id, message="abort requested")
+            activity.request_abort()
         return self.get(run_id)
 
     def halt(self, stage: str) -> str | None:
@@ -148,8 +149,8 @@ class RunManager:
             activity = self._active.get(run_id) if run_id else None
         StageClient(self.session, stage, timeout_s=2.0).abort(safe=True)  # first: the stage's safety waits for no one
         if activity is not None:
+            self.store.update_run(run_id, message="halted")  # before the abort, which may end the run at once
             activity.request_abort("halted: STOP pressed; the stage went to its safe state")
-            self.store.update_run(run_id, message="halted")
         return run_id
 
     def subscribe(self, callback: Callable[[dict[str, Any]], None]) -> Callable[[], None]:

@@ -159,7 +159,7 @@ def execute(activity: RunActivity) -> dict[str, Any]:
 
     control_key = keys.service("control", settings.control_id, "alive")
     if not wait_for_token(activity.session, control_key, CONTROL_WAIT_S,
-                          lambda: activity.progress(0.0, f"waiting for the control service {settings.control_id!r}")):
+                          lambda: activity.waiting(f"waiting for the control service {settings.control_id!r}")):
         raise RunEnded(f"the control service {settings.control_id!r} is not on the bus (no liveliness token "
                        f"{control_key} within {CONTROL_WAIT_S:.0f} s)")
     relay = _Relay(activity, control.record_key("*"))

@@ -10,6 +10,17 @@ export async function abortRun(run: Run): Promise<Run | null> {
   return post<Run>(`/api/runs/${run.id}/abort`);
 }
 
+/** The state to show when ``incoming`` arrives: a run that ended never goes back to running.
+
+An abort's answer can arrive after the event of the end it caused (the run ends while the
+backend is still answering), so the later message is not always the newer state. */
+export function latest(current: Run | undefined, incoming: Run): Run {
+  if (current && current.id === incoming.id && TERMINAL.includes(current.status) && !TERMINAL.includes(incoming.status)) {
+    return current;
+  }
+  return incoming;
+}
+
 /** Submit the run's spec again and show the new run. */
 export async function rerun(run: Run): Promise<void> {
   const created = await post<Run>("/api/runs", run.spec);

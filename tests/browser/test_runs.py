@@ -9,6 +9,8 @@ what the page showed; the tests check it. The runs are played on the simulated x
 """
 
 import json
+import re
+import time
 from pathlib import Path
 
 import pytest
@@ -388,3 +390,32 @@ def test_the_header_reads_the_stage_position_between_runs(console):
                                timeout=60_000)
         text = page.locator("#stage-position").inner_text()
     assert text.startswith("x ") and " · y " in text and text.endswith("µm")
+
+
+def test_a_late_answer_to_abort_does_not_bring_an_ended_run_back(console, stack):
+    """The abort's answer is held until the run has ended (as a slow network or a busy backend
+    would): the view must keep the end the run's events showed, not the answer's "running"."""
+    status, run = stack.call("POST", "/api/runs", {"kind": "identification", "stage": STAGE, "axes": {"x": {}},
+                                                    "name": "browser: aborted, answer late"})
+    assert status == 201, run
+
+    def hold_until_ended(route):
+        answer = route.fetch()  # the abort reaches the backend now; the page hears of it later
+        for _ in range(600):
+            if stack.get(f"/api/runs/{run['id']}")["status"] == "aborted":
+                break
+            time.sleep(0.05)
+        time.sleep(1.0)  # and the end's event has reached the page
+        route.fulfill(response=answer)
+
+    with console.page() as page:
+        page.route(f"**/api/runs/{run['id']}/abort", hold_until_ended)
+        console.goto(page, f"runs/{run['id']}", "run")
+        badge = page.locator("#run-header .badge")
+        expect(badge).to_have_attribute("data-status", re.compile("queued|running"))
+        with page.expect_response(f"**/api/runs/{run['id']}/abort") as answer:
+            page.click("#run-header [data-action='abort']")
+        assert answer.value.ok
+        page.evaluate("() => new Promise((done) => setTimeout(done, 0))")  # the answer's handler has run
+        expect(badge).to_have_attribute("data-status", "aborted")
+    assert stack.get(f"/api/runs/{run['id']}")["status"] == "aborted"

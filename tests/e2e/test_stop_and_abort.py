@@ -95,6 +95,7 @@ def test_abort_stops_a_colocated_run_within_one_ms_of_stage_time_and_keeps_its_r
     assert status == 200
     run = ended(base, run["id"])
     assert run["status"] == "aborted" and "abort" in run["reason"]
+    assert run["message"] == run["reason"]  # the end has the last word, not the request's "abort requested"
     summary = run["summary"]
     assert summary["aborted"] and summary["safe_ramp_samples"] > 0
     assert summary["stop_requested_at"] <= summary["n_samples"] <= summary["stop_requested_at"] + STOP_CHECK_SAMPLES
@@ -125,7 +126,7 @@ def test_stop_halts_the_stage_and_ends_its_run_aborted(stack):
     status, halted, _ = request(base, "POST", "/api/stages/xt1/halt")
     assert status == 200 and halted == {"stage": "xt1", "run": run["id"]}
     run = ended(base, run["id"])
-    assert run["status"] == "aborted" and "halted" in run["reason"]
+    assert run["status"] == "aborted" and "halted" in run["reason"] and run["message"] == run["reason"]
     assert run["summary"]["stop_requested_at"] <= run["summary"]["n_samples"] <= (
         run["summary"]["stop_requested_at"] + STOP_CHECK_SAMPLES)
     _assert_log_keeps_every_sample(settings, run, ["x.command", "x.applied", "x.measured"])

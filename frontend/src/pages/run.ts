@@ -14,7 +14,7 @@ import { badge, duration, errorBox, h, num, progressBar, showError, table, time 
 import { LiveBuffer } from "../livebuffer";
 import { TimePlot } from "../plots/timeplot";
 import { XYPlot } from "../plots/xyplot";
-import { runButtons } from "../runactions";
+import { latest, runButtons } from "../runactions";
 import { TERMINAL, type LiveMessage, type Model, type Run, type RunData } from "../types";
 
 const REDRAW_MS = 200; // at most five redraws a second: the page stays responsive
@@ -64,7 +64,7 @@ export async function renderRun(root: HTMLElement, id: string): Promise<() => vo
         duration(run.started ?? null, run.finished ?? null), String(run.samples ?? 0)]], { class: "compact" }),
       run.reason ? h("p", { class: `reason status-${run.status}`, id: "run-reason" }, `reason: ${run.reason}`) : "",
       h("div", { class: "row" }, ...runButtons(run, (error) => showError(problem, error), (updated) => {
-        run = updated;
+        run = latest(run, updated);  // the end's event may have come first
         renderHeader();
       })));
   };

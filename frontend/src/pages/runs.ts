@@ -5,7 +5,7 @@
 import { get } from "../api";
 import { badge, duration, errorBox, h, progressBar, showError, time } from "../dom";
 import { onRunChange } from "../events";
-import { runButtons } from "../runactions";
+import { latest, runButtons } from "../runactions";
 import type { Listing, Run } from "../types";
 
 export async function renderRuns(root: HTMLElement): Promise<() => void> {
@@ -36,7 +36,7 @@ export async function renderRuns(root: HTMLElement): Promise<() => void> {
       h("td", { "data-started": run.started ?? "", "data-finished": run.finished ?? "" },
         run.started ? duration(run.started, run.finished ?? null) : "—"),
       h("td", { class: "actions" }, ...runButtons(run, (error) => showError(problem, error), (updated) => {
-        runs.set(updated.id, updated);
+        runs.set(updated.id, latest(runs.get(updated.id), updated));
         render();
       })));
   };
@@ -63,7 +63,7 @@ export async function renderRuns(root: HTMLElement): Promise<() => void> {
 
   filter.addEventListener("change", render);
   const unsubscribe = onRunChange((run) => {
-    runs.set(run.id, run);
+    runs.set(run.id, latest(runs.get(run.id), run));
     render();
   });
   // The duration of running runs ticks once a second (only that cell: the buttons stay put).
