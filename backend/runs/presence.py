@@ -18,6 +18,7 @@ class Presence:
 
     def __init__(self, session: zenoh.Session, tokens: dict[str, str]) -> None:
         self.gone: list[str] = []
+        self._gone_names: set[str] = set()
         self._session, self._tokens = session, tokens
         self._lock = threading.Lock()
         self._subscribers = []
@@ -29,6 +30,7 @@ class Presence:
         if sample.kind == zenoh.SampleKind.DELETE:
             with self._lock:
                 self.gone.append(f"{name} went away during the run (its liveliness token {key} was withdrawn)")
+                self._gone_names.add(name)
 
     def check(self) -> str | None:
         """Ask the bus for each token now (a query that failed may mean its service is gone); the reason, or None."""
@@ -36,12 +38,18 @@ class Presence:
             if not any(reply.ok is not None for reply in self._session.liveliness().get(key, timeout=1.0)):
                 with self._lock:
                     self.gone.append(f"{name} went away during the run (its liveliness token {key} is gone)")
+                    self._gone_names.add(name)
         return self.reason()
 
     def reason(self) -> str | None:
         """Why the run cannot go on (the first service that went), or None."""
         with self._lock:
             return self.gone[0] if self.gone else None
+
+    def only_gone(self, name: str) -> bool:
+        """Whether ``name`` is the one service gone so far."""
+        with self._lock:
+            return self._gone_names == {name}
 
     def close(self) -> None:
         for subscriber in self._subscribers:

@@ -33,11 +33,15 @@ from services.stage.client import StageClient
 RUN_REF = "run:"
 MODEL_KEYS = ("model", "tuning_model")  # controller fields that name a model (ff_pid tunes on a second one)  # "run:<ref>/<axis>/<method>": a model produced by an earlier run of the same batch
 FINAL_FRAME_WAIT_S = 5.0
+RELAY_QUIET_S = 0.25  # a run that ends without the relay's final frame: this long without one and it is over
 RELAY_MAX_FRAMES = 64  # recorded chunks waiting for the log: 64 x 3000 samples x 5 columns ~ 8 MB
 CONTROL_WAIT_S = 60.0  # a control service restarted by `piezolab up` is back within this (numba's cache loaded)
 STATUS_TIMEOUT_S = 5.0
 SALVAGE_WAIT_S = 2.0  # a job's status is a quick answer; a service that is gone is seen by its token first
 SIMULATED_REMOTE_WATCHDOG_MS = 2000.0
+# After the stage's token went: how long the control service may take to relay the stage's last
+# rows and end its job (the stage sends them within its close, services/stage/service.py CLOSE_WAIT_S).
+STAGE_GONE_WAIT_S = 6.0
 
 
 def resolve_model_refs(activity: RunActivity, spec: dict[str, Any]) -> dict[str, Any]:
@@ -99,6 +103,7 @@ class _Relay:
         # its chunks as fast as it simulates), and an unbounded queue held whole runs in memory.
         self._frames: queue.Queue = queue.Queue(maxsize=max_frames)
         self.overflowed = False
+        self.last_frame_at = time.monotonic()
         # Called on Zenoh's own thread (indirect=False): zenoh-python's default hands a Python
         # callback its samples through an unbounded channel, which held a whole fast run's
         # frames when this relay could not keep up. _on_sample only decodes and queues (or drops).
@@ -116,6 +121,7 @@ class _Relay:
         # Once the queue is full, every later frame is dropped (not just some): the log stays
         # a contiguous prefix of the record, and _complete_log fills in the rest from the
         # control service's stored record when the job has ended. Live watchers miss those samples.
+        self.last_frame_at = time.monotonic()
         if self.overflowed:
             return
         try:
@@ -137,6 +143,12 @@ class _Relay:
                 self.activity.record(frame.columns, frame.start_index)
             except Exception as error:  # keep draining; the fill-in from the stored record repairs the log
                 self.error = error
+
+    def wait_quiet(self, quiet_s: float, max_s: float) -> None:
+        """Until no frame has come for ``quiet_s`` (at most ``max_s``): the end of a relay that has no final frame."""
+        deadline = time.monotonic() + max_s
+        while time.monotonic() < deadline and time.monotonic() - self.last_frame_at < quiet_s:
+            time.sleep(0.02)
 
     def close(self) -> None:
         self._subscriber.undeclare()
@@ -165,7 +177,7 @@ def execute(activity: RunActivity) -> dict[str, Any]:
     relay = _Relay(activity, control.record_key("*"))
     presence = Presence(activity.session, {
         f"the control service {settings.control_id!r}": control_key,
-        f"the stage {spec.stage!r}": keys.stage(spec.stage, keys.STAGE_ALIVE)})
+        _stage_presence(spec.stage): keys.stage(spec.stage, keys.STAGE_ALIVE)})
     try:
         job = control.submit(request)["job"]
         activity.store.update_run(activity.run_id, result={"control_job": job})  # for a restarted backend's recovery
@@ -174,11 +186,13 @@ def execute(activity: RunActivity) -> dict[str, Any]:
         # loop that has not begun yet begins aborted (services/stage/leases.py).
         activity.on_abort(lambda: (control.cancel(job), stage.abort()))
         try:
-            status = _wait(activity, control, job, presence, len(next(iter(refs.values()))))
+            status = _wait(activity, control, job, presence, len(next(iter(refs.values()))), _stage_presence(spec.stage))
         except RunEnded:
             _salvage_from_stage(activity, stage, f"control:{settings.control_id}:{job}")
+            relay.wait_quiet(RELAY_QUIET_S, FINAL_FRAME_WAIT_S)  # frames relayed just before the job's end
             raise
         relay.final.wait(0.0 if relay.overflowed else FINAL_FRAME_WAIT_S)  # an overflowed relay drops the final frame
+        stage_gone = presence.reason()  # the stage left after its last rows; the job still ended with them
     finally:
         relay.close()
         presence.close()
@@ -188,6 +202,8 @@ def execute(activity: RunActivity) -> dict[str, Any]:
         _complete_log(activity, control, job, result)
     ended = {"metrics": (result or {}).get("metrics"), "summary": (result or {}).get("summary"),
              "preview": (result or {}).get("preview"), "control_job": job} if result else {}
+    if stage_gone is not None and not activity.abort_requested.is_set():
+        raise RunEnded(stage_gone, result=ended)  # the true reason (the job says only how its loop ended)
     if activity.abort_requested.is_set():
         raise RunAborted(activity.abort_reason, result=ended)
     if result and result.get("ended") == "aborted":
@@ -205,24 +221,39 @@ def _default_watchdog_ms(spec: TrackingRunCreate, info) -> float | None:
     return SIMULATED_REMOTE_WATCHDOG_MS if spec.placement == "remote" and info.simulated else None
 
 
-def _wait(activity: RunActivity, control: ControlClient, job: str, presence: Presence, total: int) -> dict[str, Any]:
+def _stage_presence(stage: str) -> str:
+    return f"the stage {stage!r}"
+
+
+def _wait(activity: RunActivity, control: ControlClient, job: str, presence: Presence, total: int,
+          stage_name: str) -> dict[str, Any]:
     """Poll the job until it ends (an aborted job ends too, within the stage's stop: it keeps its record).
 
     A service of the run that leaves the bus ends the run at once with that reason (the
     stage, seeing its controller go, has stopped and gone safe by itself)."""
     progress = SamplesProgress(total)
+    stage_gone_at: float | None = None
     while True:
         gone = presence.reason()
+        if gone is not None and not presence.only_gone(stage_name):
+            raise RunEnded(gone)  # the control service went: nobody will relay more
         if gone is not None:
-            raise RunEnded(gone)
+            # The stage went, its controller is here: a stage that stops sends its last rows
+            # before its token goes, and they reach the log through the control service, which
+            # ends the job once they stop coming. Wait for that end (bounded), not less.
+            stage_gone_at = stage_gone_at or time.monotonic()
+            if time.monotonic() - stage_gone_at > STAGE_GONE_WAIT_S:
+                raise RunEnded(gone)
         try:
             status = control.status(job)
         except RemoteError as error:
             gone = presence.check()
-            if gone is not None:
+            if gone is not None and not presence.only_gone(stage_name):
                 raise RunEnded(gone) from None
             if error.field == "job":  # the service is there but does not know the job
                 raise
+            if gone is not None:
+                time.sleep(0.05)  # the stage went; its controller is still relaying (bounded above)
             continue  # no answer in time (a busy service, e.g. preparing a long reference): it is there, ask again
         if status["status"] in TERMINAL:
             return status

@@ -18,6 +18,7 @@ from piezolab.control.tuning import ziegler_nichols
 from piezolab.models import SecondOrderModel, model_from_json
 from piezolab.metrics import per_pass_metrics, tracking_metrics
 from piezolab.signals import design
+from services.bus.messages import LoopSummary
 from services.control.messages import TrackingRequest
 from services.ident.client import IdentClient
 from services.stage.client import ChunkSink, Recording, StageClient, StageError, run_remote_loop
@@ -161,6 +162,25 @@ def partial_metrics(request: TrackingRequest, passes: dict[str, np.ndarray], col
     return metrics
 
 
+def _unclosed_record(error: StageError, prepositioned: bool) -> Recording:
+    """The rows a stage sent before it went without closing its record (killed, or off the bus).
+
+    Kept as a record that ended in a fault, so that it is stored and logged like any other.
+    Its summary is this client's, not the stage's: no saturation counts, and where
+    pre-positioning ended is unknown (then the rows are not scored; a run without
+    pre-positioning is scored from its first row, as always). Re-raised if nothing came.
+    """
+    partial = getattr(error, "partial", None)
+    if not partial:
+        raise error
+    n_samples = len(next(iter(partial.values())))
+    # Pre-positioned: every row counts as pre-positioning (nothing is scored), since where it ended is unknown.
+    summary = LoopSummary(n_samples=n_samples, saturated={}, fault=error.reply.message,
+                          preposition_samples=n_samples if prepositioned else 0,
+                          preposition_state="moving" if prepositioned else "none")
+    return Recording(partial, summary)
+
+
 def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Callable[[float, str], None],
                  owner: str, default_ident: str = "ident1",
                  on_chunk: ChunkSink | None = None, owner_alive: str | None = None) -> tuple[Recording, dict[str, Any]]:
@@ -189,8 +209,11 @@ def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Cal
         # it has not begun yet.
         progress(0.1, f"running on {request.stage} ({request.placement})")
         if request.placement == "colocated":
-            recording = stage.run_colocated(specs, refs, lease=lease, reset=info.simulated, preposition=preposition,
-                                            chunk_samples=request.chunk_samples, on_chunk=on_chunk)
+            try:
+                recording = stage.run_colocated(specs, refs, lease=lease, reset=info.simulated, preposition=preposition,
+                                                chunk_samples=request.chunk_samples, on_chunk=on_chunk)
+            except StageError as error:
+                recording = _unclosed_record(error, preposition is not None)
         else:
             client_columns = ("command", "measured", "reference")
             try:

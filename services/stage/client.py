@@ -218,14 +218,22 @@ class StageClient:
         # 3.3 s per 100 000 samples), so a long playback is not a dead stage.
         timeout_s = self.timeout_s + n_samples / 10_000
         received = []
-        for sample in self._watched_replies(topic, payload, BINARY, timeout_s):
-            frame = frames.decode(sample.payload.to_bytes())
-            received.append(frame)
-            if on_chunk is not None and frame.n_samples:
-                on_chunk(frame.columns, frame.start_index)  # as it arrives: run logs are written while the run goes
-        final = [frame for frame in received if frame.header.get("final")]
-        if not final:
-            raise StageError(ErrorReply(code="internal", message=f"{topic}: the stage's reply ended without a final frame"))
+        try:
+            for sample in self._watched_replies(topic, payload, BINARY, timeout_s):
+                frame = frames.decode(sample.payload.to_bytes())
+                received.append(frame)
+                if on_chunk is not None and frame.n_samples:
+                    on_chunk(frame.columns, frame.start_index)  # as it arrives: run logs are written while the run goes
+            final = [frame for frame in received if frame.header.get("final")]
+            if not final:
+                raise StageError(ErrorReply(code="internal", message=f"{topic}: the stage's reply ended without a final "
+                                            "frame"))
+        except StageError as error:
+            # The stage went (or failed) before its final frame: what it sent is all there is of
+            # the record, and the caller keeps it (services/control/runner.py stores it).
+            data = [frame for frame in received if frame.n_samples]
+            error.partial = frames.concatenate(data) if data else None
+            raise
         summary = LoopSummary.model_validate(final[0].header["summary"])
         return Recording(frames.concatenate([frame for frame in received if frame.n_samples]), summary)
 

@@ -302,23 +302,20 @@ class StageService:
     def _stream_result(self, query: zenoh.Query, topic: str, lease: Lease, run: Callable[[Callable], Outcome]) -> None:
         """Run an operation, replying each recorded chunk as a frame; the last frame carries the summary."""
         key = keys.stage(self.stage_id, topic)
-        pending: list[tuple[dict, int]] = []
 
         def on_chunk(columns: dict[str, np.ndarray], start: int) -> None:
             self.leases.renew(lease)  # an operation longer than the lease's ttl keeps it
-            # Hold one chunk back so the summary can ride on the last frame.
-            if pending:
-                columns_before, start_before = pending.pop()
-                query.reply(key, frames.encode(columns_before, start_index=start_before, header={"final": False}), encoding=BINARY)
-            pending.append((columns, start))
+            # Sent at once, none held back for the summary to ride on: a stage killed mid-run
+            # has sent every chunk its telemetry counted (the summary follows in a frame of its own).
+            query.reply(key, frames.encode(columns, start_index=start, header={"final": False}), encoding=BINARY)
 
         try:
             outcome = run(on_chunk)
         except Busy as error:
             raise RequestError("busy", str(error)) from None
         summary = LoopSummary(**outcome.__dict__).model_dump()
-        columns, start = pending.pop() if pending else ({}, outcome.n_samples)
-        query.reply(key, frames.encode(columns, start_index=start, header={"final": True, "summary": summary}), encoding=BINARY)
+        query.reply(key, frames.encode({}, start_index=outcome.n_samples, header={"final": True, "summary": summary}),
+                    encoding=BINARY)
 
     # -- handlers -----------------------------------------------------------------------
     def _on_info(self, query: zenoh.Query) -> None:

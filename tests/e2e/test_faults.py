@@ -35,12 +35,7 @@ def stack(tmp_path_factory):
 @pytest.mark.parametrize("kill, placement, sig, status, reason", [
     ("control", "remote", signal.SIGTERM, "failed", "the control service 'control1' went away"),
     ("stage", "colocated", signal.SIGKILL, "failed", "stage 'xt1' went away"),
-    # Known loss (issue 12, said in the README and the closing note): the withdrawal of a stopping
-    # stage's token can overtake the last frames of its record, and the run ends without them
-    # (seen: 222,000 of 342,990 rows logged). Kept visible as an expected failure, not skipped.
-    pytest.param("stage", "colocated", signal.SIGTERM, "failed", "stage 'xt1' went away",
-                 marks=pytest.mark.xfail(reason="a stopping stage's last frames can be dropped (issue 12)",
-                                         strict=False)),
+    ("stage", "colocated", signal.SIGTERM, "failed", "stage 'xt1' went away"),
     ("backend", "colocated", signal.SIGKILL, "interrupted", "the backend stopped"),
 ])
 def test_a_killed_child_ends_its_run_truthfully_and_loses_no_sample_the_stage_kept(stack, kill, placement, sig,
@@ -50,7 +45,10 @@ def test_a_killed_child_ends_its_run_truthfully_and_loses_no_sample_the_stage_ke
     assert case["next_run_s"] is not None, case  # a new run succeeded afterwards
     if kill == "stage":
         assert case["samples_logged"] > 0, case  # what was relayed before the stage died is kept
-        if sig == signal.SIGTERM:  # a stage stopped gracefully sends its last rows before it goes
+        # A stage stopped gracefully sends its last rows before it goes, and the run waits for
+        # them. (A killed one can die with a chunk still in its send queue: not asserted, bench
+        # faults counts it.)
+        if sig == signal.SIGTERM:
             assert case["samples_logged"] >= case["samples_recorded"], case
         return
     assert case["samples_recorded"] > 0 and case["samples_logged"] == case["samples_recorded"], case
