@@ -6,6 +6,7 @@ import uvicorn
 
 from backend.app import create_app
 from backend.memory import limit_malloc_arenas
+from piezolab import decimation
 from services.settings import Settings
 from services.standby import wait_for_takeover
 
@@ -28,8 +29,12 @@ def serve_backend(settings: Settings, *, spare: bool = False) -> int:
     """Serve the API; a ``spare`` builds the app first (no port, no bus, no store open), then waits to take over."""
     limit_malloc_arenas()  # before uvicorn and Zenoh start their threads (backend/memory.py)
     app = create_app(settings)  # the lifespan (bus session, run store, recovery) runs once uvicorn starts
-    if spare and not wait_for_takeover("backend"):
-        return 0
+    if spare:
+        # What the lifespan would load in the background (~1 s holding the GIL) is loaded while
+        # standing by: a backend that takes over answers its first requests at once.
+        decimation.warm_up()
+        if not wait_for_takeover("backend"):
+            return 0
     # A bounded graceful stop: requests still open after it are cut, so SIGTERM always ends the process.
     config = uvicorn.Config(app, host=settings.bind, port=settings.http_port,
                             log_level="info", lifespan="on", timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)

@@ -21,13 +21,9 @@ from backend.runs.columns_cache import MAX_SAMPLES as COLUMNS_MAX_SAMPLES
 from backend.runs.columns_cache import ColumnCollector
 from backend.runs.events import EventHub, LiveDecimator
 from backend.runs.store import RunStore
-from services.logs.mcap_log import RunLog
+from services.logs.mcap_log import PER_SAMPLE_LIMIT, RunLog
 from services.settings import Settings
 
-# Per-sample messages (what Foxglove's Plot panel draws) take ~3x the bytes of the blocks,
-# and reading a log back decompresses them too (the console's plots of a finished run);
-# past this many samples a log has blocks only (the reader and our tools need nothing else).
-PER_SAMPLE_LIMIT = 200_000
 log = logging.getLogger(__name__)
 STATE_INTERVAL_S = 1.0
 
@@ -53,6 +49,10 @@ class RunActivity:
         self.session, self.settings, self.store, self.hub = session, settings, store, hub
         self.abort_requested = threading.Event()
         self.abort_reason = "aborted by request"
+        # The backend is stopping: end now, leave the log's fill-in to the next start
+        # (recovery.complete_interrupted_logs rewrites it from the stored record), so that a
+        # restart is not held up by writing the rest of a long record.
+        self.interrupting = False
         self._on_abort: list[Callable[[], None]] = []
         self._rows: dict[str, int] = {}  # per column: rows logged from 0 (what a fill-in must add)
         self.log: RunLog | None = None

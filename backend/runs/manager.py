@@ -174,12 +174,17 @@ class RunManager:
         return status.state == "running" or status.owner is not None
 
     def close(self, timeout_s: float = 10.0) -> None:
-        """Stop taking runs; stop the running ones (they end ``interrupted``, as after a crash)."""
+        """Stop taking runs; stop the running ones (they end ``interrupted``, as after a crash).
+
+        As after a crash, they are left ``running`` in the store with their logs closed where
+        they got to: the next start marks them and completes their logs from the control
+        service's records (recovery.py), so that stopping does not wait for that writing."""
         with self._lock:
             self._stopping = True
             active = list(self._active.values())
             self._lock.notify_all()
         for activity in active:
+            activity.interrupting = True  # its log is completed by the next start (recovery.py), not now
             activity.request_abort()
         deadline = time.monotonic() + timeout_s
         for worker in list(self._workers.values()):
@@ -330,6 +335,11 @@ class RunManager:
             if status == "succeeded":
                 status, reason = "failed", f"closing the log failed: {error}"
         samples = activity.log.samples_written if activity.log is not None else 0
+        if status == "interrupted" and activity.interrupting:
+            # Left `running` in the store, as after a crash: the next start marks it interrupted
+            # and completes its log from the stored record (recovery.py), which this stop skipped.
+            self.store.update_run(run_id, samples=samples, message="the backend is stopping")
+            return
         self.store.update_run(run_id, status=status, reason=reason, result=result, finished=time.time(),
                               samples=samples, progress=1.0 if status == "succeeded" else self.store.run(run_id)["progress"],
                               message=status if reason is None else reason)

@@ -15,7 +15,6 @@ torn one atomically. The run stays ``interrupted`` (it was), with its sample cou
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 from pathlib import Path
@@ -23,13 +22,11 @@ from typing import Any
 
 import zenoh
 
-from backend.runs.activity import PER_SAMPLE_LIMIT
+from backend.runs.log_rewrite import rewrite_in_own_process
 from backend.runs.store import RunStore
 from services.bus import keys
 from services.control.client import ControlClient
 from services.jobs import TERMINAL
-from services.logs.mcap_log import RunLog
-from services.logs.read import RunLogError, read_run, recover
 from services.settings import Settings
 from services.stage.client import StageClient
 
@@ -99,31 +96,8 @@ def _complete(session: zenoh.Session, settings: Settings, store: RunStore, run: 
                 return
             time.sleep(0.5)
         record = ControlClient(session, settings.control_id).record(job)
-        rewrite_log(Path(settings.data_dir) / run["log"], run, record.columns)
+        rewrite_in_own_process(Path(settings.data_dir) / run["log"], run, record.columns)
         store.update_run(run["id"], samples=record.n_samples,
                          message=f"log completed from the control service's record ({record.n_samples} samples)")
     except Exception:
         log.exception("run %s: the log could not be completed from job %s", run["id"], job)
-
-
-def rewrite_log(path: Path, run: dict[str, Any], columns: dict) -> None:
-    """Write ``path`` anew with the run's recovered events and every sample of ``columns``; replace it atomically."""
-    try:
-        old = read_run(path)
-    except (RunLogError, OSError):
-        old = recover(path)
-    meta = old.metadata.get("run", {})
-    fresh = path.with_suffix(".mcap.completing")
-    fresh.unlink(missing_ok=True)
-    new = RunLog(fresh, run_id=run["id"], spec=run["spec"], fs=float(meta.get("fs", 30000.0)),
-                 t0_ns=int(meta["t0_ns"]) if "t0_ns" in meta else None,
-                 per_sample=len(next(iter(columns.values()), ())) <= PER_SAMPLE_LIMIT)
-    try:
-        for event in old.events:
-            new.write_event(event["state"], event.get("reason") or None, k=0)
-        new.write_columns(columns, 0)
-        new.write_event("log_completed", "every sample from the control service's record after a backend restart")
-        new.write_event("interrupted", run.get("reason"))
-    finally:
-        new.close()
-    os.replace(fresh, path)

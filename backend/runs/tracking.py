@@ -104,6 +104,7 @@ class _Relay:
         self._frames: queue.Queue = queue.Queue(maxsize=max_frames)
         self.overflowed = False
         self.last_frame_at = time.monotonic()
+        self._discarding = False
         # Called on Zenoh's own thread (indirect=False): zenoh-python's default hands a Python
         # callback its samples through an unbounded channel, which held a whole fast run's
         # frames when this relay could not keep up. _on_sample only decodes and queues (or drops).
@@ -129,12 +130,16 @@ class _Relay:
         except queue.Full:
             self.overflowed = True
 
+    def discard(self) -> None:
+        """Drop the frames not written yet (and any to come)."""
+        self._discarding = True
+
     def _write(self) -> None:
         while True:
             frame = self._frames.get()
             if frame is None:
                 return
-            if frame.header.get("job") != self.job:
+            if frame.header.get("job") != self.job or self._discarding:
                 continue
             if frame.header.get("final"):
                 self.final.set()
@@ -191,13 +196,16 @@ def execute(activity: RunActivity) -> dict[str, Any]:
             _salvage_from_stage(activity, stage, f"control:{settings.control_id}:{job}")
             relay.wait_quiet(RELAY_QUIET_S, FINAL_FRAME_WAIT_S)  # frames relayed just before the job's end
             raise
-        relay.final.wait(0.0 if relay.overflowed else FINAL_FRAME_WAIT_S)  # an overflowed relay drops the final frame
+        if activity.interrupting:
+            relay.discard()  # the next start writes the log anew from the control service's record
+        else:
+            relay.final.wait(0.0 if relay.overflowed else FINAL_FRAME_WAIT_S)  # an overflowed relay drops the final frame
         stage_gone = presence.reason()  # the stage left after its last rows; the job still ended with them
     finally:
         relay.close()
         presence.close()
     result = status.get("result")
-    if result and result.get("summary"):
+    if result and result.get("summary") and not activity.interrupting:
         # Whatever the end: the log gets every sample the stage recorded.
         _complete_log(activity, control, job, result)
     ended = {"metrics": (result or {}).get("metrics"), "summary": (result or {}).get("summary"),

@@ -50,6 +50,10 @@ PREDICTION = "prediction/"  # column "<axis>.prediction/<model>" -> topic /<axis
 INTERNAL = "internal"
 BLOCK = "block"
 EVENTS_TOPIC = "/events"
+# Per-sample messages (what Foxglove's Plot panel draws) take ~3x the bytes of the blocks,
+# and reading a log back decompresses them too (the console's plots of a finished run);
+# past this many samples a log has blocks only (the reader and our tools need nothing else).
+PER_SAMPLE_LIMIT = 200_000
 PROGRESS_TOPIC = "/progress"
 MODEL_MEDIA_TYPE = "application/json"
 ENCODE_ROWS = 50_000  # rows encoded at a time (rounded to whole blocks): ~1.6 MB of number texts per column

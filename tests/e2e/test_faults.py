@@ -37,6 +37,8 @@ def stack(tmp_path_factory):
     ("stage", "colocated", signal.SIGKILL, "failed", "stage 'xt1' went away"),
     ("stage", "colocated", signal.SIGTERM, "failed", "stage 'xt1' went away"),
     ("backend", "colocated", signal.SIGKILL, "interrupted", "the backend stopped"),
+    # Stopped, not killed: it leaves the log's fill-in to its successor, which must complete it.
+    ("backend", "colocated", signal.SIGTERM, "interrupted", "the backend stopped"),
 ])
 def test_a_killed_child_ends_its_run_truthfully_and_loses_no_sample_the_stage_kept(stack, kill, placement, sig,
                                                                                    status, reason):
