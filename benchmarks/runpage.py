@@ -25,7 +25,7 @@ from pathlib import Path
 
 from benchmarks.runs import _request, _wait
 from services.launch import free_port, start_service, stop_process
-from services.logs.read import read_run
+from runlog.read import read_run
 from services.settings import Settings
 
 SAMPLES = 300_000

@@ -5,6 +5,7 @@ Only processes started here are stopped here, by their PID.
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import socket
@@ -78,7 +79,7 @@ def spawn_service(role: str, settings: Settings, *, extra_args: list[str] | None
                   prefix: list[str] | None = None, stdin: int | None = None) -> subprocess.Popen:
     """Start ``piezolab <role>`` with exactly ``settings``, its output on one text pipe; do not wait."""
     return subprocess.Popen(
-        [*(prefix or []), sys.executable, "-m", "services.cli", role, *(extra_args or [])], env=settings_env(settings),
+        [*(prefix or []), sys.executable, "-m", "stack.cli", role, *(extra_args or [])], env=settings_env(settings),
         stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
         preexec_fn=stop_child_with_parent,
     )
@@ -163,3 +164,23 @@ def stage_process(settings: Settings, timeout_s: float = 60.0) -> Iterator[subpr
     """A ``piezolab stage`` process for the duration of a ``with`` block."""
     with running(settings, ("stage", f"stage {settings.stage_id} ready"), timeout_s=timeout_s) as (process,):
         yield process
+
+
+# What `piezolab up` (stack/supervise.py) writes into its data directory, and its reader: which
+# process serves each child (benchmarks and tests read it; the supervisor above writes it).
+STATE_FILE = "up.json"
+
+
+def read_state(data_dir: Path) -> list[dict]:
+    """``Supervisor.state()`` as the ``piezolab up`` of ``data_dir`` last wrote it (empty before its first write)."""
+    try:
+        return json.loads((Path(data_dir) / STATE_FILE).read_text())["children"]
+    except (OSError, ValueError, KeyError):
+        return []
+
+
+def serving_child(data_dir: Path, name: str) -> int | None:
+    """The process id serving child ``name`` of the ``piezolab up`` whose data directory is ``data_dir``
+    (from its ``up.json``; a spare that took over still has ``--spare`` in its command line), or None."""
+    pid = next((child["pid"] for child in read_state(data_dir) if child["name"] == name), None)
+    return pid if pid is not None and Path(f"/proc/{pid}").exists() else None

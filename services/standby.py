@@ -2,7 +2,7 @@
 
 Restarting a service costs its start-up: Python imports numpy, scipy, numba and zenoh, and
 the stage and control services load their compiled kernels — 2 to 5 s on a 2-core machine,
-before the presence check and the first declaration. ``piezolab up`` (services/supervise.py)
+before the presence check and the first declaration. ``piezolab up`` (stack/supervise.py)
 therefore keeps one spare per service, started with ``--standby``: the spare does all of
 that, says ``<what> standing by`` and waits, with no Zenoh session, no port and no file of
 the service open (so it cannot be mistaken for the service, nor collide with it). When the

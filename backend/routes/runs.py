@@ -18,7 +18,7 @@ from backend.runs.events import _finite_list
 from backend.runs.schemas import TERMINAL_STATUSES, RunAccepted, RunCreate, RunKind, RunPublic, RunsPublic, RunStatus
 from backend.runs.columns_cache import load as finished_columns
 from piezolab.decimation import envelope, path_indices, with_tracking_error
-from services.logs.read import recover
+from runlog.read import recover
 
 router = APIRouter(tags=["runs"])
 

@@ -1,7 +1,7 @@
 """What a running run can do: record samples (log + live), report progress, check for abort.
 
 A :class:`RunActivity` is handed to an executor (identification.py, tracking.py). It owns
-the run's MCAP log (``<data_dir>/runs/<id>.mcap``, services/logs/mcap_log.py), written as
+the run's MCAP log (``<data_dir>/runs/<id>.mcap``, runlog/mcap_log.py), written as
 chunks arrive and flushed every second by the log itself, so a crash of the backend costs
 at most about a second of the record.
 """
@@ -21,7 +21,7 @@ from backend.runs.columns_cache import MAX_SAMPLES as COLUMNS_MAX_SAMPLES
 from backend.runs.columns_cache import ColumnCollector
 from backend.runs.events import EventHub, LiveDecimator
 from backend.runs.store import RunStore
-from services.logs.mcap_log import PER_SAMPLE_LIMIT, RunLog
+from runlog.mcap_log import PER_SAMPLE_LIMIT, RunLog
 from services.settings import Settings
 
 log = logging.getLogger(__name__)

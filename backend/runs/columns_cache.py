@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from services.files import atomic_write
-from services.logs.read import read_run
+from runlog.read import read_run
 
 MAX_SAMPLES = 2_000_000  # rows kept in memory while recording (10 columns: 160 MB at most)
 

@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from services.logs.mcap_log import PER_SAMPLE_LIMIT, RunLog
-from services.logs.read import RunLogError, read_run, recover
+from runlog.mcap_log import PER_SAMPLE_LIMIT, RunLog
+from runlog.read import RunLogError, read_run, recover
 
 
 def rewrite_in_own_process(path: Path, run: dict[str, Any], columns: dict[str, np.ndarray]) -> None:

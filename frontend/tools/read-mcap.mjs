@@ -15,7 +15,7 @@ import { decompress as zstdDecompress } from "fzstd";
 
 const decoder = new TextDecoder();
 
-/** zstd chunks (the writer's compression, services/logs/mcap_log.py); fzstd is pure JS. */
+/** zstd chunks (the writer's compression, runlog/mcap_log.py); fzstd is pure JS. */
 const decompressHandlers = {
   zstd: (buffer, decompressedSize) => zstdDecompress(buffer, new Uint8Array(Number(decompressedSize))),
 };

@@ -62,7 +62,7 @@ def from_recording(columns: Mapping[str, np.ndarray], fs: float, *, axis: str = 
 
 def from_mcap(data: bytes, fs: float | None = None, *, axis: str = "x", name: str = "") -> Dataset:
     """A piezolab MCAP run log: the axis' applied command and measured output."""
-    from services.logs.read import read_run
+    from runlog.read import read_run
 
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "upload.mcap"

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from services.logs import RunLog
+from runlog import RunLog
 
 REPO = Path(__file__).resolve().parents[2]
 READER = REPO / "frontend" / "tools" / "read-mcap.mjs"

@@ -20,7 +20,7 @@ from rest_client import request
 from websockets.sync.client import connect
 
 from services.launch import free_port, start_service, stop_process
-from services.logs.read import read_run
+from runlog.read import read_run
 from services.settings import Settings
 
 pytestmark = pytest.mark.service

@@ -17,7 +17,7 @@ from rest_client import request
 from piezolab.control.compiled import STOP_CHECK_SAMPLES
 from services.bus.config import open_session
 from services.launch import free_port, start_service, stop_process
-from services.logs.read import read_run
+from runlog.read import read_run
 from services.settings import Settings
 from services.stage.client import StageClient, list_stages
 

@@ -18,10 +18,10 @@ from rest_client import request
 
 from services.bus.config import open_session
 from services.launch import free_port, start_service, stop_process
-from services.logs.read import read_run
+from runlog.read import read_run
 from services.settings import Settings
 from services.stage.client import StageClient, list_stages
-from services.supervise import read_state, serving_child
+from services.launch import read_state, serving_child
 
 pytestmark = pytest.mark.service
 

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import yaml
 
-from services.cli import build_parser
+from stack.cli import build_parser
 from services.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -19,7 +19,7 @@ pytestmark = pytest.mark.service
 
 
 def _second(role: str, settings: Settings) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "services.cli", role], env=settings_env(settings),
+    return subprocess.run([sys.executable, "-m", "stack.cli", role], env=settings_env(settings),
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=180)
 
 

@@ -3,8 +3,8 @@
 import numpy as np
 
 from backend.runs.columns_cache import ColumnCollector, cache_path, load
-from services.logs import RunLog
-from services.logs.read import read_run
+from runlog import RunLog
+from runlog.read import read_run
 
 
 def _columns(start, n):

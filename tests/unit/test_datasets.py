@@ -69,7 +69,7 @@ def test_a_stage_recording_uses_the_applied_command():
 
 
 def test_a_piezolab_mcap_log_loads_as_a_dataset(tmp_path):
-    from services.logs.mcap_log import RunLog
+    from runlog.mcap_log import RunLog
 
     rng = np.random.default_rng(3)
     columns = {"x.command": rng.uniform(0, 12, 300), "x.applied": rng.uniform(0, 10, 300),

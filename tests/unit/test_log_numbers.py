@@ -1,4 +1,4 @@
-"""The run log's compiled number text (services/logs/_numbers.py): every double reads back as itself."""
+"""The run log's compiled number text (runlog/_numbers.py): every double reads back as itself."""
 
 import json
 
@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.logs._numbers import WIDTH, format_indices, json_array, number_texts
+from runlog._numbers import WIDTH, format_indices, json_array, number_texts
 
 
 def _texts(values):

@@ -1,4 +1,4 @@
-"""Run logs as MCAP (services/logs, docs/mcap-layout.md): round trip, plain-reader view,
+"""Run logs as MCAP (runlog, docs/mcap-layout.md): round trip, plain-reader view,
 timing, flushing and recovery of a writer killed mid-run."""
 
 import importlib.metadata
@@ -18,8 +18,8 @@ from hypothesis.extra.numpy import arrays
 from mcap.reader import make_reader
 
 from piezolab.models import LTIModel, model_from_json
-from services.logs import LAYOUT, RunLog, read_run, recover, sample_time_ns
-from services.logs.read import RunLogError
+from runlog import LAYOUT, RunLog, read_run, recover, sample_time_ns
+from runlog.read import RunLogError
 
 REPO = Path(__file__).resolve().parents[2]
 FS = 30_000.0
@@ -81,7 +81,7 @@ def test_columns_round_trip_bit_exact_with_error_prediction_and_internals(tmp_pa
 def test_a_long_write_is_encoded_in_slices_of_whole_blocks_with_the_same_messages(tmp_path, monkeypatch):
     """A write longer than ENCODE_ROWS (a log's fill-in: millions of rows) is encoded a slice at a
     time, the slices whole blocks: the same messages, the same values, as one piece."""
-    from services.logs import mcap_log
+    from runlog import mcap_log
 
     columns = run_columns(1000, k0=30, axes="x")
     logs, encoded = {}, []
@@ -323,7 +323,7 @@ CHILD = r"""
 import sys, time
 import numpy as np
 sys.path.insert(0, sys.argv[2])
-from services.logs import RunLog
+from runlog import RunLog
 """ + inspect.getsource(run_columns) + r"""
 
 log = RunLog(sys.argv[1], run_id="killed", spec={"kind": "playback"}, fs=30000.0, t0_ns=0, flush_interval_s=0.1,

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.files import atomic_write
-from services.launch import drain_output, spawn_service, start_service, stop_process
+from services.launch import STATE_FILE, drain_output, spawn_service, start_service, stop_process
 from services.settings import Settings
 from services.standby import TAKE_OVER
 
@@ -159,24 +159,6 @@ class Supervisor:
                 stop_process(child.spare.process)
             if child.process is not None:
                 stop_process(child.process)
-
-
-STATE_FILE = "up.json"
-
-
-def read_state(data_dir: Path) -> list[dict]:
-    """``Supervisor.state()`` as the ``piezolab up`` of ``data_dir`` last wrote it (empty before its first write)."""
-    try:
-        return json.loads((Path(data_dir) / STATE_FILE).read_text())["children"]
-    except (OSError, ValueError, KeyError):
-        return []
-
-
-def serving_child(data_dir: Path, name: str) -> int | None:
-    """The process id serving child ``name`` of the ``piezolab up`` whose data directory is ``data_dir``
-    (from its ``up.json``; a spare that took over still has ``--spare`` in its command line), or None."""
-    pid = next((child["pid"] for child in read_state(data_dir) if child["name"] == name), None)
-    return pid if pid is not None and Path(f"/proc/{pid}").exists() else None
 
 
 def children_of(pid: int) -> dict[int, str]:

@@ -145,7 +145,8 @@ def _wait_until_backend_sees(settings: Settings, stage_ids: list[str], timeout_s
 def cmd_up(args: argparse.Namespace) -> int:
     """Start the stack's processes, print where to find them, stop them on Ctrl-C or SIGTERM."""
     from services.bus.config import open_session
-    from services.supervise import STATE_FILE, Child, Supervisor
+    from services.launch import STATE_FILE
+    from stack.supervise import Child, Supervisor
 
     settings = _settings(args)
     settings.data_dir.mkdir(parents=True, exist_ok=True)
@@ -175,7 +176,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         print(f"  REST API: http://{settings.bind}:{settings.http_port}/api/docs   (OpenAPI at /api/openapi.json)")
         print(f"  console:  http://{settings.bind}:{settings.http_port}/")
         print(f"  viser:    http://{settings.bind}:{settings.viser_port}/   (signal design, 3D view of the XY stage)")
-        print("  a child that dies is restarted (services/supervise.py)"
+        print("  a child that dies is restarted (stack/supervise.py)"
               + ("; a spare of each stands by to take over at once" if settings.standby else ""))
         print("Ctrl-C stops the stack.", flush=True)
         supervisor.start_spares()

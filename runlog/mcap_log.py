@@ -10,8 +10,8 @@ metadata record and model attachments. Every signal is written twice:
   panel draws against its timeline (numbers space-padded to a fixed width, which JSON
   allows); turn it off with ``per_sample=False``.
 
-The records are encoded many at a time (services/logs/encode.py: no Python call per
-sample or per value) and written by services/logs/mcap_file.py, since mcap's own writer
+The records are encoded many at a time (runlog/encode.py: no Python call per
+sample or per value) and written by runlog/mcap_file.py, since mcap's own writer
 takes one message per Python call (~4.5 µs each: 12 messages a sample of a two-axis run).
 
 A message's log and publish times are the sample time ``t0_ns + round(k * 1e9 / fs)``.
@@ -35,8 +35,8 @@ from typing import Any, Mapping
 import mcap
 import numpy as np
 
-from services.logs.encode import Topic, encode_rows
-from services.logs.mcap_file import McapFile
+from runlog.encode import Topic, encode_rows
+from runlog.mcap_file import McapFile
 
 LAYOUT = "piezolab.mcap/1"
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"

@@ -3,8 +3,8 @@
 mcap's own ``Writer`` takes one message per Python call (~4.5 µs each with its chunk
 builder, statistics and index): a two-axis run logged with per-sample messages has 12
 messages a sample, which caps the log at ~20,000 samples/s. Here the caller hands over
-the bytes of many Message records at once (services/logs/mcap_log.py encodes them with
-numpy and the kernels of services/logs/_numbers.py) together with their log times and
+the bytes of many Message records at once (runlog/mcap_log.py encodes them with
+numpy and the kernels of runlog/_numbers.py) together with their log times and
 offsets per channel; this writer groups them into zstd chunks with their message indexes
 and writes the summary (schemas, channels, statistics, chunk, attachment and metadata
 indexes, summary offsets) and the footer that an indexed reader (Foxglove, the ``mcap``

@@ -25,7 +25,7 @@ from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Metadata
 
-from services.logs.mcap_log import BLOCK, EVENTS_TOPIC, INTERNAL, LAYOUT, PREDICTION, PROGRESS_TOPIC, TOPIC_SIGNALS
+from runlog.mcap_log import BLOCK, EVENTS_TOPIC, INTERNAL, LAYOUT, PREDICTION, PROGRESS_TOPIC, TOPIC_SIGNALS
 
 MAGIC = b"\x89MCAP0\r\n"
 _HEADER = struct.Struct("<BQ")  # opcode, record length

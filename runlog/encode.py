@@ -3,8 +3,8 @@
 For rows ``k0 … k0 + n - 1`` of a set of topics this builds, per block of
 ``block_samples`` rows, the block messages of every topic and then the per-sample
 messages sample by sample, as the bytes of MCAP Message records with their log times and
-offsets (services/logs/mcap_file.py takes them as they are). Nothing here is a Python call
-per sample: every value's JSON text comes from the kernels of services/logs/_numbers.py,
+offsets (runlog/mcap_file.py takes them as they are). Nothing here is a Python call
+per sample: every value's JSON text comes from the kernels of runlog/_numbers.py,
 once, for both its block and its per-sample message; a per-sample message has a fixed
 layout per topic and call (``{"k":<k>,"value":<v>}``, each number space-padded to the
 widest text of the call, which JSON allows), so the records of all topics for all rows
@@ -21,8 +21,8 @@ import numpy as np
 
 from mcap.opcode import Opcode
 
-from services.logs._numbers import fill_records, format_indices, json_array, number_texts
-from services.logs.mcap_file import MESSAGE_PREFIX, message_record
+from runlog._numbers import fill_records, format_indices, json_array, number_texts
+from runlog.mcap_file import MESSAGE_PREFIX, message_record
 
 Index = list[tuple[int, np.ndarray, np.ndarray]]
 
