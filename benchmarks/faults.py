@@ -87,7 +87,11 @@ class _StageWatch:
 
     def _on_telemetry(self, sample) -> None:
         frame = frames.decode(sample.payload.to_bytes())
-        self.recorded = max(self.recorded, frame.start_index + frame.n_samples * int(frame.header.get("decimation", 1)))
+        # The rows the frame covers (its header's "rows"; without it, up to its last row shown):
+        # its own rows times the decimation overshoot a partial block by up to D - 1.
+        step = int(frame.header.get("decimation", 1))
+        rows = int(frame.header.get("rows", (frame.n_samples - 1) * step + 1)) if frame.n_samples else 0
+        self.recorded = max(self.recorded, frame.start_index + rows)
 
     def safe_after(self, t0: float, timeout_s: float = 5.0) -> float | None:
         deadline = time.monotonic() + timeout_s

@@ -225,7 +225,7 @@ class StageService:
         n_samples = len(next(iter(columns.values())))
         step = max(1, -(-n_samples // 1000))  # ceiling: never more than 1000 rows
         decimated = {name: values[::step] for name, values in columns.items()}
-        header = {"operation": self.executor.operation, "decimation": step}
+        header = {"operation": self.executor.operation, "decimation": step, "rows": n_samples}
         self._publishers[keys.STAGE_TELEMETRY].put(frames.encode(decimated, start_index=start, header=header), encoding=BINARY)
 
     def _publish_progress(self, operation: str, done: int, total: int) -> None:

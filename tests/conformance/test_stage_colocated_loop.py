@@ -68,6 +68,10 @@ def test_a_colocated_pid_loop_streams_its_record_and_telemetry(stage):
         assert frame.header.get("operation") == "loop/run" and isinstance(decimation, int) and decimation >= 1
         assert frame.start_index % 30 == 0 and 0 < frame.n_samples <= 1000, (frame.start_index, frame.n_samples)
         rows = frame.start_index + decimation * np.arange(frame.n_samples)
+        if "rows" in frame.header:  # optional: the whole blocks covered, before decimation
+            covered = frame.header["rows"]
+            assert covered % 30 == 0 and (frame.n_samples - 1) * decimation < covered <= frame.n_samples * decimation
+            assert frame.start_index + covered <= n, frame.header
         for name, values in frame.columns.items():
             assert values.tobytes() == result.columns[name][rows].tobytes(), name
     assert stage.status().state == "idle"

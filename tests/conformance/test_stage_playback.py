@@ -273,6 +273,10 @@ def test_telemetry_progress_and_events_are_published(stage, events):
         assert {f"{axis}.measured" for axis in stage.axes} <= set(frame.columns)
         rows = frame.start_index + decimation * np.arange(frame.n_samples)
         assert rows[-1] < n
+        if "rows" in frame.header:  # optional (§15): the rows covered, before decimation
+            covered = frame.header["rows"]
+            assert (frame.n_samples - 1) * decimation < covered <= frame.n_samples * decimation, frame.header
+            assert frame.start_index + covered <= n, frame.header
         for name, values in frame.columns.items():
             assert name in result.columns, f"telemetry column {name!r} is not in the reply"
             assert values.tobytes() == result.columns[name][rows].tobytes(), f"telemetry {name} row i is sample start + i·decimation"
