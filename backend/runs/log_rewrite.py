@@ -1,10 +1,11 @@
 """Write a torn run log anew from a stored record, in a process of its own.
 
 Used by the recovery after a backend restart (recovery.py). Writing a long record is
-seconds of Python holding the GIL (~4 s for 450,000 rows): done in the restarted backend's
-process, it slowed every request of the runs that came next (a new run's wall time from
-~1.1 s to ~2 s after a backend restart, bench faults). A child process runs on the other
-core instead; the backend's thread only waits for it.
+seconds of Python holding the GIL (the run log writes ~240,000-300,000 rows/s on this
+machine): done in the restarted backend's process, it slowed the requests of the runs that
+came next (bench faults' backend-SIGTERM case: the next run 2.0-2.5 s after the signal with
+the writing in-process, 1.1-1.4 s with no writing, 1.4-1.6 s with it in a child). A child
+process runs on the other core instead; the backend's thread only waits for it.
 
 ``python -m backend.runs.log_rewrite LOG RUN_JSON COLUMNS_NPZ``: the log to replace, the run
 (its id, spec and reason) as JSON, and every column of the stored record (``np.savez``,

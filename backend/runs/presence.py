@@ -17,8 +17,7 @@ class Presence:
     """Follows liveliness tokens by name (``{"control service control1": "piezolab/control/control1/alive"}``)."""
 
     def __init__(self, session: zenoh.Session, tokens: dict[str, str]) -> None:
-        self.gone: list[str] = []
-        self._gone_names: set[str] = set()
+        self._gone: dict[str, str] = {}  # name -> why, in the order they went
         self._session, self._tokens = session, tokens
         self._lock = threading.Lock()
         self._subscribers = []
@@ -29,27 +28,25 @@ class Presence:
     def _on_sample(self, sample: zenoh.Sample, name: str, key: str) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
             with self._lock:
-                self.gone.append(f"{name} went away during the run (its liveliness token {key} was withdrawn)")
-                self._gone_names.add(name)
+                self._gone.setdefault(name, f"{name} went away during the run (its liveliness token {key} was withdrawn)")
 
     def check(self) -> str | None:
         """Ask the bus for each token now (a query that failed may mean its service is gone); the reason, or None."""
         for name, key in self._tokens.items():
             if not any(reply.ok is not None for reply in self._session.liveliness().get(key, timeout=1.0)):
                 with self._lock:
-                    self.gone.append(f"{name} went away during the run (its liveliness token {key} is gone)")
-                    self._gone_names.add(name)
+                    self._gone.setdefault(name, f"{name} went away during the run (its liveliness token {key} is gone)")
         return self.reason()
 
     def reason(self) -> str | None:
         """Why the run cannot go on (the first service that went), or None."""
         with self._lock:
-            return self.gone[0] if self.gone else None
+            return next(iter(self._gone.values()), None)
 
     def only_gone(self, name: str) -> bool:
         """Whether ``name`` is the one service gone so far."""
         with self._lock:
-            return self._gone_names == {name}
+            return set(self._gone) == {name}
 
     def close(self) -> None:
         for subscriber in self._subscribers:

@@ -200,7 +200,8 @@ def execute(activity: RunActivity) -> dict[str, Any]:
             relay.discard()  # the next start writes the log anew from the control service's record
         else:
             relay.final.wait(0.0 if relay.overflowed else FINAL_FRAME_WAIT_S)  # an overflowed relay drops the final frame
-        stage_gone = presence.reason()  # the stage left after its last rows; the job still ended with them
+        # The stage left after its last rows (the job still ended with them): that is the run's reason.
+        stage_gone = presence.reason() if presence.only_gone(_stage_presence(spec.stage)) else None
     finally:
         relay.close()
         presence.close()

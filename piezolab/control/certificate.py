@@ -241,14 +241,14 @@ def record_certificate(controller_json: dict, reference, measured, applied, fs: 
       φ from :func:`replay` of the controller on the record, H from
       :func:`disturbance_from_record` (the model and the measured/applied columns). With u3
       switched off there is no network and ε = max |H| (Theorem 1 with ŵ = w* = 0).
-      Unlike :func:`benchmarks.compound.run_compound_experiment` (bench tracking: the whole third pass, with
-      the plant's friction), the first 10 ms of the pass are left out: there x_d jumps from
-      the end of the previous pass back to its start (not twice differentiable, as Theorem 1
-      assumes), and that join alone sets bench's ε (0.245 V at the pass's sample 0; 0.152 V
-      after 10 ms, on the plant's friction).
+      The first 10 ms of the pass are left out: there x_d jumps from the end of the
+      previous pass back to its start (not twice differentiable, as Theorem 1 assumes), and
+      that join alone set ε when the whole pass was used (measured when bench tracking still
+      took ε from the plant's friction: 0.245 V at the pass's sample 0, 0.152 V after 10 ms).
+      bench tracking (:func:`benchmarks.compound.run_compound_experiment`) calls this
+      function on its record.
     * ``inside_bound``: ‖X‖ of the controller's own estimate (replayed) within the radius
-      for every sample after the first ``skip_s`` (bench tracking uses the plant's true
-      state instead, which only a simulation has).
+      for every sample after the first ``skip_s`` (a real stage has no other state to check).
 
     ``command``: the recorded controller output; the replay's largest difference from it is
     reported (``replay_max_diff_v``, 0 when the record is this controller's run).
