@@ -93,7 +93,7 @@ def score(model: Any, records: dict[str, Dataset]) -> dict[str, float | None]:
 
 
 def bench_plant(plant: str, seed: int = 0, *, peer: bool = True) -> dict[str, Any]:
-    from piezolab.identify.procedure import identify
+    from piezolab.identify.procedure import identify, outside_identified_range
 
     records, floor = make_records(plant, seed)
     ident = [records[n] for n in IDENTIFICATION]
@@ -127,7 +127,10 @@ def bench_plant(plant: str, seed: int = 0, *, peer: bool = True) -> dict[str, An
     try:
         paper = identify("sandwich", degenerate=records["degenerated"], sweep=records["swept_sine"])
         row["paper_records_only"] = {**score(paper.model, records), "selected": paper.report["family"],
-                                     "fit_seconds": time.perf_counter() - start}
+                                     "fit_seconds": time.perf_counter() - start,
+                                     # the validation record's commands beyond these two records' range
+                                     "validation_outside_identified_range": outside_identified_range(
+                                         records["validation"].u, [records["degenerated"], records["swept_sine"]])}
     except ValueError as error:
         row["paper_records_only"] = {"max_err_um": None, "error": str(error)}
     for method in BASELINES:
@@ -216,13 +219,13 @@ def table(result: dict) -> str:
     def f(v, spec=".4f"):
         return "—" if v is None else format(v, spec)
 
-    lines = [f"{'plant':<24} {'floor':>7} {'sandwich':>9} {'family':>7} {'paper2':>8} {'ham':>8} {'ham_d':>8} "
+    lines = [f"{'plant':<24} {'floor':>7} {'sandwich':>9} {'family':>8} {'paper2':>8} {'ham':>8} {'ham_d':>8} "
              f"{'pi':>8} {'arx':>8} {'narx':>8} {'fit s':>6}"]
     lines.append("-" * len(lines[0]))
     for name, r in result["plants"].items():
         g = lambda key: (r.get(key) or {}).get("max_err_um")  # noqa: E731
         lines.append(f"{name:<24} {f(r['noise_floor_um'])} {f(r['sandwich']['max_err_um']):>9} "
-                     f"{str(r.get('selected')):>7} {f(g('paper_records_only')):>8} {f(g('hammerstein')):>8} "
+                     f"{str(r.get('selected')):>8} {f(g('paper_records_only')):>8} {f(g('hammerstein')):>8} "
                      f"{f(g('hammerstein_delay')):>8} {f(g('pi')):>8} {f(g('arx')):>8} "
                      f"{f(g('sysidentpy_narx')):>8} {f(r.get('fit_seconds'), '6.1f')}")
     s = result["summary"]

@@ -12,6 +12,8 @@ function                       operator                                         
 :func:`pi_inverse_parameters`  (r′, w′, p0′) of PI⁻¹, from the initial loading curve       Kuhnen 2003
 :func:`pi_inverse`             x = PI⁻¹[v]
 :func:`poly_inverse`           v = g⁻¹(z), g(v) = v + V Σ cⱼ (v/V)^(j+1) (generalised PI)  Al Janaideh 2009
+:func:`kp_operator`            w = p0·x + Σ μ_ij s_ij, ramp hysterons on a grid            Preisach / KP
+:func:`kp_inverse`             x = KP⁻¹[w], exact per sample (Newton on the pieces)
 =============================  =========================================================  ===============
 
 All of them are rate independent: they depend on the path of the input only, so
@@ -33,6 +35,11 @@ __all__ = [
     "backlash_inverse",
     "bouc_wen",
     "elementary_hysteresis",
+    "kp_hysterons",
+    "kp_inverse",
+    "kp_inverse_step",
+    "kp_operator",
+    "kp_step",
     "pi_inverse",
     "pi_inverse_parameters",
     "pi_operator",
@@ -530,3 +537,194 @@ def pi_inverse(v, thresholds, weights, linear: float = 0.0) -> np.ndarray:
     """
     r_inv, w_inv, p_inv = pi_inverse_parameters(thresholds, weights, linear)
     return pi_operator(v, r_inv, w_inv, p_inv)
+
+
+# --------------------------------------------------------------------------- discretised Preisach
+
+
+@numba.njit(cache=True, inline="always")
+def _ramp(z):
+    return 0.0 if z <= 0.0 else (1.0 if z >= 1.0 else z)
+
+
+@numba.njit(cache=True)
+def kp_step(levels, width, weights, linear, s, x):
+    """One sample of the discretised Preisach operator (:func:`kp_hysterons`): the hysteron
+    states ``s`` are updated in place at input ``x``; returns p0·x + Σ μ_c s_c."""
+    m = levels.shape[0]
+    out = linear * x
+    c = 0
+    for i in range(m):
+        up = _ramp((x - levels[i]) / width)
+        for j in range(i + 1):
+            dn = _ramp((x - levels[j]) / width)
+            v = s[c]
+            if up > v:
+                v = up
+            if dn < v:
+                v = dn
+            s[c] = v
+            out += weights[c] * v
+            c += 1
+    return out
+
+
+@numba.njit(cache=True)
+def _kp_trial(levels, width, weights, linear, s, x):
+    """(output, slope) of :func:`kp_step` at x from the states s, without updating them."""
+    m = levels.shape[0]
+    out = linear * x
+    slope = linear
+    c = 0
+    for i in range(m):
+        zu = (x - levels[i]) / width
+        up = _ramp(zu)
+        for j in range(i + 1):
+            zd = (x - levels[j]) / width
+            dn = _ramp(zd)
+            v = s[c]
+            moving = False
+            if up > v:
+                v = up
+                moving = 0.0 < zu < 1.0
+            if dn < v:
+                v = dn
+                moving = 0.0 < zd < 1.0
+            out += weights[c] * v
+            if moving:
+                slope += weights[c] / width
+            c += 1
+    return out, slope
+
+
+@numba.njit(cache=True)
+def kp_inverse_step(levels, width, weights, linear, s, target):
+    """The input x that makes :func:`kp_step` output ``target`` from the states ``s``; the
+    states are then stepped with it (in place) and x returned.
+
+    From fixed states the output is continuous, piecewise linear and increasing in x
+    (slope ≥ p0 > 0), so the root is unique: Newton's method on the pieces, kept inside a
+    bracket that bisection narrows whenever a Newton step would leave it (tolerance 1e-12
+    relative to the bracket).
+    """
+    total = linear * 0.0
+    for c in range(weights.shape[0]):
+        total += weights[c]
+    # p0·x ≤ F(x) ≤ p0·x + Σμ: the root lies in [(target − Σμ)/p0, target/p0]
+    lo = (target - total) / linear
+    hi = target / linear
+    if lo > hi:
+        lo, hi = hi, lo
+    x = 0.5 * (lo + hi)
+    for _ in range(200):
+        f, slope = _kp_trial(levels, width, weights, linear, s, x)
+        f -= target
+        if f == 0.0:
+            break
+        if f > 0.0:
+            hi = x
+        else:
+            lo = x
+        if hi - lo <= 1e-12 * (abs(lo) + abs(hi) + 1e-300):
+            break
+        nxt = x - f / slope
+        if not (lo < nxt < hi):
+            nxt = 0.5 * (lo + hi)
+        x = nxt
+    kp_step(levels, width, weights, linear, s, x)
+    return x
+
+
+@numba.njit(cache=True)
+def _kp_hysterons_kernel(x, levels, width):
+    m = levels.shape[0]
+    n_h = m * (m + 1) // 2
+    out = np.empty((x.shape[0], n_h))
+    s = np.zeros(n_h)
+    r = np.empty(m)
+    for k in range(x.shape[0]):
+        for i in range(m):
+            r[i] = _ramp((x[k] - levels[i]) / width)
+        c = 0
+        for i in range(m):
+            for j in range(i + 1):
+                v = s[c]
+                if r[i] > v:
+                    v = r[i]
+                if r[j] < v:
+                    v = r[j]
+                s[c] = v
+                out[k, c] = v
+                c += 1
+    return out
+
+
+@numba.njit(cache=True)
+def _kp_output_kernel(x, levels, width, weights, linear):
+    s = np.zeros(weights.shape[0])
+    out = np.empty(x.shape[0])
+    for k in range(x.shape[0]):
+        out[k] = kp_step(levels, width, weights, linear, s, x[k])
+    return out
+
+
+@numba.njit(cache=True)
+def _kp_inverse_kernel(z, levels, width, weights, linear):
+    s = np.zeros(weights.shape[0])
+    out = np.empty(z.shape[0])
+    for k in range(z.shape[0]):
+        out[k] = kp_inverse_step(levels, width, weights, linear, s, z[k])
+    return out
+
+
+def _kp_grid(levels, width) -> tuple[np.ndarray, float]:
+    levels = np.ascontiguousarray(np.atleast_1d(levels), dtype=np.float64)
+    if levels.ndim != 1 or not len(levels) or not np.all(np.isfinite(levels)) or np.any(np.diff(levels) < 0):
+        raise ValueError("levels: a non-empty, finite, non-decreasing 1-D grid is required")
+    width = float(width)
+    if not (np.isfinite(width) and width > 0.0):
+        raise ValueError(f"width: must be finite and > 0, got {width!r}")
+    return levels, width
+
+
+def kp_hysterons(x, levels, width) -> np.ndarray:
+    """States of the discretised Preisach operator's hysterons along ``x``, from rest.
+
+    A Preisach operator is a weighted sum of relays; its discretised form here uses
+    ramp hysterons (Krasnosel'skii–Pokrovskii kernels) on a grid ``levels`` L₀ ≤ … ≤ L_{M−1}
+    with ramp ``width`` Δ, one per pair j ≤ i:
+
+    .. math::
+
+        s_{ij}(k) = \\min\\bigl(\\max(s_{ij}(k-1),\\ ρ_i(x(k))),\\ ρ_j(x(k))\\bigr),\\qquad
+        ρ_l(x) = \\mathrm{clip}((x - L_l)/Δ,\\ 0,\\ 1)
+
+    so s_ij rises from 0 to 1 as x climbs from L_i to L_i + Δ and falls back as x descends
+    from L_j + Δ to L_j (the relay (α, β) = (L_i + Δ, L_j) with its switch spread over Δ);
+    the pairs i = j are reversible ramps. With Δ the grid's spacing the operator's output
+    is continuous and piecewise linear in x (a relay grid's is a staircase), and linear in
+    the hysterons' weights. Rest: every state 0 (the state reached climbing from below the
+    grid). Returns shape (n, M(M+1)/2), pairs in the order (0,0), (1,0), (1,1), (2,0), ….
+    """
+    levels, width = _kp_grid(levels, width)
+    return _kp_hysterons_kernel(_path(x, "x"), levels, width)
+
+
+def kp_operator(x, levels, width, weights, linear: float) -> np.ndarray:
+    """w = p0·x + Σ μ_c s_c[x] (:func:`kp_hysterons`), from rest, without the (n, M(M+1)/2) states."""
+    levels, width = _kp_grid(levels, width)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    if weights.shape != (len(levels) * (len(levels) + 1) // 2,):
+        raise ValueError(f"weights: one per hysteron ({len(levels) * (len(levels) + 1) // 2}) is required, "
+                         f"got {weights.shape}")
+    return _kp_output_kernel(_path(x, "x"), levels, width, weights, float(linear))
+
+
+def kp_inverse(w, levels, width, weights, linear: float) -> np.ndarray:
+    """x = KP⁻¹[w]: the input path whose :func:`kp_operator` output is ``w``, from rest
+    (exact per sample to 1e-12; needs ``linear`` > 0 and weights ≥ 0)."""
+    levels, width = _kp_grid(levels, width)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    if not float(linear) > 0.0 or np.any(weights < 0.0):
+        raise ValueError("kp_inverse: the operator must be increasing (linear > 0, weights >= 0)")
+    return _kp_inverse_kernel(_path(w, "w"), levels, width, weights, float(linear))

@@ -20,6 +20,7 @@ from backend.errors import ApiError, ErrorBody, FieldErrorBody, NotFound
 from backend.routes.datasets import ident_call
 from backend.runs.provenance import origin
 from piezolab.identify.procedure import simulate_json
+from piezolab.identify.registry import FAMILY_CHOICES
 from services.ident.messages import FAMILIES, DatasetId, DatasetRefs, IdRef, JobRequest, Method
 from services.job_service import JobRef
 
@@ -38,7 +39,8 @@ class ModelCreate(BaseModel):
     datasets: DatasetRefs
     validation: DatasetId | None = Field(None, description="Dataset scored after the fit (free-run simulation).")
     options: dict[str, Any] = Field(default_factory=dict,
-                                    description="Estimator settings; the sandwich's family: auto, nn, gpi or bw.")
+                                    description="Estimator settings; the sandwich's family: "
+                                                f"{', '.join(FAMILY_CHOICES)}.")
     name: str = Field("", max_length=200)
 
 
@@ -74,6 +76,8 @@ class ModelPublic(BaseModel):
     families: dict[str, dict[str, float | None]] | None = Field(
         None, description="Sandwich and Hammerstein: every hysteresis family fitted, with its held-out max and RMS "
                           "error and its RMS error on the identification records (µm).")
+    warnings: list[str] = Field(default_factory=list, description="What the procedure noticed about its records, "
+                                "e.g. a validation record that leaves the identification records' range.")
 
 
 class ModelsPublic(BaseModel):

@@ -30,7 +30,13 @@ def origin(known: dict[str, Any] | None, record: dict[str, Any] | None) -> dict[
     return {"stage": known.get("stage"), "axis": known.get("axis"), "plant": known.get("plant"),
             "source_run": known.get("run_id"), "name": known.get("name") or record.get("name") or "",
             "created": known.get("created"), "family": family, "records": records_of(record),
-            "procedure": procedure, "families": candidates_of(record)}
+            "procedure": procedure, "families": candidates_of(record), "warnings": warnings_of(record)}
+
+
+def warnings_of(record: dict[str, Any]) -> list[str]:
+    """What the procedure noticed about its records (its report's messages), for the operator."""
+    outside = (record.get("report") or {}).get("validation_outside_identified_range")
+    return [outside["message"]] if isinstance(outside, dict) and outside.get("message") else []
 
 
 CANDIDATE_FIGURES = ("heldout_max_err_um", "heldout_rms_err_um", "identification_rms_um")
@@ -76,5 +82,6 @@ def foreign_reason(known: dict[str, Any] | None, stage: str, axis: str) -> str |
 def log_attachment(model_id: str, known: dict[str, Any] | None, record: dict[str, Any]) -> dict[str, Any]:
     """A model's JSON envelope as a run log attaches it, with its origin beside the envelope's fields
     (``"provenance"``: id, method and the REST origin fields; docs/mcap-layout.md)."""
-    fields = {key: value for key, value in origin(known, record).items() if key not in ("procedure", "families")}
+    fields = {key: value for key, value in origin(known, record).items()
+              if key not in ("procedure", "families", "warnings")}
     return {**record["model"], "provenance": {"id": model_id, "method": record.get("method"), **fields}}

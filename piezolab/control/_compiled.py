@@ -18,7 +18,8 @@ buffer of each (:func:`~piezolab.control._stepping.flat`), axis c's slot s being
 Cache caveat: numba's on-disk cache notices edits to this file only. The kernels called
 (some inlined) here from :mod:`piezolab.control._stepping` (the controllers' and blocks'), :mod:`piezolab.plants._kernels`,
 :mod:`piezolab.plants._zoo_kernels`, :mod:`piezolab.models.hysteresis_models` and :mod:`piezolab.hysteresis` (the
-models' Bouc–Wen increment) are compiled into these; after editing one of those, touch this file (the bit-for-bit tests fail on a stale kernel).
+models' Bouc–Wen increment, the Preisach steps ``kp_step`` and ``kp_inverse_step``) are compiled into these; after
+editing one of those, touch this file (the bit-for-bit tests fail on a stale kernel).
 """
 
 from __future__ import annotations
@@ -30,11 +31,11 @@ from numba import njit
 
 # The controllers' kernels and their slot layout (re-exported: piezolab.control.compiled reads them here).
 from piezolab.control._stepping import (  # noqa: F401
-    PID, IMC, FF_PID, BW_FORWARD, BW_INVERSE, GPI_FORWARD, GPI_INVERSE, NN, F_B, F_A, F_Z, P1_B, P1_A, P1_Z,
-    PH_P, PH_S, P2_B, P2_A, P2_Z, C2_B, C2_A, C2_Z, C2_ZS, CH_P, CH_S, CH_SS, C1_B, C1_A, C1_Z, C1_ZS, REF,
-    CFG, ST, N_FLOAT_SLOTS, I_CFG, I_ST, PH_L, CH_L, N_INT_SLOTS, ICFG_PREVIEW, ICFG_TWO_DOF, ICFG_H_KIND,
-    ICFG_H_INV_KIND, IST_FLAG, IST_TRACKING, IST_K, IST_SATURATED, IST_HAS_REF, IST_FAULT, N_INT_STATE,
-    FAULT_NONE, FAULT_INPUT, FAULT_NAN, _s, controller_step,
+    PID, IMC, FF_PID, BW_FORWARD, BW_INVERSE, GPI_FORWARD, GPI_INVERSE, NN, PREISACH_FORWARD, PREISACH_INVERSE, F_B,
+    F_A, F_Z, P1_B, P1_A, P1_Z, PH_P, PH_S, P2_B, P2_A, P2_Z, C2_B, C2_A, C2_Z, C2_ZS, CH_P, CH_S, CH_SS, C1_B,
+    C1_A, C1_Z, C1_ZS, REF, CFG, ST, N_FLOAT_SLOTS, I_CFG, I_ST, PH_L, CH_L, N_INT_SLOTS, ICFG_PREVIEW,
+    ICFG_TWO_DOF, ICFG_H_KIND, ICFG_H_INV_KIND, IST_FLAG, IST_TRACKING, IST_K, IST_SATURATED, IST_HAS_REF,
+    IST_FAULT, N_INT_STATE, FAULT_NONE, FAULT_INPUT, FAULT_NAN, _s, controller_step,
 )
 from piezolab.plants._kernels import cc_run, xt_run
 from piezolab.plants._zoo_kernels import zoo_run

@@ -6,8 +6,9 @@ into a *block*: ``reset()``, ``step(x) -> float`` (the output at the instant who
 is x) and its state in one or a few small float64 arrays updated in place by the numba
 kernels below, so a step allocates nothing. A block stepped along a path gives
 ``model.simulate(path)``: bit for bit for :class:`LTIBlock` (the same transposed direct
-form II as ``scipy.signal.lfilter``) and the Bouc–Wen blocks, to rounding (≲1e−12) for the
-others (sums in another order).
+form II as ``scipy.signal.lfilter``), the Bouc–Wen blocks and the Preisach blocks (the same
+:func:`~piezolab.hysteresis.kp_step` / :func:`~piezolab.hysteresis.kp_inverse_step` as
+``simulate``), to rounding (≲1e−12) for the others (sums in another order).
 
 **Controllers.** The PID, IMC and ff-PID keep their constants and state in the slot arrays
 of a :class:`KernelState` (layout below) and their ``step`` is their kind's kernel
@@ -46,14 +47,18 @@ compiled once and shared by the Python steps and both loop kernels, rather than 
 into each; no literal integer is passed to them (:func:`_int`); copies are loops
 (:func:`_copy`). On a cold cache the three Python steps take ~23 s together (the IMC ~20 s:
 Ĥ and Ĥ⁻¹ of every hysteresis family), the loops' kernels ~27 s more (33.6 s for each
-process's first step, whatever the kind, when one kernel served all three).
+process's first step, whatever the kind, when one kernel served all three). A family is a
+branch of :func:`_hysteresis_step`, not an entry kernel: the discretised Preisach's brought
+its three kernels from :mod:`piezolab.hysteresis` (``kp_step``, ``_kp_trial``,
+``kp_inverse_step``: 1.2 s of cold compiling on their own) into the chains, and the
+back-calculation of its inverse is one ``kp_step`` (:func:`_solve_input`), not a search.
 :mod:`piezolab.control.warm` (``make setup``) fills the cache; the services load it before
 they say ready.
 
 All kernels live in this module: numba's on-disk cache only notices edits to the file
 that holds the cached function (see :mod:`piezolab.plants._kernels`; the models' Bouc–Wen
-increment lives in :mod:`piezolab.hysteresis`). The compiled loops call them: after
-editing this file, touch :mod:`piezolab.control._compiled`; after editing
+increment and Preisach steps live in :mod:`piezolab.hysteresis`). The compiled loops call
+them: after editing this file, touch :mod:`piezolab.control._compiled`; after editing
 :mod:`piezolab.hysteresis` or :mod:`piezolab.models.hysteresis_models`, touch this file too.
 """
 
@@ -64,13 +69,13 @@ import math
 import numpy as np
 from numba import njit
 
-from piezolab.hysteresis import pi_inverse_parameters
+from piezolab.hysteresis import kp_inverse_step, kp_step, pi_inverse_parameters
 from piezolab.hysteresis import poly_inverse_one as _poly_inverse_one
 from piezolab.hysteresis import poly_out as _poly_out
 from piezolab.hysteresis import poly_slope as _poly_slope
 from piezolab.models.hysteresis_models import (BoucWenHysteresis, BoucWenInverse, ExpandedInputNNHysteresis,
-                                               GeneralizedPIHysteresis, GeneralizedPIInverse,
-                                               bouc_wen_inverse_increment)
+                                               GeneralizedPIHysteresis, GeneralizedPIInverse, PreisachHysteresis,
+                                               PreisachInverse, bouc_wen_inverse_increment)
 from piezolab.models.lti import LTIModel
 from piezolab.hysteresis import bouc_wen_increment as bouc_wen_step
 
@@ -79,8 +84,9 @@ __all__ = ["KernelState", "LTIBlock", "STEP_KERNELS", "block_for", "flat_hystere
 
 # controller kinds
 PID, IMC, FF_PID = 1, 2, 3
-# hysteresis block kinds
+# hysteresis block kinds (the codes are I_CFG entries of built controllers: new kinds take new numbers)
 BW_FORWARD, BW_INVERSE, GPI_FORWARD, GPI_INVERSE, NN = 1, 2, 3, 4, 5
+PREISACH_FORWARD, PREISACH_INVERSE = 6, 7
 # float slots of one controller
 (F_B, F_A, F_Z,
  P1_B, P1_A, P1_Z, PH_P, PH_S, P2_B, P2_A, P2_Z,
@@ -217,14 +223,24 @@ def _s(slots, i):
     return buffer[offsets[i]:offsets[i + 1]]
 
 
+@njit(cache=True, inline="always")
+def _preisach_arrays(p, lay):
+    """(levels, μ) of a flat Preisach block: views of p (layout: :func:`_hysteresis_step`)."""
+    m = lay[0]
+    return p[2:2 + m], p[2 + m:2 + m + m * (m + 1) // 2]
+
+
 @njit(cache=True)
 def _hysteresis_step(kind, p, s, lay, x):
     """One sample of a hysteresis block (forward or inverse) in its flat form.
 
     BW (both ways): p = [d, α·d, β, γ], s = [w1 or x, h, v]. GPI forward: lay = [n_r, n_c],
     p = [linear, scale, r, w, coefs]; inverse: p = [scale, p′₀, r′, w′, coefs]; s = the
-    play outputs. NN: lay = [backlash, n_r, m+1, n_hidden, n], p = [bias, r, op_w, x_mean,
-    x_scale, w_hidden (row by row), b_hidden, w_out, c], s = [op_y, prev, xh, ph, oh].
+    play outputs. Preisach (both ways): lay = [M], p = [p0 (linear), Δ (width), levels (M),
+    μ (M(M+1)/2)], s = the hysteron states; the forward is :func:`~piezolab.hysteresis.kp_step`,
+    the inverse :func:`~piezolab.hysteresis.kp_inverse_step` (the models' own recursions).
+    NN: lay = [backlash, n_r, m+1, n_hidden, n], p = [bias, r, op_w, x_mean, x_scale,
+    w_hidden (row by row), b_hidden, w_out, c], s = [op_y, prev, xh, ph, oh].
     """
     if kind == BW_FORWARD:
         return _bouc_wen_forward_step(p, s, x)
@@ -236,6 +252,11 @@ def _hysteresis_step(kind, p, s, lay, x):
         if kind == GPI_FORWARD:
             return _gpi_forward_step(r, w, p[0], coefs, p[1], s, x)
         return _gpi_inverse_step(coefs, p[0], r, w, p[1], s, x)
+    if kind == PREISACH_FORWARD or kind == PREISACH_INVERSE:
+        levels, weights = _preisach_arrays(p, lay)
+        if kind == PREISACH_FORWARD:
+            return kp_step(levels, p[1], weights, p[0], s, x)
+        return kp_inverse_step(levels, p[1], weights, p[0], s, x)
     backlash, nr, m1, nh, n = lay[0], lay[1], lay[2], lay[3], lay[4]
     a = 1
     r, op_w = p[a:a + nr], p[a + nr:a + 2 * nr]
@@ -289,7 +310,17 @@ def _solve_input(kind, p, s, saved, lay, target, x0, y0):
     doubling from x0 (first step target − y0, slope 1) until it holds the target, then the
     Illinois method closes it (tolerance 1e−13, relative); the block is left stepped with
     the final x. Used at clamped samples only (each trial is a restore and a step).
+
+    A Preisach inverse is not searched: its hysteron states are those of the forward
+    operator it inverts, so the input that gives ``target`` is that operator's output at
+    ``target`` from the saved states, one :func:`~piezolab.hysteresis.kp_step` that also
+    leaves the states where the applied command takes them (exact, where the search would
+    nest the inverse's own root finder in every trial).
     """
+    if kind == PREISACH_INVERSE:
+        _copy(s, saved)
+        levels, weights = _preisach_arrays(p, lay)
+        return kp_step(levels, p[1], weights, p[0], s, target)
     slope, tol = 1.0, 1e-13
     lo, f_lo = x0, y0 - target
     if f_lo == 0.0:
@@ -654,6 +685,29 @@ class _GPIBlock(_Block):
         return _gpi_forward_step(self.r, self.w, m.linear, self.coefs, m.v_scale, self.y, x)
 
 
+class _PreisachBlock(_Block):
+    """:class:`PreisachHysteresis` (``inverse`` False) or :class:`PreisachInverse` one sample at a time.
+
+    The state is the M(M+1)/2 hysteron states (rest: zeros, as ``simulate`` starts), stepped
+    by the models' own kernels, :func:`~piezolab.hysteresis.kp_step` and
+    :func:`~piezolab.hysteresis.kp_inverse_step`, so a path stepped here is ``simulate``'s bit for bit.
+    """
+
+    __slots__ = ("levels", "width", "weights", "linear", "s", "inverse", "_kernel")
+
+    def __init__(self, model, inverse: bool) -> None:
+        self.inverse = inverse
+        self._kernel = kp_inverse_step if inverse else kp_step
+        self.levels = np.ascontiguousarray(model.levels, dtype=np.float64)
+        self.width, self.linear = float(model.width), float(model.linear)
+        self.weights = np.ascontiguousarray(model.weights, dtype=np.float64)
+        self.s = np.zeros(len(self.weights))
+        self._init_states(self.s)
+
+    def step(self, x: float) -> float:
+        return self._kernel(self.levels, self.width, self.weights, self.linear, self.s, x)
+
+
 class _NNBlock(_Block):
     __slots__ = ("args", "backlash", "bias")
 
@@ -716,6 +770,9 @@ def flat_hysteresis(block) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
         head = [m.v_scale, block.p_inv] if block.inverse else [m.linear, m.v_scale]
         p = np.concatenate([_f(head), _f(block.r), _f(block.w), _f(block.coefs)])
         return (GPI_INVERSE if block.inverse else GPI_FORWARD), p, _f(block.y), _i([len(block.r), len(block.coefs)])
+    if isinstance(block, _PreisachBlock):
+        p = np.concatenate([_f([block.linear, block.width]), _f(block.levels), _f(block.weights)])
+        return (PREISACH_INVERSE if block.inverse else PREISACH_FORWARD), p, _f(block.s), _i([len(block.levels)])
     if isinstance(block, _NNBlock):
         (r, op_w, op_y, prev, xh, ph, x_mean, x_scale, w_hidden, b_hidden, w_out, c, oh) = block.args
         p = np.concatenate([_f([block.bias]), r, op_w, x_mean, x_scale, w_hidden, b_hidden, w_out, c])
@@ -792,6 +849,10 @@ def block_for(model):
         return _GPIBlock(model, inverse=False)
     if isinstance(model, GeneralizedPIInverse):
         return _GPIBlock(model, inverse=True)
+    if isinstance(model, PreisachHysteresis):
+        return _PreisachBlock(model, inverse=False)
+    if isinstance(model, PreisachInverse):
+        return _PreisachBlock(model, inverse=True)
     if isinstance(model, ExpandedInputNNHysteresis):
         return _NNBlock(model)
     raise TypeError(f"block_for: no per-sample form for {type(model).__name__}")

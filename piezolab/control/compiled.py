@@ -4,9 +4,9 @@
 controllers keep them in the slots their kernels step, and their Python ``step`` is that
 kernel (:mod:`piezolab.control._stepping`) — which a loop packs copies of (a snapshot: the
 Python object does not follow the compiled run). Controllers with a compiled form: ``pid``,
-``imc`` (sandwich or Hammerstein model; Ĥ and Ĥ⁻¹ of the Bouc–Wen, generalised-PI and
-expanded-input NN families) and ``ff_pid``. Others (``compound``) return None, and the
-stage executor steps them from Python.
+``imc`` (sandwich or Hammerstein model; Ĥ and Ĥ⁻¹ of the Bouc–Wen, generalised-PI,
+discretised-Preisach and expanded-input NN families) and ``ff_pid``. Others (``compound``)
+return None, and the stage executor steps them from Python.
 
 :class:`CompiledLoop` is the co-located loop of the stage executor — plant, rated-range
 clamp, pre-positioning, controllers — in one numba loop, run block by block so that the

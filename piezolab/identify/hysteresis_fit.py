@@ -1,4 +1,4 @@
-"""Step 2's hysteresis block: three families of Ĥ fitted to reconstructed (ŵ1, ŵ2) (XT §3.3).
+"""Step 2's hysteresis block: four families of Ĥ fitted to reconstructed (ŵ1, ŵ2) (XT §3.3).
 
 Each family is an estimator of scikit-learn's shape: keyword-only settings checked against
 a table in ``fit(w1, w2) -> self``; ``w1``, ``w2`` are one record (1-D arrays) or a list
@@ -13,6 +13,8 @@ diagnostics.
   the polynomial by variable projection; analytic inverse.
 - :class:`BoucWenFit` — rate-independent Bouc–Wen by nonlinear least squares on the
   path; exact inverse.
+- :class:`DiscretePreisach` — ramp hysterons on a grid over the data's range; weights by
+  regularised NNLS; exact inverse per sample.
 """
 
 from __future__ import annotations
@@ -30,19 +32,20 @@ import numpy as np
 from scipy.optimize import least_squares, nnls
 from scipy.signal import lfilter
 
-from piezolab.hysteresis import play
+from piezolab.hysteresis import kp_hysterons, play
 from piezolab.identify._settings import Limit, NotFittedError, SettingsError, validate_settings
 from piezolab.models.hysteresis_models import (
     BoucWenHysteresis,
     ExpandedInputNNHysteresis,
     GeneralizedPIHysteresis,
+    PreisachHysteresis,
     _poly_inverse,
     _poly_out,
     lag,
     poly_reach,
 )
 
-__all__ = ["BoucWenFit", "ExpandedInputNN", "GeneralizedPI", "LMResult", "NotFittedError", "fit_inverse",
+__all__ = ["BoucWenFit", "DiscretePreisach", "ExpandedInputNN", "GeneralizedPI", "LMResult", "NotFittedError", "fit_inverse",
            "levenberg_marquardt", "single_threaded_blas"]
 
 
@@ -588,6 +591,79 @@ class BoucWenFit(_Estimator):
                         "gamma": self.model_.gamma}
         self.rms_ = float(np.sqrt(2.0 * best.cost / len(y)))
         self.nfev_ = int(nfev)
+        self.inverse_model_ = self.model_.inverse()
+        self.fit_seconds_ = time.perf_counter() - start
+        return self
+
+
+# --------------------------------------------------------------------------- discretised Preisach
+
+
+def preisach_grid(records: Records, n_levels: int) -> tuple[np.ndarray, float]:
+    """(levels, width) of a grid of ``n_levels`` cells over the inputs' range [min, max]
+    (0 included: every record starts at rest), width = one cell: the data chooses it."""
+    lo = min(0.0, min(float(np.min(x)) for x, _ in records))
+    hi = max(float(np.max(x)) for x, _ in records)
+    if not hi > lo:
+        raise ValueError("w1: the input does not move, so no Preisach grid can be laid over it")
+    width = (hi - lo) / n_levels
+    return lo + width * np.arange(n_levels), width
+
+
+def nonnegative_ridge(design: np.ndarray, target: np.ndarray, ridge: float, free: int = 0) -> np.ndarray:
+    """argmin ‖design·θ − target‖² + ridge·‖S θ‖², θ ≥ 0 except the first ``free`` entries, with S
+    the columns' norms (so ``ridge`` is relative: 1e-6 moves a well-excited weight by ~1e-6 of
+    itself and pulls a weight the data never excite to 0), through the normal equations (the
+    n × m design is reduced to m × m once; m is a few hundred, n ~10⁴)."""
+    scale = np.maximum(np.sqrt(np.sum(design * design, axis=0)), 1e-300)
+    gram = (design.T @ design) / np.outer(scale, scale)
+    rhs = (design.T @ target) / scale
+    if free:  # a free-sign entry as the difference of two non-negative ones
+        gram = np.block([[gram, -gram[:, :free]], [-gram[:free, :], gram[:free, :free]]])
+        rhs = np.r_[rhs, -rhs[:free]]
+    gram[np.diag_indices_from(gram)] += ridge + 1e-12 * max(float(np.trace(gram)), 1e-300)
+    r = np.linalg.cholesky(gram).T
+    theta = nnls(r, np.linalg.solve(r.T, rhs), maxiter=50 * len(rhs))[0]
+    if free:
+        theta = np.r_[theta[:free] - theta[-free:], theta[free:-free]]
+    return theta / scale
+
+
+class DiscretePreisach(_Estimator):
+    """A discretised Preisach operator (:class:`~piezolab.models.hysteresis_models.PreisachHysteresis`).
+
+    The grid is ``n_levels`` cells over the range of ŵ1 in the records (so the data, not a
+    stage, set it), giving n(n+1)/2 hysterons; the output is linear in their weights, which
+    are the non-negative least-squares fit of ŵ2 with a relative ridge (:func:`nonnegative_ridge`:
+    the weights of cells the records never switch would otherwise be arbitrary, and a
+    validation input that switches them would see it). p0 ≥ ``min_linear``·the least-squares
+    slope keeps the operator strictly increasing, so its inverse is exact.
+
+    Learned: ``model_``, ``inverse_model_`` (exact), ``rms_``, ``fit_seconds_``.
+    """
+
+    _limits = {"n_levels": Limit("int", 1, 64), "ridge": Limit("real", 0.0),
+               "min_linear": Limit("real", 0.0, 1.0, low_closed=False)}
+    _choices = {}
+
+    def __init__(self, *, n_levels: int = 16, ridge: float = 1e-6, min_linear: float = 1e-3) -> None:
+        self.n_levels, self.ridge, self.min_linear = n_levels, ridge, min_linear
+
+    @_single_blas
+    def fit(self, w1, w2) -> "DiscretePreisach":
+        self._validate()
+        start = time.perf_counter()
+        records = as_records(w1, w2)
+        levels, width = preisach_grid(records, self.n_levels)
+        x = np.concatenate([r[0] for r in records])
+        y = np.concatenate([r[1] for r in records])
+        states = np.vstack([kp_hysterons(r[0], levels, width) for r in records])
+        p_min = self.min_linear * abs(float(x @ y) / max(float(x @ x), 1e-300))
+        theta = nonnegative_ridge(np.column_stack([x, states]), y - p_min * x, self.ridge)
+        self.model_ = PreisachHysteresis(tuple(map(float, levels)), float(width), tuple(map(float, theta[1:])),
+                                         float(theta[0] + p_min), self._fitted_on(records))
+        e = np.concatenate([self.model_.simulate(r[0]) - r[1] for r in records])
+        self.rms_ = float(np.sqrt(np.mean(e * e)))
         self.inverse_model_ = self.model_.inverse()
         self.fit_seconds_ = time.perf_counter() - start
         return self

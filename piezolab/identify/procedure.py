@@ -207,11 +207,36 @@ def identify(method: str, *, sweep: Dataset, degenerate: Dataset | None = None, 
     model, report = METHODS[method](degenerate, sweep, heldout, extra, dict(options or {}), progress)
     fit_seconds = time.perf_counter() - start
     metrics = None
+    report = {**report, "fit_seconds": fit_seconds}
     if validation is not None:
         progress(0.95, "validating")
         metrics = validation_metrics(validation.y, model.simulate(validation.u)).to_dict()
         metrics["fit_seconds"] = fit_seconds
-    return IdentificationResult(model, metrics, {**report, "fit_seconds": fit_seconds}, fit_seconds)
+        outside = outside_identified_range(validation.u, [d for d in (degenerate, sweep, *extra) if d is not None])
+        if outside is not None:
+            report["validation_outside_identified_range"] = outside
+    return IdentificationResult(model, metrics, report, fit_seconds)
+
+
+def outside_identified_range(u: np.ndarray, records: list[Dataset]) -> dict[str, Any] | None:
+    """Where ``u`` leaves the commands' range of the identification ``records`` (by more than 1 % of
+    that range): the share of its samples outside and the farthest excursion, V. A model is
+    fitted only where its records took the stage; beyond that it extrapolates, and a validation
+    record that goes there scores the extrapolation (the procedure says so rather than hiding it).
+    None when ``u`` stays inside."""
+    commands = np.concatenate([np.asarray(d.u, dtype=np.float64) for d in records])
+    low, high = float(commands.min()), float(commands.max())
+    margin = 0.01 * max(high - low, 1e-12)
+    u = np.asarray(u, dtype=np.float64)
+    below, above = u < low - margin, u > high + margin
+    if not (below.any() or above.any()):
+        return None
+    excursion = max(float(low - u.min()) if below.any() else 0.0, float(u.max() - high) if above.any() else 0.0)
+    return {"identified_range_v": [low, high], "share_outside": float(np.mean(below | above)),
+            "max_excursion_v": excursion,
+            "message": f"{100 * np.mean(below | above):.1f} % of the validation commands lie outside the "
+                       f"identification records' range {low:.2f}…{high:.2f} V (up to {excursion:.2f} V beyond): "
+                       "the model extrapolates there"}
 
 
 def simulate_json(model_json: dict[str, Any], u: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from piezolab.identify.hysteresis_fit import BoucWenFit, ExpandedInputNN, GeneralizedPI
+from piezolab.identify.hysteresis_fit import BoucWenFit, DiscretePreisach, ExpandedInputNN, GeneralizedPI
 
 __all__ = ["DEFAULT_METHODS", "FAMILIES", "FAMILY_CHOICES", "FAMILY_NAMES", "METHODS", "METHOD_NAMES", "describe"]
 
@@ -36,13 +36,15 @@ METHOD_NAMES: tuple[str, ...] = tuple(METHODS)
 DEFAULT_METHODS: tuple[str, ...] = ("sandwich", "hammerstein", "pi", "arx")  # what an identification run fits
 
 # name -> the step-2 estimator of Ĥ (each with a declared settings table, fit(w1, w2) -> self)
-FAMILIES: dict[str, type] = {"nn": ExpandedInputNN, "gpi": GeneralizedPI, "bw": BoucWenFit}
+FAMILIES: dict[str, type] = {"nn": ExpandedInputNN, "gpi": GeneralizedPI, "bw": BoucWenFit,
+                             "preisach": DiscretePreisach}
 FAMILY_NAMES: tuple[str, ...] = tuple(FAMILIES)
 FAMILY_CHOICES: tuple[str, ...] = ("auto", *FAMILY_NAMES)  # options.family of a sandwich fit
 
 _FAMILY_TEXT = {"nn": "expanded-input-space network (XT eq. 24–25), Levenberg–Marquardt",
                 "gpi": "generalised Prandtl–Ishlinskii: plays with a static output polynomial",
-                "bw": "rate-independent Bouc–Wen"}
+                "bw": "rate-independent Bouc–Wen",
+                "preisach": "discretised Preisach: ramp hysterons on a grid over the data's range, NNLS weights"}
 
 
 def describe() -> dict[str, Any]:

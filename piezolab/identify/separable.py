@@ -34,7 +34,7 @@ from piezolab.models.hysteresis_models import GeneralizedPIHysteresis
 from piezolab.models.lti import LTIModel
 from piezolab.models.sandwich import SandwichModel
 
-__all__ = ["SEPARABLE_OPERATORS", "separable_sandwich"]
+__all__ = ["PREISACH_LEVELS", "SEPARABLE_OPERATORS", "preisach_projection", "separable_sandwich"]
 
 SEPARABLE_OPERATORS = 16  # plays of the projection (the refinement and the families take it from there)
 _BIG = 1e3
@@ -164,3 +164,50 @@ def separable_sandwich(records: Sequence[tuple[np.ndarray, np.ndarray]], structu
     info = {"start": "separable", "separable_rms": float(np.sqrt(np.mean(residual ** 2))),
             "separable_nfev": int(solution.nfev)}
     return SandwichModel(l1, h, l2, fitted_on=info, offset=offset)
+
+
+# Grid sizes the discretised Preisach family is projected with at the pinned linear parts; the
+# held-out record chooses (more cells follow the loops more closely and leave more cells that
+# the records never switch).
+PREISACH_LEVELS = (12, 16, 24)
+
+
+def preisach_projection(records: Sequence[tuple[np.ndarray, np.ndarray]], l1: LTIModel, l2: LTIModel, *,
+                        n_levels: int = 16, ridge: float = 1e-6, min_linear: float = 1e-3,
+                        fit_offset: bool = True, offset: float = 0.0) -> SandwichModel:
+    """The sandwich with a discretised Preisach Ĥ whose weights are exact for (L̂1, L̂2).
+
+    ŷ = c + L̂2[p0·ŵ1 + Σ μ_ij s_ij[ŵ1]] is linear in (c, p0, μ) once ŵ1 = L̂1(u) and L̂2 are
+    fixed, so the weights are the non-negative ridge fit
+    (:func:`~piezolab.identify.hysteresis_fit.nonnegative_ridge`) of the measured output itself,
+    with no reconstruction of ŵ2 (whose noise the inverse of L̂2 amplifies). The grid spans
+    the ŵ1 range of the records (:func:`~piezolab.identify.hysteresis_fit.preisach_grid`). With
+    ``fit_offset`` the offset c is fitted too (free sign), else held at ``offset``.
+    """
+    from piezolab.hysteresis import kp_hysterons
+    from piezolab.identify.hysteresis_fit import nonnegative_ridge, preisach_grid
+    from piezolab.models.hysteresis_models import PreisachHysteresis
+
+    records = [(np.asarray(u, dtype=np.float64), np.asarray(y, dtype=np.float64)) for u, y in records]
+    w1s = [l1.simulate(u) for u, _ in records]
+    levels, width = preisach_grid([(w, w) for w in w1s], n_levels)
+    design = np.vstack([lfilter(l2.b, l2.a, np.column_stack([w, kp_hysterons(w, levels, width)]), axis=0)
+                        for w in w1s])
+    y = np.concatenate([y for _, y in records]) - (0.0 if fit_offset else offset)
+    x_all = np.concatenate(w1s)
+    y_lin = np.concatenate([lfilter(l2.b, l2.a, w) for w in w1s])
+    p_min = min_linear * abs(float(y_lin @ y) / max(float(y_lin @ y_lin), 1e-300)) if len(x_all) else 0.0
+    target = y - p_min * design[:, 0]
+    if fit_offset:
+        theta = nonnegative_ridge(np.column_stack([np.ones(len(y)), design]), target, ridge, free=1)
+        c, theta = float(theta[0]), theta[1:]
+    else:
+        c, theta = float(offset), nonnegative_ridge(design, target, ridge)
+    if not np.all(np.isfinite(theta)):
+        raise ValueError("preisach: the weights' least-squares problem has no finite solution")
+    h = PreisachHysteresis(tuple(map(float, levels)), float(width), tuple(map(float, theta[1:])),
+                           float(theta[0] + p_min))
+    residual = design @ theta + (c if fit_offset else 0.0) - target
+    info = {"start": "preisach projection", "n_levels": int(n_levels), "ridge": float(ridge),
+            "projection_rms": float(np.sqrt(np.mean(residual ** 2)))}
+    return SandwichModel(l1, h, l2, fitted_on=info, offset=c)

@@ -55,7 +55,7 @@ from scipy.signal import lfilter
 
 from piezolab.identify.hysteresis_fit import _single_blas, fit_inverse
 from piezolab.identify.registry import FAMILIES  # the one list of families
-from piezolab.identify.separable import separable_sandwich
+from piezolab.identify.separable import PREISACH_LEVELS, SEPARABLE_OPERATORS, preisach_projection, separable_sandwich
 from piezolab.identify.refine import refine_sandwich, sandwich_rms
 from piezolab.identify.structure import PARSIMONY, LinearStructure
 from piezolab.models.lti import LTIModel
@@ -65,7 +65,8 @@ __all__ = ["FAMILIES", "REFINE_EPOCHS", "FamilyResult", "SandwichFit", "fit_sand
            "inverse_noise_gain", "reconstruct", "reconstruct_w1", "reconstruct_w2", "sandwich_rms"]
 
 _PARAMETRIC = ("bw", "gpi")  # cheap enough for several linear starts
-REFINE_EPOCHS = {"bw": 150, "gpi": 30, "nn": 20}  # LM epochs; the network overfits with more (refine.py)
+REFINE_EPOCHS = {"bw": 150, "gpi": 30, "nn": 20, "preisach": 0}  # LM epochs; the network overfits with more (refine.py);
+# the discretised Preisach is projected, not refined (fit_sandwich's preisach_projected)
 
 
 # --------------------------------------------------------------------------- reconstruction (eq. 22–23)
@@ -184,6 +185,7 @@ class SandwichFit:
     structures: list[dict[str, Any]] = field(default_factory=list)  # every candidate with its held-out error
     failed: dict[str, str] = field(default_factory=dict)  # family → why it was dropped
     offset_start: float = 0.0
+    input_range: tuple[float, float] | None = None  # (lowest, highest) command of the identification records, V
 
     def summary(self) -> dict[str, Any]:
         return {name: {"heldout_max": r.heldout_max, "heldout_rms": r.heldout_rms,
@@ -203,6 +205,8 @@ class SandwichFit:
                          for name, r in self.families.items()},
             "failed": dict(self.failed),
             "offset_um": float(self.model.offset), "offset_start_um": float(self.offset_start),
+            # where the records put the model to the test: outside it the model extrapolates
+            "input_range_v": list(self.input_range) if self.input_range else None,
         })
 
 
@@ -297,6 +301,7 @@ STRUCTURE_FAMILIES = ("gpi", "bw")
 STRUCTURE_EPOCHS = {"gpi": 10, "bw": 25}
 LEAD_TRIM = 0.02  # an L̂1 numerator's leading terms below this share of its largest are taken out
 TRIM_EPOCHS = 10  # refinement epochs after such a term is taken out
+FINE_OPERATORS = 48  # plays of the projection at the chosen structure (see fit_sandwich)
 SEPARABLE_NFEV = 20  # evaluations of the projection's search per candidate structure
 MAX_STRUCTURES = 10  # candidates the greedy search may score (its time is most of the procedure's)
 
@@ -366,14 +371,18 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     offset = rest_offset([*records, held[:2]]) if fit_offset else 0.0
     slope = _static_slope(records, offset)
 
-    def projected(candidate: LinearStructure, l1: LTIModel, l2: LTIModel, max_nfev: int):
+    def projected(candidate: LinearStructure, l1: LTIModel, l2: LTIModel, max_nfev: int,
+                  n_operators: int = SEPARABLE_OPERATORS):
         """The generalised PI by variable projection (weights exact for each linear part tried)."""
         t = time.perf_counter()
-        model = separable_sandwich(records, candidate, (l1, l2), max_nfev=max_nfev, fixed_l1=fixed_l1)
+        model = separable_sandwich(records, candidate, (l1, l2), max_nfev=max_nfev, fixed_l1=fixed_l1,
+                                   n_operators=n_operators)
         rms = float(model.fitted_on["separable_rms"])
         return (rms, None, model, model, {"step2": time.perf_counter() - t, "refine": 0.0})
 
     def refined(name: str, start: str, l1: LTIModel, l2: LTIModel, max_epochs: int):
+        if name == "preisach":
+            return preisach_projected(l1, l2)
         t = time.perf_counter()
         est, two_step = _step2(name, settings.get(name, {}), l1, l2, records, offset)
         t_step2 = time.perf_counter() - t
@@ -382,6 +391,30 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
                                 hold_l1=fixed_l1 is not None)
         return (float(model.fitted_on["rms_after"]), est, two_step, model,
                 {"step2": t_step2, "refine": time.perf_counter() - t - t_step2})
+
+    def preisach_projected(l1: LTIModel, l2: LTIModel):
+        """The discretised Preisach family at (L̂1, L̂2): weights by projection on the output
+        (:func:`~piezolab.identify.separable.preisach_projection`), not refined by LM (its hundreds
+        of weights follow the identification records' noise and raise the held-out error), the
+        grid size chosen on the held-out record among :data:`PREISACH_LEVELS` (or as set)."""
+        t = time.perf_counter()
+        own = dict(settings.get("preisach", {}))
+        unknown = sorted(set(own) - {"n_levels", "ridge", "min_linear"})
+        if unknown:
+            raise ValueError(f"family_settings.preisach: unknown setting {unknown[0]!r}")
+        FAMILIES["preisach"](**own)._validate()
+        sizes = (own.pop("n_levels"),) if "n_levels" in own else PREISACH_LEVELS
+        best = None
+        for n_levels in sizes:
+            model = preisach_projection(records, l1, l2, n_levels=n_levels, fit_offset=fit_offset, offset=offset,
+                                        **own)
+            hmax, hrms = _errors(model, held[0], held[1], held[2])
+            if best is None or (hmax, hrms) < best[0]:
+                best = ((hmax, hrms), model)
+        model = best[1]
+        rms = sandwich_rms(model, records)
+        model = model.with_parts(fitted_on={**model.fitted_on, "rms_after": rms, "grid_sizes_tried": list(sizes)})
+        return (rms, None, model, model, {"step2": time.perf_counter() - t, "refine": 0.0})
 
     # -- the linear structure, chosen on the held-out record
     structures: list[dict[str, Any]] = []
@@ -447,7 +480,12 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     l1_s1 = l2_s1 = None
     step1_failure = None
     starts: dict[str, tuple[LTIModel, LTIModel]] = {}
-    if fixed_l1 is None and (step1 is not None or degenerate is not None):
+    if fixed_l1 is None and step1 is None and degenerate is not None and structure.q1 < 0:
+        # XT's step 1 writes L̂1 with at least one sample of delay (eq. 5–6's regressors start at
+        # u(k − q1 − 1), q1 ≥ 0); a stage whose whole delay is one sample has none left for L̂1.
+        step1_failure = (f"not run: XT's step 1 needs q1 >= 0 (a sample of delay in L1) and the structure "
+                         f"chosen from the data has q1 = {structure.q1}; the refinement starts from the others")
+    elif fixed_l1 is None and (step1 is not None or degenerate is not None):
         t = time.perf_counter()
         try:
             l1_s1, l2_s1 = _step1_models(step1, *(degenerate or (None, None)), structure)
@@ -481,19 +519,33 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
                 del tried[name]
 
     projected_model = by_structure.get(structure, {}).get("gpi")
+    projections = {}
     if "gpi" in names and projected_model is not None:
+        projections["structure (gpi)"] = projected_model
+        # The structure search projects on SEPARABLE_OPERATORS plays (it scores many candidates);
+        # at the chosen structure the projection is run again on FINE_OPERATORS: a play whose
+        # threshold falls between two of a coarse grid's is approximated with an error of the
+        # order of its weight times half the spacing (measured on PI-type zoo members: 16 plays
+        # 0.088 µm, 64 plays 0.019 µm). Both are refined; the lower identification error wins.
+        try:
+            l1p, l2p = projected_model[3].l1, projected_model[3].l2
+            projections[f"structure (gpi, {FINE_OPERATORS} plays)"] = projected(
+                structure, l1p, l2p, SEPARABLE_NFEV, n_operators=FINE_OPERATORS)
+        except Exception as error:  # noqa: BLE001 - the coarse projection still starts the family
+            failed[f"gpi@structure (gpi, {FINE_OPERATORS} plays)"] = _failure(error)
+    for start_name, projection in projections.items():
         # the projection's generalised PI, refined on (its weights and linear parts are the start)
         try:
             t = time.perf_counter()
-            model = refine_sandwich(projected_model[3].with_parts(fitted_on={"start": "separable"}), records,
+            model = refine_sandwich(projection[3].with_parts(fitted_on={"start": "separable"}), records,
                                     max_epochs=epochs["gpi"], fit_offset=fit_offset,
                                     hold_l1_gain=True if fixed_l1 is not None else None,
                                     hold_l1=fixed_l1 is not None)
-            tried.setdefault("gpi", {})["structure (gpi)"] = (
-                float(model.fitted_on["rms_after"]), None, projected_model[3], model,
-                {"step2": projected_model[4]["step2"], "refine": time.perf_counter() - t})
+            tried.setdefault("gpi", {})[start_name] = (
+                float(model.fitted_on["rms_after"]), None, projection[3], model,
+                {"step2": projection[4]["step2"], "refine": time.perf_counter() - t})
         except Exception as error:  # noqa: BLE001 - the family's other starts still run
-            failed["gpi@structure (gpi)"] = _failure(error)
+            failed[f"gpi@{start_name}"] = _failure(error)
     for name in (n for n in names if n in _PARAMETRIC):
         for start, (l1, l2) in starts.items():
             if start.startswith("structure (") and start != f"structure ({name})":
@@ -521,9 +573,12 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             # A spare leading term (room for a delay estimated early) that the fit left near 0 is
             # taken out, so the model's delay is the stage's: an inverse (IMC, feedforward) of an
             # L̂1 whose first coefficient is ~0 has a zero far outside the unit circle.
-            refined_model = refine_sandwich(trimmed, records, max_epochs=TRIM_EPOCHS, fit_offset=fit_offset,
-                                            hold_l1_gain=True if fixed_l1 is not None else None,
-                                            hold_l1=fixed_l1 is not None)
+            if name == "preisach":  # projected again at the trimmed L̂1 (this family is not LM-refined)
+                refined_model = preisach_projected(trimmed.l1, trimmed.l2)[3]
+            else:
+                refined_model = refine_sandwich(trimmed, records, max_epochs=TRIM_EPOCHS, fit_offset=fit_offset,
+                                                hold_l1_gain=True if fixed_l1 is not None else None,
+                                                hold_l1=fixed_l1 is not None)
         hmax, hrms = _errors(refined_model, held[0], held[1], held[2])
         if not np.isfinite(hmax):
             failed[name] = "its free run on the held-out record is not finite"
@@ -550,5 +605,6 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             r.seconds["inverse"] = time.perf_counter() - t
     timings["inverse"] = sum(r.seconds.get("inverse", 0.0) for r in results.values())
     timings["total"] = time.perf_counter() - t0
+    commands = np.concatenate([u for u, _ in records])
     return SandwichFit(results[chosen].model, chosen, results, l1_s1, l2_s1, held_name, select_by, timings,
-                       structure, structures, failed, offset)
+                       structure, structures, failed, offset, (float(commands.min()), float(commands.max())))

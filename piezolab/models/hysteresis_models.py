@@ -19,6 +19,10 @@ model (registered type)            w2 = H[w1]
   ``"gpi_h_inverse"``
 :class:`ExpandedInputNNHysteresis` XT eq. 24–25: w2(k) = V3ᵀ tanh(V1ᵀ X + θ1) + cᵀ O + θ3
   ``"expanded_nn_h"``
+:class:`PreisachHysteresis`        w2 = p0·w1 + Σ μ_ij s_ij[w1], ramp hysterons on a grid (Preisach)
+  ``"preisach_h"``
+:class:`PreisachInverse`           w1 = H⁻¹[w2] of the above, solved exactly per sample
+  ``"preisach_h_inverse"``
 =================================  ========================================================
 
 The refinement of the whole sandwich (:mod:`piezolab.identify.refine`) uses three
@@ -37,7 +41,8 @@ import numpy as np
 from numba import njit
 from scipy.signal import lfilter
 
-from piezolab.hysteresis import backlash_inverse, bouc_wen_h, pi_inverse, play, poly_inverse
+from piezolab.hysteresis import (backlash_inverse, bouc_wen_h, kp_hysterons, kp_inverse, kp_operator, pi_inverse,
+                                 play, poly_inverse)
 from piezolab.hysteresis import poly_reach as _poly_reach
 from piezolab.hysteresis import bouc_wen_increment as bouc_wen_step
 from piezolab.models.base import envelope, register_model
@@ -48,6 +53,8 @@ __all__ = [
     "ExpandedInputNNHysteresis",
     "GeneralizedPIHysteresis",
     "GeneralizedPIInverse",
+    "PreisachHysteresis",
+    "PreisachInverse",
 ]
 
 
@@ -569,3 +576,124 @@ class ExpandedInputNNHysteresis:
                    tuple(p["x_mean"]), tuple(p["x_scale"]), tuple(tuple(r) for r in p["w_hidden"]),
                    tuple(p["b_hidden"]), tuple(p["w_out"]), tuple(p["c"]), p["bias"], fitted_on)
 
+
+
+# --------------------------------------------------------------------------- discretised Preisach
+
+
+def _kp_arrays(model) -> tuple[np.ndarray, float, np.ndarray, float]:
+    return (np.asarray(model.levels, dtype=np.float64), float(model.width),
+            np.asarray(model.weights, dtype=np.float64), float(model.linear))
+
+
+def _check_kp(owner: str, levels, width, weights, linear) -> None:
+    _check_finite(owner, levels=levels, width=width, weights=weights, linear=linear)
+    m = len(levels)
+    if m < 1 or len(weights) != m * (m + 1) // 2:
+        raise ValueError(f"{owner}.weights: one per hysteron, M(M+1)/2 = {m * (m + 1) // 2} for "
+                         f"M = {m} levels, is required; got {len(weights)}")
+    if not width > 0.0:
+        raise ValueError(f"{owner}.width: must be > 0, got {width!r}")
+    if np.any(np.diff(np.asarray(levels, dtype=np.float64)) < 0.0):
+        raise ValueError(f"{owner}.levels: must be non-decreasing")
+
+
+@register_model("preisach_h")
+@dataclass(frozen=True)
+class PreisachHysteresis:
+    """A discretised Preisach operator: w2 = p0·w1 + Σ μ_ij s_ij[w1] (ramp hysterons on a grid).
+
+    s_ij are the states of :func:`piezolab.hysteresis.kp_hysterons` on ``levels`` with ramp
+    ``width`` (one hysteron per pair j ≤ i of grid levels: the Preisach plane α ≥ β cut into
+    cells, each relay's switch spread over one cell so the output is continuous). The
+    weights μ ≥ 0 are the Preisach density integrated over the cells; p0 = ``linear`` > 0
+    keeps the operator strictly increasing, so its inverse exists and is exact
+    (:class:`PreisachInverse`). It assumes no form of the stage's hysteresis beyond the
+    Preisach properties (rate independence, wiping out, congruent minor loops).
+    """
+
+    levels: tuple[float, ...]
+    width: float
+    weights: tuple[float, ...]
+    linear: float
+    fitted_on: dict[str, Any] | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        _check_kp("PreisachHysteresis", self.levels, self.width, self.weights, self.linear)
+
+    @property
+    def n_hysterons(self) -> int:
+        return len(self.weights)
+
+    def simulate(self, w1) -> np.ndarray:
+        return kp_operator(_path(w1, "w1"), *_kp_arrays(self))
+
+    def inverse(self) -> "PreisachInverse":
+        return PreisachInverse(self.levels, self.width, self.weights, self.linear,
+                               {"inverse_of": self.to_json()["params"]})
+
+    # refinement hooks: μ = q² ≥ 0 and p0 = q0² > 0 without bounds; L̂1's gain is held
+    # (no rescaled_input: a grid rescaled with the input would move off the data's range)
+    def _refine_vector(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.r_[self.linear, self.weights], 0.0))
+
+    def _with_refine_vector(self, v) -> "PreisachHysteresis":
+        q = np.asarray(v, dtype=np.float64)
+        return PreisachHysteresis(self.levels, self.width, _floats(q[1:] * q[1:]),
+                                  float(max(q[0] * q[0], 1e-12)), self.fitted_on)
+
+    def _refine_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        k = 1 + len(self.weights)
+        return np.full(k, -np.inf), np.full(k, np.inf)
+
+    def _simulate_jacobian(self, w1, then=None):
+        """(w2, ∂w2/∂q), q = :meth:`_refine_vector` (w2 is linear in q²); with ``then`` = (b, a)
+        the Jacobian is returned through that filter (the sandwich's L̂2)."""
+        x = _path(w1, "w1")
+        levels, width, weights, linear = _kp_arrays(self)
+        states = kp_hysterons(x, levels, width)
+        q = self._refine_vector()
+        jac = np.column_stack([x, states]) * (2.0 * q)
+        if then is not None:
+            jac = lfilter(then[0], then[1], jac, axis=0)
+        return linear * x + states @ weights, jac
+
+    def to_json(self) -> dict[str, Any]:
+        params = {"levels": list(self.levels), "width": float(self.width), "weights": list(self.weights),
+                  "linear": float(self.linear)}
+        return envelope("preisach_h", params, self.fitted_on)
+
+    @classmethod
+    def _from_params(cls, params: dict[str, Any], fitted_on: dict[str, Any] | None) -> "PreisachHysteresis":
+        return cls(tuple(params["levels"]), params["width"], tuple(params["weights"]), params["linear"], fitted_on)
+
+
+@register_model("preisach_h_inverse")
+@dataclass(frozen=True)
+class PreisachInverse:
+    """Inverse of :class:`PreisachHysteresis`: w1 = H⁻¹[w2] from rest, solved per sample
+    (:func:`piezolab.hysteresis.kp_inverse`: the output is increasing and piecewise linear
+    in the input from any state, so each sample's root is unique; exact to 1e-12)."""
+
+    levels: tuple[float, ...]
+    width: float
+    weights: tuple[float, ...]
+    linear: float
+    fitted_on: dict[str, Any] | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        _check_kp("PreisachInverse", self.levels, self.width, self.weights, self.linear)
+        if not self.linear > 0.0 or min(self.weights, default=0.0) < 0.0:
+            raise ValueError("PreisachInverse: the operator must be increasing (linear > 0, weights >= 0)")
+
+    def simulate(self, w2) -> np.ndarray:
+        return kp_inverse(_path(w2, "w2"), *_kp_arrays(self))
+
+    def to_json(self) -> dict[str, Any]:
+        params = {"levels": list(self.levels), "width": float(self.width), "weights": list(self.weights),
+                  "linear": float(self.linear)}
+        return envelope("preisach_h_inverse", params, self.fitted_on)
+
+    @classmethod
+    def _from_params(cls, params: dict[str, Any], fitted_on: dict[str, Any] | None) -> "PreisachInverse":
+        return cls(tuple(params["levels"]), params["width"], tuple(params["weights"]), params["linear"], fitted_on)

@@ -17,6 +17,8 @@ import pytest
 from mcap.reader import make_reader
 from playwright.sync_api import Page, expect
 
+from piezolab.identify.registry import FAMILY_NAMES
+
 STAGE = "xt1"  # the stack's xt-stage (tests/browser/conftest.py)
 RUN_TIMEOUT_MS = 300_000  # an identification (record + four fits) on a loaded 2-core machine
 LONG_REFERENCE = 300_000  # samples (10 s at 30 kHz): long enough to be watched while it runs
@@ -228,7 +230,7 @@ def test_models_page_compares_the_models_on_the_tracking_record(console, identif
     family = console.stack.get(f"/api/models/{sandwich_id}")["family"]
     assert family in sandwich_row and STAGE in sandwich_row and identification["run"] in sandwich_row
     assert "family" in procedure and "records" in procedure
-    assert f"{family} chosen" in families and all(name in families for name in ("nn", "gpi", "bw"))
+    assert f"{family} chosen" in families and all(name in families for name in FAMILY_NAMES)
     assert x_rows_on_y == 0
     # The page's figures on that record are the backend's own validation figures (XT Fig. 7).
     for method, cells in rows.items():

@@ -19,6 +19,7 @@ import pytest
 from rest_client import request
 from websockets.sync.client import connect
 
+from piezolab.identify.registry import FAMILY_NAMES
 from services.launch import free_port, start_service, stop_process
 from runlog.read import read_run
 from services.settings import Settings
@@ -143,10 +144,10 @@ def test_models_carry_their_origin_and_filter_by_stage_and_axis(stack, identifie
     status, model, _ = call(base, "GET", f"/api/models/{model_id}")
     assert status == 200
     assert (model["stage"], model["axis"], model["plant"], model["source_run"]) == ("xt1", "x", "xt-stage", identified["id"])
-    assert model["method"] == "sandwich" and model["family"] in ("nn", "gpi", "bw")
+    assert model["method"] == "sandwich" and model["family"] in FAMILY_NAMES
     assert model["family"] == model["procedure"]["family"]  # the family auto chose, from the model's provenance
     heldout = {name: figures["heldout_max_err_um"] for name, figures in model["families"].items()}
-    assert set(heldout) == {"nn", "gpi", "bw"} and model["family"] == min(heldout, key=heldout.get)
+    assert set(heldout) == set(FAMILY_NAMES) and model["family"] == min(heldout, key=heldout.get)
     assert {r["role"] for r in model["records"]} >= {"degenerate", "sweep", "heldout", "validation"}
     assert model["records"][0]["dataset"] == identified["datasets"]["x"]["degenerate"]
     assert model["created"] and identified["created"] <= model["created"] and model["name"].endswith("x sandwich")

@@ -16,7 +16,8 @@ from piezolab.control.compiled import compiled_form
 from piezolab.control.compound import CompoundController
 from piezolab.control.tracking import PrePositioner
 from piezolab.models import LTIModel, SandwichModel
-from piezolab.models.hysteresis_models import BoucWenHysteresis, ExpandedInputNNHysteresis, GeneralizedPIHysteresis
+from piezolab.models.hysteresis_models import (BoucWenHysteresis, ExpandedInputNNHysteresis, GeneralizedPIHysteresis,
+                                               PreisachHysteresis)
 from piezolab.plants.xt_stage import XT_AXES
 from piezolab.signals import design
 from services.stage.driver import SimulatedStageDriver
@@ -40,6 +41,14 @@ def _bouc_wen_model() -> SandwichModel:
 
 def _gpi_model() -> SandwichModel:
     h = GeneralizedPIHysteresis((0.3, 0.9, 1.8), (0.2, 0.1, 0.05), 3.5, (0.02, -0.003), 5.0)
+    return _sandwich(h, h.inverse())
+
+
+def _preisach_model() -> SandwichModel:
+    """A discretised Preisach Ĥ (7 levels, 28 weights ≥ 0, p0 = 0.5) with its exact inverse: y(10 V) ≈ 43 µm."""
+    levels = np.linspace(0.0, 9.0, 8)[:-1]
+    h = PreisachHysteresis(tuple(levels), float(levels[1] - levels[0]),
+                           tuple(float(w) for w in np.random.default_rng(3).uniform(0.0, 2.5, 28)), 0.5)
     return _sandwich(h, h.inverse())
 
 
@@ -114,7 +123,8 @@ def test_pid_with_prepositioning_and_a_clamped_stretch_is_bit_for_bit():
     assert np.any(columns["x.command"] > 10.0) and np.all(columns["x.applied"] <= 10.0)
 
 
-@pytest.mark.parametrize("model", [_bouc_wen_model, _gpi_model, _nn_model], ids=["bouc_wen", "gpi", "nn"])
+@pytest.mark.parametrize("model", [_bouc_wen_model, _gpi_model, _preisach_model, _nn_model],
+                         ids=["bouc_wen", "gpi", "preisach", "nn"])
 @pytest.mark.parametrize("form", ["two_dof", "one_dof"])
 def test_sandwich_imc_with_preview_and_prepositioning_is_bit_for_bit(model, form):
     sandwich = model()
@@ -145,6 +155,25 @@ def test_two_axes_with_different_controllers_and_feedforward_pid():
     reference = np.column_stack([np.full(len(REFERENCE), 12.0), REFERENCE])
     _assert_same(make, reference, preposition=lambda: PrePositioner([11.0, float(REFERENCE[0]) - 2.0]),
                  include_internal=False)
+
+
+def test_feedforward_pid_and_imc_on_a_preisach_sandwich_clamped_on_two_axes():
+    # Ĥ⁻¹ stepped by its exact per-sample inverse, back-calculated at the clamped samples (the forward step), in both
+    # loops; the Y axis runs X's model (a mismatched model: d_m and the PID's error are not zero).
+    model = _preisach_model()
+    reference = REFERENCE.copy()
+    reference[1200:1400] = 48.0  # beyond the model's and the stage's stroke: both commands clamp
+
+    def make():
+        return {"x": FeedforwardPID(model, kp=0.05, ki=0.01, reference=reference),
+                "y": IMCController(model, a_f=0.355, n=2, reference=reference)}
+
+    start = float(reference[0]) - 3.0
+    outcome, chunks = _assert_same(make, np.column_stack([reference, reference]),
+                                   preposition=lambda: PrePositioner([start, start], max_samples=3000))
+    columns = _columns(chunks)
+    for axis in ("x", "y"):
+        assert np.any(columns[f"{axis}.command"] == 10.0), axis
 
 
 def test_a_non_finite_reference_is_a_controller_fault_alike_and_goes_safe():
@@ -214,7 +243,8 @@ def test_the_remote_loop_step_is_bit_for_bit_compiled_or_not():
     assert ex_a.last_applied.tolist() == ex_b.last_applied.tolist() == [0.0, 0.0]  # ramped to safe state
 
 
-@pytest.mark.parametrize("model", [_bouc_wen_model, _gpi_model, _nn_model], ids=["bouc_wen", "gpi", "nn"])
+@pytest.mark.parametrize("model", [_bouc_wen_model, _gpi_model, _preisach_model, _nn_model],
+                         ids=["bouc_wen", "gpi", "preisach", "nn"])
 def test_a_compiled_stepper_gives_the_controllers_commands(model):
     # The remote client steps controllers through their compiled form: hold, then the reference.
     from piezolab.control.compiled import CompiledStepper

@@ -2,10 +2,10 @@
 
 Each controller is built from identified models — a Hammerstein model and a second-order
 model that :func:`piezolab.identify.procedure.identify` fits on records of the simulated
-stages here, and PLANT.md's sandwich with Bouc–Wen, generalised-PI and network blocks for
-the other hysteresis kernels — and run in closed loop on a simulated stage, with
-pre-positioning (``hold``), the reference (``start_reference``) and a stretch beyond the
-stroke, so that the command saturates. Properties:
+stages here, and PLANT.md's sandwich with Bouc–Wen, generalised-PI, discretised-Preisach
+and network blocks for the other hysteresis kernels — and run in closed loop on a simulated
+stage, with pre-positioning (``hold``), the reference (``start_reference``) and a stretch
+beyond the stroke, so that the command saturates. Properties:
 
 - JSON: ``to_json`` → text → :func:`controller_from_json` gives the same JSON and the same
   commands bit for bit; an unknown field is a ValueError naming it;
@@ -40,7 +40,8 @@ from piezolab.identify.continuous import identification_excitation
 from piezolab.identify.procedure import identify
 from piezolab.identify.step2 import identification_signals
 from piezolab.models import LTIModel, SandwichModel
-from piezolab.models.hysteresis_models import BoucWenHysteresis, ExpandedInputNNHysteresis, GeneralizedPIHysteresis
+from piezolab.models.hysteresis_models import (BoucWenHysteresis, ExpandedInputNNHysteresis, GeneralizedPIHysteresis,
+                                               PreisachHysteresis)
 from piezolab.plants import make_plant
 from piezolab.plants.xt_stage import XT_AXES
 from piezolab.signals import design
@@ -96,8 +97,13 @@ def models() -> dict:
 
     bw = BoucWenHysteresis(a.d, a.alpha, a.beta, a.gamma)
     gpi = GeneralizedPIHysteresis((0.3, 0.9, 1.8), (0.2, 0.1, 0.05), 3.5, (0.02, -0.003), 5.0)
+    # 7 levels over L̂1's range at 0–10 V, ramps one cell wide, 28 weights ≥ 0: y(10 V) ≈ 43 µm (REF clamps)
+    levels = np.linspace(0.0, 9.0, 8)[:-1]
+    kp = PreisachHysteresis(tuple(levels), float(levels[1] - levels[0]),
+                            tuple(float(w) for w in np.random.default_rng(3).uniform(0.0, 2.5, 28)), 0.5)
     return {"hammerstein": hammerstein, "second_order": second_order, "bw": sandwich(bw, bw.inverse()),
-            "gpi": sandwich(gpi, gpi.inverse()), "nn": sandwich(network("play", 1), network("backlash_inverse", 2)),
+            "gpi": sandwich(gpi, gpi.inverse()), "preisach": sandwich(kp, kp.inverse()),
+            "nn": sandwich(network("play", 1), network("backlash_inverse", 2)),
             "zn": ziegler_nichols(hammerstein, trim=0.5)}
 
 
@@ -111,11 +117,14 @@ CASES = {
     "imc-gpi-rest-no_preview": ("imc", "xt-stage",
                                 lambda m: IMCController(m["gpi"], filter_start="rest", preview=0, reference=REF)),
     "imc-nn-no_reference": ("imc", "xt-stage", lambda m: IMCController(m["nn"], n=2, u_max=9.0)),
+    "imc-preisach": ("imc", "xt-stage", lambda m: IMCController(m["preisach"], reference=REF)),
     "ff_pid-hammerstein": ("ff_pid", "xt-stage",
                            lambda m: FeedforwardPID(m["hammerstein"], kp=m["zn"].kp, ki=m["zn"].ki, kd=m["zn"].kd,
                                                     reference=REF)),
     "ff_pid-gpi-no_reference": ("ff_pid", "xt-stage",
                                 lambda m: FeedforwardPID(m["gpi"], kp=0.05, ki=0.01, u_min=-1.0, u_max=9.5)),
+    "ff_pid-preisach": ("ff_pid", "xt-stage",
+                        lambda m: FeedforwardPID(m["preisach"], kp=0.05, ki=0.01, reference=REF)),
     "compound": ("compound", "cc-actuator",
                  lambda m: CompoundController(**m["second_order"].controller_settings(), reference=PASS)),
     "compound-no_reference": ("compound", "cc-actuator",

@@ -25,9 +25,10 @@ from piezolab.signals import design
 FS = 30000.0
 
 # family -> (a zoo member of another class, the RMS tolerance as a share of the validation span)
-OTHER_CLASS = {"gpi": ("zoo-preisach", 0.015), "bw": ("zoo-duhem", 0.005), "nn": ("zoo-pi-sym", 0.015)}
+OTHER_CLASS = {"gpi": ("zoo-preisach", 0.015), "bw": ("zoo-duhem", 0.005), "nn": ("zoo-pi-sym", 0.015),
+               "preisach": ("zoo-duhem", 0.012)}  # preisach measured 0.81 % there
 # a setting each family must refuse, by name
-BAD_SETTING = {"gpi": ("n_operators", 0), "bw": ("n_starts", 0), "nn": ("n_hidden", 0)}
+BAD_SETTING = {"gpi": ("n_operators", 0), "bw": ("n_starts", 0), "nn": ("n_hidden", 0), "preisach": ("n_levels", 0)}
 
 
 def _intermediate(plant: str, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

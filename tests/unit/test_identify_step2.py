@@ -17,6 +17,7 @@ from piezolab.identify._settings import SettingsError
 from piezolab.identify.baselines import ARXEstimator, PIEstimator
 from piezolab.identify.hysteresis_fit import (
     BoucWenFit,
+    DiscretePreisach,
     ExpandedInputNN,
     GeneralizedPI,
     NotFittedError,
@@ -24,6 +25,7 @@ from piezolab.identify.hysteresis_fit import (
     levenberg_marquardt,
 )
 from piezolab.identify.refine import refine_sandwich, sandwich_rms
+from piezolab.identify.registry import FAMILY_NAMES
 from piezolab.identify.step2 import (
     fit_sandwich,
     identification_signals,
@@ -248,7 +250,9 @@ def models_of_every_type(paths, true_h, truth):
     nn = ExpandedInputNN(max_epochs=5, parallel_epochs=2).fit(ident, targets)
     gpi = GeneralizedPI().fit(ident, targets)
     bw = BoucWenFit().fit(ident, targets)
-    models = [bw.model_, bw.inverse_model_, gpi.model_, gpi.inverse_model_, nn.model_, nn.inverse_model_]
+    preisach = DiscretePreisach().fit(ident, targets)
+    models = [bw.model_, bw.inverse_model_, gpi.model_, gpi.inverse_model_, nn.model_, nn.inverse_model_,
+              preisach.model_, preisach.inverse_model_]
     models.append(SandwichModel(truth.l1, bw.model_, truth.l2, bw.inverse_model_))
     models.append(SandwichModel(truth.l1, nn.model_, truth.l2))
     return models
@@ -257,7 +261,8 @@ def models_of_every_type(paths, true_h, truth):
 def test_json_round_trips_are_bit_exact(paths, true_h, truth):
     models = models_of_every_type(paths, true_h, truth)
     assert {m.to_json()["type"] for m in models} == {
-        "bouc_wen_h", "bouc_wen_h_inverse", "gpi_h", "gpi_h_inverse", "expanded_nn_h", "sandwich"}
+        "bouc_wen_h", "bouc_wen_h_inverse", "gpi_h", "gpi_h_inverse", "expanded_nn_h", "preisach_h",
+        "preisach_h_inverse", "sandwich"}
     assert models[5].operator == "backlash_inverse"
     u = design("xt_validation", {}, FS).samples
     for model in models:
@@ -335,7 +340,7 @@ def test_full_procedure_pins_l1_and_l2_from_step1_output(full_fit, data, truth):
 
 def test_selection_picks_the_lowest_held_out_error(full_fit):
     fit, _ = full_fit
-    assert set(fit.families) == {"nn", "gpi", "bw"} and fit.heldout == "record"
+    assert set(fit.families) == set(FAMILY_NAMES) and fit.heldout == "record"
     best = min(fit.families.values(), key=lambda r: r.heldout_max)
     assert fit.family == best.family and fit.model is fit.families[fit.family].model
     assert fit.model.h_inverse is not None  # Ĥ⁻¹ of the chosen family

@@ -799,7 +799,7 @@ export interface components {
             name: string;
             /**
              * Options
-             * @description Estimator settings; the sandwich's family: auto, nn, gpi or bw.
+             * @description Estimator settings; the sandwich's family: auto, nn, gpi, bw, preisach.
              */
             options?: {
                 [key: string]: unknown;
@@ -898,6 +898,11 @@ export interface components {
              * @enum {string}
              */
             status: "queued" | "running" | "ready" | "failed";
+            /**
+             * Warnings
+             * @description What the procedure noticed about its records, e.g. a validation record that leaves the identification records' range.
+             */
+            warnings?: string[];
         };
         /** ModelRecordRef */
         ModelRecordRef: {

@@ -106,7 +106,10 @@ export async function renderModels(root: HTMLElement, query: URLSearchParams): P
           table(["family", "held-out max |e| (µm)", "held-out RMS e (µm)", "identification RMS e (µm)", ""],
             Object.entries(model.families).map(([name, f]) => [name, num(f.heldout_max_err_um), num(f.heldout_rms_err_um),
               num(f.identification_rms_um), name === model.family ? "chosen" : ""]), { class: "compact" })) : "";
-      return [box, h("div", {}, model.name || "—", h("div", {}, h("code", { class: "small" }, model.id)), families, procedure),
+      // What the procedure noticed about its records (e.g. a validation record beyond their range).
+      const warnings = (model.warnings ?? []).map((text) => h("div", { class: "warning", "data-model-warning": model.id }, text));
+      return [box, h("div", {}, model.name || "—", h("div", {}, h("code", { class: "small" }, model.id)), ...warnings,
+        families, procedure),
         model.method ?? "?", model.stage ?? "—", model.axis ?? "—", model.plant ?? "—",
         model.source_run ? h("a", { href: `#/runs/${encodeURIComponent(model.source_run)}` }, model.source_run) : "—",
         model.family ?? "—", time(model.created ?? null), badge(model.status),
