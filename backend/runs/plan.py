@@ -11,20 +11,26 @@ import numpy as np
 
 from backend.errors import ApiError, FieldErrorBody, signal_field_path
 from backend.runs.schemas import IdentificationRunCreate, SignalSpec, TrackingRunCreate
+from piezolab.identify.step2 import PROPOSED_SIGNALS
 from piezolab.signals import SignalValidationError, design
 from services.bus.messages import StageInfo
 
-# The paper's identification records (piezolab.identify.step2.identification_signals):
-# step 1, step 2, the extra pulse sweep, the held-out chirp, and the validation signal.
-_SWEEP = {"A": 3.0, "f": 800.0, "alpha": 0.0003, "beta": 0.0006, "offset": 1.1, "n_samples": 4000}
+# The identification procedure's records (piezolab.identify.step2.PROPOSED_SIGNALS): step 1,
+# step 2, the extra pulse sweep, the held-out chirp; and the paper's validation signal.
+
+
+def _proposed(name: str) -> SignalSpec:
+    kind, params = PROPOSED_SIGNALS[name]
+    return SignalSpec(type=kind, params=dict(params))
+
+
 DEFAULT_SIGNALS: dict[str, SignalSpec] = {
-    "degenerate": SignalSpec(type="degenerated"),
-    "sweep": SignalSpec(type="swept_sine"),
-    "heldout": SignalSpec(type="xt_validation", params={"A": 2.8, "f": 500.0, "alpha": 0.0004, "beta": 0.0004,
-                                                        "offset": 1.3, "n_samples": 3000, "n_pulses": 6, "seed": 2}),
+    "degenerate": _proposed("degenerated"),
+    "sweep": _proposed("swept_sine"),
+    "heldout": _proposed("heldout"),
     "validation": SignalSpec(type="xt_validation"),
 }
-DEFAULT_EXTRA = [SignalSpec(type="xt_validation", params={**_SWEEP, "n_pulses": 10, "seed": 1})]
+DEFAULT_EXTRA = [_proposed("pulse_sweep")]
 # Play order: the records of step 1 and step 2 first, the ones only scored last.
 RECORD_ORDER = ("degenerate", "sweep", "extra", "heldout", "validation")
 

@@ -128,28 +128,37 @@ def reconstruct(l1: LTIModel, l2: LTIModel, u, y) -> tuple[np.ndarray, np.ndarra
 # --------------------------------------------------------------------------- excitation
 
 
+# The records the procedure proposes, as (signal type, parameters) for piezolab.signals.design:
+# the one definition (the backend's identification runs play these by default, backend/runs/plan.py).
+PULSE_SWEEP_PULSES = 10
+_SWEEP = {"A": 3.0, "f": 800.0, "alpha": 0.0003, "beta": 0.0006, "offset": 1.1, "n_samples": 4000}
+PROPOSED_SIGNALS: dict[str, tuple[str, dict[str, Any]]] = {
+    "degenerated": ("degenerated", {}),
+    "swept_sine": ("swept_sine", {}),
+    "pulse_sweep": ("xt_validation", {**_SWEEP, "n_pulses": PULSE_SWEEP_PULSES, "seed": 1}),
+    "heldout": ("xt_validation", {"A": 2.8, "f": 500.0, "alpha": 0.0004, "beta": 0.0004, "offset": 1.3,
+                                  "n_samples": 3000, "n_pulses": 6, "seed": 2}),
+}
+
+
 def identification_signals(fs: float = 30000.0) -> dict[str, np.ndarray]:
-    """The records this module's procedure is meant for (commands in V; run them from rest).
+    """The records this module's procedure is meant for (commands in V; run them from rest),
+    designed from :data:`PROPOSED_SIGNALS`.
 
     - ``degenerated``: step 1's record (XT eq. 5–6, defaults);
     - ``swept_sine``: the paper's sweep u2 (eq. 21: 3 V, 800 Hz, 4000 samples);
-    - ``pulse_sweep``: the same sweep plus 10 pulses of ±10 V, 3 samples (seed 1) — the
-      extra identification record: it moves ŵ1 in steps and to levels the validation
-      pulses reach and the plain sweep does not;
+    - ``pulse_sweep``: the same sweep plus :data:`PULSE_SWEEP_PULSES` pulses of ±10 V, 3 samples
+      (seed 1) — the extra identification record: it moves ŵ1 in steps and to levels the
+      validation pulses reach and the plain sweep does not. (60 pulses lowered the zoo's errors
+      with pulses in a probe — zoo-pi-asym 2.50 → 0.65 µm, zoo-kp 1.22 → 0.40 — but moved
+      ``xt-stage``'s identified L̂2 impulse response 1.2 % off the plant's and, at 30 pulses,
+      its delay estimate by a sample; kept at 10 until that is understood);
     - ``heldout``: for choosing the family, a different chirp (2.8 V, 500 Hz, decays 4e−4,
       offset 1.3 V, 3000 samples) with 6 pulses at seed 2 — not the validation signal.
     """
     from piezolab.signals import design
 
-    sweep = {"A": 3.0, "f": 800.0, "alpha": 0.0003, "beta": 0.0006, "offset": 1.1, "n_samples": 4000}
-    return {
-        "degenerated": design("degenerated", {}, fs).samples,
-        "swept_sine": design("swept_sine", {}, fs).samples,
-        "pulse_sweep": design("xt_validation", {**sweep, "n_pulses": 10, "seed": 1}, fs).samples,
-        "heldout": design("xt_validation", {"A": 2.8, "f": 500.0, "alpha": 0.0004, "beta": 0.0004,
-                                            "offset": 1.3, "n_samples": 3000, "n_pulses": 6, "seed": 2},
-                          fs).samples,
-    }
+    return {name: design(kind, params, fs).samples for name, (kind, params) in PROPOSED_SIGNALS.items()}
 
 
 # --------------------------------------------------------------------------- the procedure
