@@ -598,9 +598,33 @@ def _check_kp(owner: str, levels, width, weights, linear) -> None:
         raise ValueError(f"{owner}.levels: must be non-decreasing")
 
 
+@dataclass(frozen=True)
+class _PreisachGrid:
+    """The parameters a discretised Preisach operator and its inverse share, and their JSON form
+    (``model_type`` is set by :func:`~piezolab.models.base.register_model` on each subclass)."""
+
+    levels: tuple[float, ...]
+    width: float
+    weights: tuple[float, ...]
+    linear: float
+    fitted_on: dict[str, Any] | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        _check_kp(type(self).__name__, self.levels, self.width, self.weights, self.linear)
+
+    def to_json(self) -> dict[str, Any]:
+        params = {"levels": list(self.levels), "width": float(self.width), "weights": list(self.weights),
+                  "linear": float(self.linear)}
+        return envelope(self.model_type, params, self.fitted_on)
+
+    @classmethod
+    def _from_params(cls, params: dict[str, Any], fitted_on: dict[str, Any] | None):
+        return cls(tuple(params["levels"]), params["width"], tuple(params["weights"]), params["linear"], fitted_on)
+
+
 @register_model("preisach_h")
 @dataclass(frozen=True)
-class PreisachHysteresis:
+class PreisachHysteresis(_PreisachGrid):
     """A discretised Preisach operator: w2 = p0·w1 + Σ μ_ij s_ij[w1] (ramp hysterons on a grid).
 
     s_ij are the states of :func:`piezolab.hysteresis.kp_hysterons` on ``levels`` with ramp
@@ -611,15 +635,6 @@ class PreisachHysteresis:
     (:class:`PreisachInverse`). It assumes no form of the stage's hysteresis beyond the
     Preisach properties (rate independence, wiping out, congruent minor loops).
     """
-
-    levels: tuple[float, ...]
-    width: float
-    weights: tuple[float, ...]
-    linear: float
-    fitted_on: dict[str, Any] | None = field(default=None, compare=False)
-
-    def __post_init__(self) -> None:
-        _check_kp("PreisachHysteresis", self.levels, self.width, self.weights, self.linear)
 
     @property
     def n_hysterons(self) -> int:
@@ -658,42 +673,18 @@ class PreisachHysteresis:
             jac = lfilter(then[0], then[1], jac, axis=0)
         return linear * x + states @ weights, jac
 
-    def to_json(self) -> dict[str, Any]:
-        params = {"levels": list(self.levels), "width": float(self.width), "weights": list(self.weights),
-                  "linear": float(self.linear)}
-        return envelope("preisach_h", params, self.fitted_on)
-
-    @classmethod
-    def _from_params(cls, params: dict[str, Any], fitted_on: dict[str, Any] | None) -> "PreisachHysteresis":
-        return cls(tuple(params["levels"]), params["width"], tuple(params["weights"]), params["linear"], fitted_on)
-
 
 @register_model("preisach_h_inverse")
 @dataclass(frozen=True)
-class PreisachInverse:
+class PreisachInverse(_PreisachGrid):
     """Inverse of :class:`PreisachHysteresis`: w1 = H⁻¹[w2] from rest, solved per sample
     (:func:`piezolab.hysteresis.kp_inverse`: the output is increasing and piecewise linear
     in the input from any state, so each sample's root is unique; exact to 1e-12)."""
 
-    levels: tuple[float, ...]
-    width: float
-    weights: tuple[float, ...]
-    linear: float
-    fitted_on: dict[str, Any] | None = field(default=None, compare=False)
-
     def __post_init__(self) -> None:
-        _check_kp("PreisachInverse", self.levels, self.width, self.weights, self.linear)
+        super().__post_init__()
         if not self.linear > 0.0 or min(self.weights, default=0.0) < 0.0:
             raise ValueError("PreisachInverse: the operator must be increasing (linear > 0, weights >= 0)")
 
     def simulate(self, w2) -> np.ndarray:
         return kp_inverse(_path(w2, "w2"), *_kp_arrays(self))
-
-    def to_json(self) -> dict[str, Any]:
-        params = {"levels": list(self.levels), "width": float(self.width), "weights": list(self.weights),
-                  "linear": float(self.linear)}
-        return envelope("preisach_h_inverse", params, self.fitted_on)
-
-    @classmethod
-    def _from_params(cls, params: dict[str, Any], fitted_on: dict[str, Any] | None) -> "PreisachInverse":
-        return cls(tuple(params["levels"]), params["width"], tuple(params["weights"]), params["linear"], fitted_on)
