@@ -28,7 +28,7 @@ default). How it differs from XT, and why (figures: ``xt-stage`` X, seed 0):
 * **Several linear starts.** Started from the step-1 linear parts, the refinement falls into
   a local minimum on ``xt-stage`` (a pole of L̂2 cancelled by its zero); a neutral start
   (poles at 0.5 and 0, gain from step 1) does not. The parametric families (Bouc–Wen,
-  generalised PI) are refined from both starts and the lower identification error wins;
+  generalised PI) are refined from both starts and the lower held-out error wins;
   the network starts from the best refined linear parts found (its step 2 reconstructs
   with them): training it twice would take most of the time budget.
 * **Identification records**: the degenerated record, the paper's sweep and any ``extra``
@@ -570,12 +570,20 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     for name in (n for n in names if n not in _PARAMETRIC):
         run(name, label, *pinned)
 
+    def heldout_key(entry) -> tuple[float, float]:
+        hmax, hrms = _errors(entry[3], held[0], held[1], held[2])
+        return (hmax, hrms) if select_by == "max" else (hrms, hmax)
+
     results: dict[str, FamilyResult] = {}
     for name in names:
         if name not in tried:
             failed.setdefault(name, "; ".join(v for k, v in failed.items() if k.startswith(f"{name}@")) or "no start")
             continue
-        rms, est, two_step, refined_model, secs = min(tried[name].values(), key=lambda v: v[0])
+        # The family's start (and so its size: the 16- or 48-play projection) is chosen on the
+        # held-out record like the family itself, not on the identification error, which the
+        # larger start always lowers (zoo-bw-asym: the 48-play start fitted the records better
+        # and missed validation by 3.57 µm where the 16-play one missed by 1.84).
+        rms, est, two_step, refined_model, secs = min(tried[name].values(), key=heldout_key)
         start = next(s for s, v in tried[name].items() if v[3] is refined_model)
         trimmed = _without_negligible_lead(refined_model)
         if trimmed is not refined_model:
