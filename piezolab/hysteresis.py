@@ -607,7 +607,7 @@ def kp_inverse_step(levels, width, weights, linear, s, target):
     bracket that bisection narrows whenever a Newton step would leave it (tolerance 1e-12
     relative to the bracket).
     """
-    total = linear * 0.0
+    total = 0.0
     for c in range(weights.shape[0]):
         total += weights[c]
     # p0·x ≤ F(x) ≤ p0·x + Σμ: the root lies in [(target − Σμ)/p0, target/p0]

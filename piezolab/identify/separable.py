@@ -194,10 +194,9 @@ def preisach_projection(records: Sequence[tuple[np.ndarray, np.ndarray]], l1: LT
     design = np.vstack([lfilter(l2.b, l2.a, np.column_stack([w, kp_hysterons(w, levels, width)]), axis=0)
                         for w in w1s])
     y = np.concatenate([y for _, y in records]) - (0.0 if fit_offset else offset)
-    x_all = np.concatenate(w1s)
-    y_lin = np.concatenate([lfilter(l2.b, l2.a, w) for w in w1s])
-    p_min = min_linear * abs(float(y_lin @ y) / max(float(y_lin @ y_lin), 1e-300)) if len(x_all) else 0.0
-    target = y - p_min * design[:, 0]
+    y_lin = design[:, 0]  # L̂2[ŵ1]: the linear term's column
+    p_min = min_linear * abs(float(y_lin @ y) / max(float(y_lin @ y_lin), 1e-300))
+    target = y - p_min * y_lin
     if fit_offset:
         theta = nonnegative_ridge(np.column_stack([np.ones(len(y)), design]), target, ridge, free=1)
         c, theta = float(theta[0]), theta[1:]

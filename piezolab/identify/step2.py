@@ -535,7 +535,7 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
         # at the chosen structure the projection is run again on FINE_OPERATORS: a play whose
         # threshold falls between two of a coarse grid's is approximated with an error of the
         # order of its weight times half the spacing (measured on PI-type zoo members: 16 plays
-        # 0.088 µm, 64 plays 0.019 µm). Both are refined; the lower identification error wins.
+        # 0.088 µm, 64 plays 0.019 µm). Both are refined; the lower held-out error wins (below).
         try:
             l1p, l2p = projected_model[3].l1, projected_model[3].l2
             projections[f"structure (gpi, {FINE_OPERATORS} plays)"] = projected(
