@@ -276,9 +276,13 @@ def _salvage_from_stage(activity: RunActivity, stage: StageClient, owner: str) -
     """The control service died mid-run: the stage stopped by itself and kept the loop's record; log what is missing."""
     deadline = time.monotonic() + SALVAGE_WAIT_S
     try:
-        while stage.status().state == "running" and time.monotonic() < deadline:
-            time.sleep(0.02)  # the stage stops within 1 ms of stage time once it sees the holder's token go
+        # The stage stops within 1 ms of stage time once it sees the holder's token go, then
+        # ramps to safe ("aborting"): its record is final only when its header says the loop is
+        # no longer running (a record taken while "aborting" can miss the loop's last block).
         kept = stage.last_record()
+        while kept.header.get("running") and time.monotonic() < deadline:
+            time.sleep(0.02)
+            kept = stage.last_record()
     except RemoteError:
         return  # the stage is gone too: what was relayed is all there is
     if kept.header.get("owner") != owner or not kept.n_samples:

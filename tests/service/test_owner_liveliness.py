@@ -76,9 +76,11 @@ def test_a_killed_control_service_leaves_the_stage_safe_and_free(stage, placemen
         control.wait()
         after = _until(lambda: (s := client.status()).state == "idle" and s.owner is None and s, "stage not freed")
         assert after.fault is None and all(value == 0.0 for value in after.last_applied.values())
+        # The events are published before the stage answers idle, but on another path (pub/sub,
+        # not query/reply): a status reply can arrive first, so wait for them (bounded).
+        _until(lambda: any(event["event"] == "safe_state" for event in events), f"no safe_state event: {events}", 10)
         reasons = [event["detail"] for event in events if event["event"] == "aborted"]
         assert any("went away" in reason and "own/alive" in reason for reason in reasons), events
-        assert any(event["event"] == "safe_state" for event in events), events
         assert not any(event["event"] == "watchdog" for event in events), events
         lease = client.acquire("test:next").lease  # no 30 s wait for the dead holder's lease
         client.release(lease)
