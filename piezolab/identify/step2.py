@@ -178,6 +178,7 @@ class FamilyResult:
     start: str  # which linear start the refined model came from
     seconds: dict[str, float] = field(default_factory=dict)
     starts: dict[str, float] = field(default_factory=dict)  # identification RMS per start tried
+    structure: LinearStructure | None = None  # the linear structure it was refined at
 
 
 @dataclass
@@ -210,7 +211,8 @@ class SandwichFit:
             "structure_label": self.structure.label() if self.structure else None,
             "structures": self.structures,
             "families": {name: {"heldout_max_err_um": r.heldout_max, "heldout_rms_err_um": r.heldout_rms,
-                                "identification_rms_um": r.identification_rms, "start": r.start}
+                                "identification_rms_um": r.identification_rms, "start": r.start,
+                                "structure_label": r.structure.label() if r.structure else None}
                          for name, r in self.families.items()},
             "failed": dict(self.failed),
             "offset_um": float(self.model.offset), "offset_start_um": float(self.offset_start),
@@ -342,7 +344,7 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     ``fit_offset``: estimate the sensor offset c (ŷ = L̂2 Ĥ L̂1 u + c) from the records.
     """
     from piezolab.identify.structure import (LinearStructure, estimate_delay, grown, neutral_parts,
-                                             rest_offset, smallest_structure)
+                                             rest_offset, smallest_structures)
 
     if family != "auto" and family not in FAMILIES:
         raise ValueError(f"family: must be 'auto' or one of {sorted(FAMILIES)}, got {family!r}")
@@ -460,156 +462,181 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             by_structure[candidate] = fits
             return scored[candidate]
 
-        # Greedy search from the smallest physical structure: the best neighbour (one more pole in
-        # L̂1 or L̂2, a sample more or less of delay) while it lowers the held-out RMS error by more
-        # than PARSIMONY, and at most MAX_STRUCTURES candidates scored.
-        current = smallest_structure(delay, fixed_l1=fixed_l1 is not None,
-                                     l1_delay=fixed_l1.delay if fixed_l1 is not None else 0)
-        best = score(current)
-        while True:
-            options = []
-            for candidate in grown(current, fixed_l1=fixed_l1 is not None):
-                if candidate in scored or len(scored) < MAX_STRUCTURES:  # at most MAX_STRUCTURES scored
-                    options.append((score(candidate), candidate))
-            if not options:
-                break
-            value, candidate = min(options, key=lambda o: o[0])
-            if not value < (1.0 - PARSIMONY) * best:
-                break
-            current, best = candidate, value
-        if not np.isfinite(best):
+        # Greedy searches, one from each smallest physical structure: the best neighbour (one
+        # more pole in L̂1 or L̂2, a sample more or less of delay) while it lowers the held-out RMS
+        # error by more than PARSIMONY, at most MAX_STRUCTURES candidates scored per search.
+        ends: list[tuple[float, LinearStructure]] = []
+        for current in smallest_structures(delay, fixed_l1=fixed_l1 is not None,
+                                           l1_delay=fixed_l1.delay if fixed_l1 is not None else 0):
+            best, seen = score(current), {current}
+            while True:
+                options = []
+                for candidate in grown(current, fixed_l1=fixed_l1 is not None):
+                    if candidate in seen or len(seen) < MAX_STRUCTURES:
+                        seen.add(candidate)
+                        options.append((score(candidate), candidate))
+                if not options:
+                    break
+                value, candidate = min(options, key=lambda o: o[0])
+                if not value < (1.0 - PARSIMONY) * best:
+                    break
+                current, best = candidate, value
+            ends.append((best, current))
+        ends = [end for end in ends if np.isfinite(end[0])]
+        if not ends:
             raise ValueError("structure: no candidate linear structure could be fitted: " + "; ".join(
                 f"{e['label']}: {e['families']}" for e in structures))
-        structure = current
-        for entry in structures:
-            entry["chosen"] = entry["structure"] == structure.to_json()
+        # Each search's end goes on to the full refinement: the cheap families' held-out error
+        # that steered the searches is too coarse to choose between them (zoo-resonant: the
+        # Hammerstein-shaped end scored 0.054 µm against 0.07, and refined to 0.87 µm max
+        # against 0.012).
+        finalists = list(dict.fromkeys(end for _, end in sorted(ends, key=lambda e: e[0])))
         timings["structure"] = time.perf_counter() - t0
+    else:
+        finalists = [structure]
 
-    # -- starts of the refinement at that structure
-    l1_s1 = l2_s1 = None
-    step1_failure = None
-    starts: dict[str, tuple[LTIModel, LTIModel]] = {}
-    if fixed_l1 is None and step1 is None and degenerate is not None and structure.q1 < 0:
-        # XT's step 1 writes L̂1 with at least one sample of delay (eq. 5–6's regressors start at
-        # u(k − q1 − 1), q1 ≥ 0); a stage whose whole delay is one sample has none left for L̂1.
-        step1_failure = (f"not run: XT's step 1 needs q1 >= 0 (a sample of delay in L1) and the structure "
-                         f"chosen from the data has q1 = {structure.q1}; the refinement starts from the others")
-    elif fixed_l1 is None and (step1 is not None or degenerate is not None):
-        t = time.perf_counter()
-        try:
-            l1_s1, l2_s1 = _step1_models(step1, *(degenerate or (None, None)), structure)
-            starts["step1"] = (_stabilised(l1_s1), _stabilised(l2_s1))
-        except Exception as error:  # noqa: BLE001 - step 1 is a start among others
-            step1_failure = _failure(error)
-        timings["step1"] = time.perf_counter() - t
-    l1_n, l2_n = neutral_parts(structure)
-    l1_n = fixed_l1 if fixed_l1 is not None else LTIModel(
-        tuple(v * slope / max(l2_n.dc_gain, 1e-12) / max(l1_n.dc_gain, 1e-12) for v in l1_n.b), l1_n.a)
-    starts["neutral"] = (l1_n, l2_n)
-    tried: dict[str, dict[str, tuple]] = {}
-    for name, result in by_structure.get(structure, {}).items():
-        # the selection's own fits from the neutral start (fewer epochs: refined on from there)
-        starts[f"structure ({name})"] = (result[3].l1, result[3].l2)
-    if fixed_l1 is not None:
-        starts = {name: (fixed_l1, l2) for name, (_, l2) in starts.items()}
-
+    # -- step 1, step 2 per family and the refinement, at each finalist structure
     names = list(FAMILIES) if family == "auto" else [family]
-    failed: dict[str, str] = {"step1": step1_failure} if step1_failure else {}
-    t_families = time.perf_counter()
 
-    def run(name: str, start: str, l1: LTIModel, l2: LTIModel):
-        if start in tried.get(name, {}):
-            return
-        try:
-            tried.setdefault(name, {})[start] = refined(name, start, l1, l2, epochs[name])
-        except Exception as error:  # noqa: BLE001 - one start failing must not sink the family
-            failed[f"{name}@{start}"] = _failure(error)
-            if not tried[name]:
-                del tried[name]
-
-    projected_model = by_structure.get(structure, {}).get("gpi")
-    projections = {}
-    if "gpi" in names and projected_model is not None:
-        projections["structure (gpi)"] = projected_model
-        # The structure search projects on SEPARABLE_OPERATORS plays (it scores many candidates);
-        # at the chosen structure the projection is run again on FINE_OPERATORS: a play whose
-        # threshold falls between two of a coarse grid's is approximated with an error of the
-        # order of its weight times half the spacing (measured on PI-type zoo members: 16 plays
-        # 0.088 µm, 64 plays 0.019 µm). Both are refined; the lower held-out error wins (below).
-        try:
-            l1p, l2p = projected_model[3].l1, projected_model[3].l2
-            projections[f"structure (gpi, {FINE_OPERATORS} plays)"] = projected(
-                structure, l1p, l2p, SEPARABLE_NFEV, n_operators=FINE_OPERATORS)
-        except Exception as error:  # noqa: BLE001 - the coarse projection still starts the family
-            failed[f"gpi@structure (gpi, {FINE_OPERATORS} plays)"] = _failure(error)
-    for start_name, projection in projections.items():
-        # the projection's generalised PI, refined on (its weights and linear parts are the start)
-        try:
+    def families_at(structure: LinearStructure):
+        """Every family refined at one linear structure, from its starts: (results, failed, L̂1, L̂2 of step 1)."""
+        l1_s1 = l2_s1 = None
+        step1_failure = None
+        starts: dict[str, tuple[LTIModel, LTIModel]] = {}
+        if fixed_l1 is None and step1 is None and degenerate is not None and structure.q1 < 0:
+            # XT's step 1 writes L̂1 with at least one sample of delay (eq. 5–6's regressors start at
+            # u(k − q1 − 1), q1 ≥ 0); a stage whose whole delay is one sample has none left for L̂1.
+            step1_failure = (f"not run: XT's step 1 needs q1 >= 0 (a sample of delay in L1) and the structure "
+                             f"chosen from the data has q1 = {structure.q1}; the refinement starts from the others")
+        elif fixed_l1 is None and (step1 is not None or degenerate is not None):
             t = time.perf_counter()
-            model = refine_sandwich(projection[3].with_parts(fitted_on={"start": "separable"}), records,
-                                    max_epochs=epochs["gpi"], fit_offset=fit_offset,
-                                    hold_l1_gain=True if fixed_l1 is not None else None,
-                                    hold_l1=fixed_l1 is not None)
-            tried.setdefault("gpi", {})[start_name] = (
-                float(model.fitted_on["rms_after"]), None, projection[3], model,
-                {"step2": projection[4]["step2"], "refine": time.perf_counter() - t})
-        except Exception as error:  # noqa: BLE001 - the family's other starts still run
-            failed[f"gpi@{start_name}"] = _failure(error)
-    for name in (n for n in names if n in _PARAMETRIC):
-        for start, (l1, l2) in starts.items():
-            if start.startswith("structure (") and start != f"structure ({name})":
-                continue  # another family's linear parts: the network's business, not this family's
-            if start == "neutral" and f"structure ({name})" in starts:
-                continue  # the selection refined this family from the neutral start already: go on from there
-            run(name, start, l1, l2)
-    pinned, label = starts.get("structure", starts.get("step1", starts["neutral"])), "structure"
-    if tried:  # the best refined linear parts: the network's start
-        rms, best_name, best_start = min((v[0], n, s) for n, d in tried.items() for s, v in d.items())
-        best_model = tried[best_name][best_start][3]
-        pinned, label = (best_model.l1, best_model.l2), f"pinned by {best_name}"
-    for name in (n for n in names if n not in _PARAMETRIC):
-        run(name, label, *pinned)
+            try:
+                l1_s1, l2_s1 = _step1_models(step1, *(degenerate or (None, None)), structure)
+                starts["step1"] = (_stabilised(l1_s1), _stabilised(l2_s1))
+            except Exception as error:  # noqa: BLE001 - step 1 is a start among others
+                step1_failure = _failure(error)
+            timings["step1"] = timings.get("step1", 0.0) + time.perf_counter() - t
+        l1_n, l2_n = neutral_parts(structure)
+        l1_n = fixed_l1 if fixed_l1 is not None else LTIModel(
+            tuple(v * slope / max(l2_n.dc_gain, 1e-12) / max(l1_n.dc_gain, 1e-12) for v in l1_n.b), l1_n.a)
+        starts["neutral"] = (l1_n, l2_n)
+        tried: dict[str, dict[str, tuple]] = {}
+        for name, result in by_structure.get(structure, {}).items():
+            # the selection's own fits from the neutral start (fewer epochs: refined on from there)
+            starts[f"structure ({name})"] = (result[3].l1, result[3].l2)
+        if fixed_l1 is not None:
+            starts = {name: (fixed_l1, l2) for name, (_, l2) in starts.items()}
 
-    def heldout_key(entry) -> tuple[float, float]:
-        hmax, hrms = _errors(entry[3], held[0], held[1], held[2])
-        return (hmax, hrms) if select_by == "max" else (hrms, hmax)
+        failed: dict[str, str] = {"step1": step1_failure} if step1_failure else {}
 
+        def run(name: str, start: str, l1: LTIModel, l2: LTIModel):
+            if start in tried.get(name, {}):
+                return
+            try:
+                tried.setdefault(name, {})[start] = refined(name, start, l1, l2, epochs[name])
+            except Exception as error:  # noqa: BLE001 - one start failing must not sink the family
+                failed[f"{name}@{start}"] = _failure(error)
+                if not tried[name]:
+                    del tried[name]
+
+        projected_model = by_structure.get(structure, {}).get("gpi")
+        projections = {}
+        if "gpi" in names and projected_model is not None:
+            projections["structure (gpi)"] = projected_model
+            # The structure search projects on SEPARABLE_OPERATORS plays (it scores many candidates);
+            # at the chosen structure the projection is run again on FINE_OPERATORS: a play whose
+            # threshold falls between two of a coarse grid's is approximated with an error of the
+            # order of its weight times half the spacing (measured on PI-type zoo members: 16 plays
+            # 0.088 µm, 64 plays 0.019 µm). Both are refined; the lower held-out error wins (below).
+            try:
+                l1p, l2p = projected_model[3].l1, projected_model[3].l2
+                projections[f"structure (gpi, {FINE_OPERATORS} plays)"] = projected(
+                    structure, l1p, l2p, SEPARABLE_NFEV, n_operators=FINE_OPERATORS)
+            except Exception as error:  # noqa: BLE001 - the coarse projection still starts the family
+                failed[f"gpi@structure (gpi, {FINE_OPERATORS} plays)"] = _failure(error)
+        for start_name, projection in projections.items():
+            # the projection's generalised PI, refined on (its weights and linear parts are the start)
+            try:
+                t = time.perf_counter()
+                model = refine_sandwich(projection[3].with_parts(fitted_on={"start": "separable"}), records,
+                                        max_epochs=epochs["gpi"], fit_offset=fit_offset,
+                                        hold_l1_gain=True if fixed_l1 is not None else None,
+                                        hold_l1=fixed_l1 is not None)
+                tried.setdefault("gpi", {})[start_name] = (
+                    float(model.fitted_on["rms_after"]), None, projection[3], model,
+                    {"step2": projection[4]["step2"], "refine": time.perf_counter() - t})
+            except Exception as error:  # noqa: BLE001 - the family's other starts still run
+                failed[f"gpi@{start_name}"] = _failure(error)
+        for name in (n for n in names if n in _PARAMETRIC):
+            for start, (l1, l2) in starts.items():
+                if start.startswith("structure (") and start != f"structure ({name})":
+                    continue  # another family's linear parts: the network's business, not this family's
+                if start == "neutral" and f"structure ({name})" in starts:
+                    continue  # the selection refined this family from the neutral start already: go on from there
+                run(name, start, l1, l2)
+        pinned, label = starts.get("structure", starts.get("step1", starts["neutral"])), "structure"
+        if tried:  # the best refined linear parts: the network's start
+            rms, best_name, best_start = min((v[0], n, s) for n, d in tried.items() for s, v in d.items())
+            best_model = tried[best_name][best_start][3]
+            pinned, label = (best_model.l1, best_model.l2), f"pinned by {best_name}"
+        for name in (n for n in names if n not in _PARAMETRIC):
+            run(name, label, *pinned)
+
+        def heldout_key(entry) -> tuple[float, float]:
+            hmax, hrms = _errors(entry[3], held[0], held[1], held[2])
+            return (hmax, hrms) if select_by == "max" else (hrms, hmax)
+
+        results: dict[str, FamilyResult] = {}
+        for name in names:
+            if name not in tried:
+                failed.setdefault(name, "; ".join(v for k, v in failed.items() if k.startswith(f"{name}@")) or "no start")
+                continue
+            # The family's start (and so its size: the 16- or 48-play projection) is chosen on the
+            # held-out record like the family itself, not on the identification error, which the
+            # larger start always lowers (zoo-bw-asym: the 48-play start fitted the records better
+            # and missed validation by 3.57 µm where the 16-play one missed by 1.84).
+            rms, est, two_step, refined_model, secs = min(tried[name].values(), key=heldout_key)
+            start = next(s for s, v in tried[name].items() if v[3] is refined_model)
+            trimmed = _without_negligible_lead(refined_model)
+            if trimmed is not refined_model:
+                # A spare leading term (room for a delay estimated early) that the fit left near 0 is
+                # taken out, so the model's delay is the stage's: an inverse (IMC, feedforward) of an
+                # L̂1 whose first coefficient is ~0 has a zero far outside the unit circle.
+                if name == "preisach":  # projected again at the trimmed L̂1 (this family is not LM-refined)
+                    refined_model = preisach_projected(trimmed.l1, trimmed.l2)[3]
+                else:
+                    refined_model = refine_sandwich(trimmed, records, max_epochs=TRIM_EPOCHS, fit_offset=fit_offset,
+                                                    hold_l1_gain=True if fixed_l1 is not None else None,
+                                                    hold_l1=fixed_l1 is not None)
+            hmax, hrms = _errors(refined_model, held[0], held[1], held[2])
+            if not np.isfinite(hmax):
+                failed[name] = "its free run on the held-out record is not finite"
+                continue
+            secs = dict(secs)
+            secs["total"] = sum(v[4]["step2"] + v[4]["refine"] for v in tried[name].values())
+            results[name] = FamilyResult(name, refined_model, two_step, est, hmax, hrms, rms, start, secs,
+                                         {s: v[0] for s, v in tried[name].items()}, structure)
+        failed = {k: v for k, v in failed.items() if k == "step1" or "@" not in k or k.split("@")[0] not in results}
+        return results, failed, l1_s1, l2_s1
+
+    key = (lambda r: (r.heldout_max, r.heldout_rms)) if select_by == "max" else (lambda r: (r.heldout_rms, r.heldout_max))
+    t_families = time.perf_counter()
+    attempts = [(candidate, *families_at(candidate)) for candidate in finalists]
     results: dict[str, FamilyResult] = {}
-    for name in names:
-        if name not in tried:
-            failed.setdefault(name, "; ".join(v for k, v in failed.items() if k.startswith(f"{name}@")) or "no start")
-            continue
-        # The family's start (and so its size: the 16- or 48-play projection) is chosen on the
-        # held-out record like the family itself, not on the identification error, which the
-        # larger start always lowers (zoo-bw-asym: the 48-play start fitted the records better
-        # and missed validation by 3.57 µm where the 16-play one missed by 1.84).
-        rms, est, two_step, refined_model, secs = min(tried[name].values(), key=heldout_key)
-        start = next(s for s, v in tried[name].items() if v[3] is refined_model)
-        trimmed = _without_negligible_lead(refined_model)
-        if trimmed is not refined_model:
-            # A spare leading term (room for a delay estimated early) that the fit left near 0 is
-            # taken out, so the model's delay is the stage's: an inverse (IMC, feedforward) of an
-            # L̂1 whose first coefficient is ~0 has a zero far outside the unit circle.
-            if name == "preisach":  # projected again at the trimmed L̂1 (this family is not LM-refined)
-                refined_model = preisach_projected(trimmed.l1, trimmed.l2)[3]
-            else:
-                refined_model = refine_sandwich(trimmed, records, max_epochs=TRIM_EPOCHS, fit_offset=fit_offset,
-                                                hold_l1_gain=True if fixed_l1 is not None else None,
-                                                hold_l1=fixed_l1 is not None)
-        hmax, hrms = _errors(refined_model, held[0], held[1], held[2])
-        if not np.isfinite(hmax):
-            failed[name] = "its free run on the held-out record is not finite"
-            continue
-        secs = dict(secs)
-        secs["total"] = sum(v[4]["step2"] + v[4]["refine"] for v in tried[name].values())
-        results[name] = FamilyResult(name, refined_model, two_step, est, hmax, hrms, rms, start, secs,
-                                     {s: v[0] for s, v in tried[name].items()})
-    failed = {k: v for k, v in failed.items() if k == "step1" or "@" not in k or k.split("@")[0] not in results}
+    for candidate, found, _, _, _ in attempts:
+        for name, result in found.items():  # a family at its best structure, by the held-out record
+            if name not in results or key(result) < key(results[name]):
+                results[name] = result
     if not results:
         raise ValueError("family: every hysteresis family failed: "
-                         + "; ".join(f"{k}: {v}" for k, v in failed.items()))
-    key = (lambda r: (r.heldout_max, r.heldout_rms)) if select_by == "max" else (lambda r: (r.heldout_rms, r.heldout_max))
+                         + "; ".join(f"{k}: {v}" for _, _, dropped, _, _ in attempts for k, v in dropped.items()))
     chosen = min(results.values(), key=key).family
+    structure = results[chosen].structure
+    _, _, failed, l1_s1, l2_s1 = next(a for a in attempts if a[0] == structure)
+    failed = {k: v for k, v in failed.items() if k == "step1" or k.split("@")[0] not in results}
+    for entry in structures:
+        entry["chosen"] = entry["structure"] == structure.to_json()
+        entry["refined"] = entry["structure"] in [c.to_json() for c in finalists]
     timings["step2_refine"] = time.perf_counter() - t_families
 
     for name, r in results.items():

@@ -14,15 +14,20 @@ records, never assumed:
   rate-independent Ĥ commutes with a pure delay (its output depends on the path of its
   input only), so where the delay sits in the sandwich does not change its output: it is
   given to L̂1 and L̂2 keeps the one sample its key term b21 needs;
-- **orders** (:func:`smallest_structure`, :func:`grown`): from a first-order driver and a
-  one-mode flexure, one more pole in L̂1 or in L̂2, or a sample more or less of delay, at a time, each candidate refined with the cheap parametric
-  families and scored on the held-out record (``step2.fit_sandwich``), for as long as a
-  larger structure lowers the held-out RMS error by more than :data:`PARSIMONY`. The
-  linear structure hides behind the hysteresis model's misfit unless the family can fit
-  the record, so a structure counts with the better of its families.
+- **orders** (:func:`smallest_structures`, :func:`grown`): from a first-order driver and a
+  one-mode flexure, and from a static L̂1 before the same flexure with free zeros (the
+  Hammerstein shape), one more pole in L̂1 or in L̂2, or a sample more or less of delay, at
+  a time, each candidate refined with the cheap parametric families and scored on the
+  held-out record (``step2.fit_sandwich``), for as long as a larger structure lowers the
+  held-out RMS error by more than :data:`PARSIMONY`. The linear structure hides behind the
+  hysteresis model's misfit unless the family can fit the record, so a structure counts
+  with the better of its families; the two searches' ends are compared after the full
+  refinement of every family, on the held-out record.
 
 Every numerator has as many free terms as its denominator has poles (a zero-order-hold
-discretisation of an n-th order driver has n numerator terms), L̂1's :data:`SPARE_LEAD` more.
+discretisation of an n-th order driver has n numerator terms), L̂1's :data:`SPARE_LEAD` more
+(a static L̂1 has one term and those); in the Hammerstein-shaped chain L̂2 has
+:data:`SPARE_LEAD` more too.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ import numpy as np
 from piezolab.models.lti import LTIModel
 
 __all__ = ["LinearStructure", "MAX_ORDER", "PARSIMONY", "candidate_structures", "estimate_delay", "grown",
-           "neutral_parts", "rest_offset", "smallest_structure"]
+           "neutral_parts", "rest_offset", "smallest_structure", "smallest_structures"]
 
 PARSIMONY = 0.05  # a larger structure must lower the held-out RMS error by more than 5 %
 _FIR_LAGS = 16
@@ -133,6 +138,25 @@ def estimate_delay(records: Sequence[tuple[np.ndarray, np.ndarray]], *, max_dela
 
 MAX_DELAY = 6  # samples of L̂1's delay q1 the search may reach
 MAX_ORDER = 4  # per linear part: a driver of up to 3rd order, a flexure of 2nd plus a slow (creep) pole
+
+
+def smallest_structures(total_delay: int, *, fixed_l1: bool = False, l1_delay: int = 0) -> list[LinearStructure]:
+    """Where the searches start: :func:`smallest_structure`, and (L̂1 free) the same flexure
+    behind a static L̂1 (a gain at the delay, :data:`SPARE_LEAD` terms of room) with
+    :data:`SPARE_LEAD` more numerator terms in L̂2.
+
+    The second is the Hammerstein shape inside the sandwich: every pole behind Ĥ and L̂2's
+    zeros free, which a stage whose driver is fast against its flexure, or whose hysteresis
+    acts on the driver's output nearly unfiltered, fits better than a pole in L̂1 (zoo members
+    with a 3rd-order driver or an asymmetric play-type Ĥ, probe 2026-12-18). The two lattices
+    do not meet (L̂2's numerator grows with its order in both), so each start grows its own
+    chain; the chains' ends are compared after the full refinement (``step2.fit_sandwich``).
+    """
+    first = smallest_structure(total_delay, fixed_l1=fixed_l1, l1_delay=l1_delay)
+    if fixed_l1:
+        return [first]
+    static = LinearStructure(0, 1 + SPARE_LEAD, first.q1, first.n2a, first.n2b + SPARE_LEAD, first.q2)
+    return [first, static]
 
 
 def smallest_structure(total_delay: int, *, fixed_l1: bool = False, l1_delay: int = 0) -> LinearStructure:
