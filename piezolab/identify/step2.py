@@ -486,11 +486,13 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
         if not ends:
             raise ValueError("structure: no candidate linear structure could be fitted: " + "; ".join(
                 f"{e['label']}: {e['families']}" for e in structures))
-        # Each search's end goes on to the full refinement: the cheap families' held-out error
-        # that steered the searches is too coarse to choose between them (zoo-resonant: the
-        # Hammerstein-shaped end scored 0.054 µm against 0.07, and refined to 0.87 µm max
-        # against 0.012).
-        finalists = list(dict.fromkeys(end for _, end in sorted(ends, key=lambda e: e[0])))
+        # The better end goes on to the full refinement, and so does any other end within
+        # PARSIMONY of it: the searches' own tolerance, below which the cheap scores cannot
+        # tell two structures apart (probe on 7 members, 2026-12-18: where the ends differed
+        # by more, the better-scored end also gave the better refined model, every time).
+        best_end = min(value for value, _ in ends)
+        finalists = list(dict.fromkeys(end for value, end in sorted(ends, key=lambda e: e[0])
+                                       if value <= best_end / (1.0 - PARSIMONY)))
         timings["structure"] = time.perf_counter() - t0
     else:
         finalists = [structure]

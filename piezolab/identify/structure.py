@@ -21,8 +21,8 @@ records, never assumed:
   held-out record (``step2.fit_sandwich``), for as long as a larger structure lowers the
   held-out RMS error by more than :data:`PARSIMONY`. The linear structure hides behind the
   hysteresis model's misfit unless the family can fit the record, so a structure counts
-  with the better of its families; the two searches' ends are compared after the full
-  refinement of every family, on the held-out record.
+  with the better of its families. The better of the two searches' ends goes on to the
+  full refinement of every family, with the other when it scores within :data:`PARSIMONY`.
 
 Every numerator has as many free terms as its denominator has poles (a zero-order-hold
 discretisation of an n-th order driver has n numerator terms), L̂1's :data:`SPARE_LEAD` more
@@ -150,7 +150,7 @@ def smallest_structures(total_delay: int, *, fixed_l1: bool = False, l1_delay: i
     acts on the driver's output nearly unfiltered, fits better than a pole in L̂1 (zoo members
     with a 3rd-order driver or an asymmetric play-type Ĥ, probe 2026-12-18). The two lattices
     do not meet (L̂2's numerator grows with its order in both), so each start grows its own
-    chain; the chains' ends are compared after the full refinement (``step2.fit_sandwich``).
+    chain (``step2.fit_sandwich``).
     """
     first = smallest_structure(total_delay, fixed_l1=fixed_l1, l1_delay=l1_delay)
     if fixed_l1:
