@@ -430,37 +430,38 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     # -- the linear structure, chosen on the held-out record
     structures: list[dict[str, Any]] = []
     by_structure: dict[LinearStructure, dict[str, tuple]] = {}
+    scored: dict[LinearStructure, float] = {}
+
+    def score(candidate: LinearStructure) -> float:
+        if candidate in scored:
+            return scored[candidate]
+        l1, l2 = neutral_parts(candidate)
+        l1 = fixed_l1 if fixed_l1 is not None else LTIModel(
+            tuple(v * slope / max(l2.dc_gain, 1e-12) / max(l1.dc_gain, 1e-12) for v in l1.b), l1.a)
+        entry = {"structure": candidate.to_json(), "label": candidate.label(), "families": {}}
+        fits: dict[str, tuple] = {}
+        for name in STRUCTURE_FAMILIES:
+            try:
+                if name == "gpi":
+                    result = projected(candidate, l1, l2, SEPARABLE_NFEV)
+                else:
+                    result = refined(name, "neutral", l1, l2, STRUCTURE_EPOCHS[name])
+                hmax, hrms = _errors(result[3], held[0], held[1], held[2])
+            except Exception as error:  # noqa: BLE001 - a family that cannot fit this candidate is noted
+                entry["families"][name] = {"failed": _failure(error)}
+                continue
+            fits[name] = result
+            entry["families"][name] = {"heldout_max_err_um": hmax, "heldout_rms_err_um": hrms,
+                                       "identification_rms_um": result[0]}
+        rms = [f["heldout_rms_err_um"] for f in entry["families"].values() if "heldout_rms_err_um" in f]
+        scored[candidate] = min(rms) if rms else float("inf")
+        entry["heldout_rms_err_um"] = scored[candidate]
+        structures.append(entry)
+        by_structure[candidate] = fits
+        return scored[candidate]
+
     if structure == "auto":
         delay = estimate_delay(records)
-        scored: dict[LinearStructure, float] = {}
-
-        def score(candidate: LinearStructure) -> float:
-            if candidate in scored:
-                return scored[candidate]
-            l1, l2 = neutral_parts(candidate)
-            l1 = fixed_l1 if fixed_l1 is not None else LTIModel(
-                tuple(v * slope / max(l2.dc_gain, 1e-12) / max(l1.dc_gain, 1e-12) for v in l1.b), l1.a)
-            entry = {"structure": candidate.to_json(), "label": candidate.label(), "families": {}}
-            fits: dict[str, tuple] = {}
-            for name in STRUCTURE_FAMILIES:
-                try:
-                    if name == "gpi":
-                        result = projected(candidate, l1, l2, SEPARABLE_NFEV)
-                    else:
-                        result = refined(name, "neutral", l1, l2, STRUCTURE_EPOCHS[name])
-                    hmax, hrms = _errors(result[3], held[0], held[1], held[2])
-                except Exception as error:  # noqa: BLE001 - a family that cannot fit this candidate is noted
-                    entry["families"][name] = {"failed": _failure(error)}
-                    continue
-                fits[name] = result
-                entry["families"][name] = {"heldout_max_err_um": hmax, "heldout_rms_err_um": hrms,
-                                           "identification_rms_um": result[0]}
-            rms = [f["heldout_rms_err_um"] for f in entry["families"].values() if "heldout_rms_err_um" in f]
-            scored[candidate] = min(rms) if rms else float("inf")
-            entry["heldout_rms_err_um"] = scored[candidate]
-            structures.append(entry)
-            by_structure[candidate] = fits
-            return scored[candidate]
 
         # Greedy searches, one from each smallest physical structure: the best neighbour (one
         # more pole in L̂1 or L̂2, a sample more or less of delay) while it lowers the held-out RMS
@@ -495,7 +496,11 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
                                        if value <= best_end / (1.0 - PARSIMONY)))
         timings["structure"] = time.perf_counter() - t0
     else:
+        # A structure given by hand gets the cheap fits a searched one gets: their refined linear
+        # parts (the generalised PI's projection above all) are the refinement's best starts.
+        score(structure)
         finalists = [structure]
+        timings["structure"] = time.perf_counter() - t0
 
     # -- step 1, step 2 per family and the refinement, at each finalist structure
     names = list(FAMILIES) if family == "auto" else [family]

@@ -27,6 +27,8 @@ from piezolab.identify.hysteresis_fit import (
 from piezolab.identify.refine import refine_sandwich, sandwich_rms
 from piezolab.identify.registry import FAMILY_NAMES
 from piezolab.identify.step2 import (
+    FINE_OPERATORS,
+    STRUCTURE_FAMILIES,
     fit_sandwich,
     identification_signals,
     inverse_noise_gain,
@@ -344,6 +346,22 @@ def test_selection_picks_the_lowest_held_out_error(full_fit):
     best = min(fit.families.values(), key=lambda r: r.heldout_max)
     assert fit.family == best.family and fit.model is fit.families[fit.family].model
     assert fit.model.h_inverse is not None  # Ĥ⁻¹ of the chosen family
+
+
+def test_a_structure_given_by_hand_gets_the_searched_structures_starts(full_fit, data):
+    """Imposing the structure the search chose must not lose the starts the search gives it
+    (the cheap fits' refined linear parts; the generalised PI's projection above all)."""
+    fit, _ = full_fit
+    given = fit_sandwich(data["degenerated"]["applied"], data["degenerated"]["measured"],
+                         data["swept_sine"]["applied"], data["swept_sine"]["measured"],
+                         heldout=(data["heldout"]["applied"], data["heldout"]["measured"]),
+                         extra=[(data["pulse_sweep"]["applied"], data["pulse_sweep"]["measured"])],
+                         family="gpi", structure=fit.structure)
+    assert given.structure == fit.structure
+    assert [entry["chosen"] for entry in given.structures] == [True]
+    starts = given.families["gpi"].starts
+    assert {"structure (gpi)", f"structure (gpi, {FINE_OPERATORS} plays)"} <= set(starts), starts
+    assert set(given.structures[0]["families"]) == set(STRUCTURE_FAMILIES)
 
 
 def test_selection_without_held_out_record_uses_the_sweep_tail(data, truth):
