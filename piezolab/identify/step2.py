@@ -432,12 +432,16 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     by_structure: dict[LinearStructure, dict[str, tuple]] = {}
     scored: dict[LinearStructure, float] = {}
 
+    def neutral_start(candidate: LinearStructure) -> tuple[LTIModel, LTIModel]:
+        """The neutral parts at ``candidate``, L̂1 scaled to the records' static slope (or held)."""
+        l1, l2 = neutral_parts(candidate)
+        return (fixed_l1 if fixed_l1 is not None else LTIModel(
+            tuple(v * slope / max(l2.dc_gain, 1e-12) / max(l1.dc_gain, 1e-12) for v in l1.b), l1.a)), l2
+
     def score(candidate: LinearStructure) -> float:
         if candidate in scored:
             return scored[candidate]
-        l1, l2 = neutral_parts(candidate)
-        l1 = fixed_l1 if fixed_l1 is not None else LTIModel(
-            tuple(v * slope / max(l2.dc_gain, 1e-12) / max(l1.dc_gain, 1e-12) for v in l1.b), l1.a)
+        l1, l2 = neutral_start(candidate)
         entry = {"structure": candidate.to_json(), "label": candidate.label(), "families": {}}
         fits: dict[str, tuple] = {}
         for name in STRUCTURE_FAMILIES:
@@ -492,15 +496,13 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
         # tell two structures apart (probe on 7 members, 2026-12-18: where the ends differed
         # by more, the better-scored end also gave the better refined model, every time).
         best_end = min(value for value, _ in ends)
-        finalists = list(dict.fromkeys(end for value, end in sorted(ends, key=lambda e: e[0])
-                                       if value <= best_end / (1.0 - PARSIMONY)))
-        timings["structure"] = time.perf_counter() - t0
+        finalists = [end for value, end in sorted(ends, key=lambda e: e[0]) if value <= best_end / (1.0 - PARSIMONY)]
     else:
         # A structure given by hand gets the cheap fits a searched one gets: their refined linear
         # parts (the generalised PI's projection above all) are the refinement's best starts.
         score(structure)
         finalists = [structure]
-        timings["structure"] = time.perf_counter() - t0
+    timings["structure"] = time.perf_counter() - t0
 
     # -- step 1, step 2 per family and the refinement, at each finalist structure
     names = list(FAMILIES) if family == "auto" else [family]
@@ -523,10 +525,7 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             except Exception as error:  # noqa: BLE001 - step 1 is a start among others
                 step1_failure = _failure(error)
             timings["step1"] = timings.get("step1", 0.0) + time.perf_counter() - t
-        l1_n, l2_n = neutral_parts(structure)
-        l1_n = fixed_l1 if fixed_l1 is not None else LTIModel(
-            tuple(v * slope / max(l2_n.dc_gain, 1e-12) / max(l1_n.dc_gain, 1e-12) for v in l1_n.b), l1_n.a)
-        starts["neutral"] = (l1_n, l2_n)
+        starts["neutral"] = neutral_start(structure)
         tried: dict[str, dict[str, tuple]] = {}
         for name, result in by_structure.get(structure, {}).items():
             # the selection's own fits from the neutral start (fewer epochs: refined on from there)
@@ -630,7 +629,7 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     t_families = time.perf_counter()
     attempts = [(candidate, *families_at(candidate)) for candidate in finalists]
     results: dict[str, FamilyResult] = {}
-    for candidate, found, _, _, _ in attempts:
+    for _, found, *_ in attempts:
         for name, result in found.items():  # a family at its best structure, by the held-out record
             if name not in results or key(result) < key(results[name]):
                 results[name] = result
@@ -641,9 +640,10 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     structure = results[chosen].structure
     _, _, failed, l1_s1, l2_s1 = next(a for a in attempts if a[0] == structure)
     failed = {k: v for k, v in failed.items() if k == "step1" or k.split("@")[0] not in results}
+    refined_labels = {candidate.label() for candidate in finalists}
     for entry in structures:
         entry["chosen"] = entry["structure"] == structure.to_json()
-        entry["refined"] = entry["structure"] in [c.to_json() for c in finalists]
+        entry["refined"] = entry["label"] in refined_labels
     timings["step2_refine"] = time.perf_counter() - t_families
 
     for name, r in results.items():
