@@ -55,9 +55,12 @@ class Settings(BaseSettings):
         description="Host names the backend answers to besides loopback and its bind address (comma-separated), "
                     "e.g. the lab machine's name when it binds 0.0.0.0; any other Host header is refused "
                     "(DNS rebinding, backend/security.py).")
-    bus_auth: Literal["usrpwd", "off"] = Field(
-        "usrpwd", description="usrpwd: only sessions with the stack's bus credentials join its Zenoh bus "
-                              "(services/bus/auth.py); off: anyone who reaches the port does.")
+    bus_auth: Literal["auto", "usrpwd", "off"] = Field(
+        "auto", description="auto: only sessions with the stack's bus credentials join its Zenoh bus "
+                            "(services/bus/auth.py), and in peer mode every link is mutual TLS with a "
+                            "certificate per role (services/bus/certs.py) so that every process applies the "
+                            "roles' access rules (services/bus/access.py); usrpwd: the credentials only; "
+                            "off: anyone who reaches the port joins.")
     bus_secret: str | None = Field(None, min_length=16, pattern=r"^[A-Za-z0-9_.~-]+$",
                                    description="The bus password (the same on every host of a stack); generated "
                                                "into <data_dir>/bus-secret if unset.")
@@ -97,9 +100,16 @@ class Settings(BaseSettings):
         return self
 
     @property
+    def bus_role_certificates(self) -> bool:
+        """True when the bus's links are mutual TLS with the stack's own role certificates: a peer-mode
+        bus with ``bus_auth = "auto"`` and no TLS files given (services/bus/certs.py)."""
+        return (self.zenoh_mode == "peer" and self.bus_auth == "auto"
+                and self.bus_tls_ca is None and self.bus_tls_cert is None)
+
+    @property
     def bus_scheme(self) -> str:
         """``tls`` when the bus's links are TLS ones, else ``tcp``."""
-        return "tls" if self.bus_tls_ca or self.bus_tls_cert else "tcp"
+        return "tls" if self.bus_tls_ca or self.bus_tls_cert or self.bus_role_certificates else "tcp"
 
     def extra_stage_settings(self) -> list["Settings"]:
         """The settings of each extra stage's process (its id and plant; the rest shared)."""

@@ -1,14 +1,15 @@
 """Who may join the stack's Zenoh bus, and as which role: Zenoh's user/password authentication.
 
 Without it any local process (and, beyond loopback, any host) could open a session on the
-stack's port, list the services, command the stage, abort a run. With ``bus_auth =
-"usrpwd"`` (the default) every session presents the user of its role — ``piezolab-stage``,
+stack's port, list the services, command the stage, abort a run. With ``bus_auth`` on
+(``"auto"``, the default, or ``"usrpwd"``) every session presents the user of its role — ``piezolab-stage``,
 ``piezolab-control``, ``piezolab-ident``, ``piezolab-backend`` or ``piezolab-tool`` (the
 ``piezolab`` commands, the conformance suite, benchmarks) — and that role's password, and
 a session that accepts a link checks it against the dictionary of every role, so a session
 without credentials is refused at the transport's open handshake (before it can declare or
 query anything). A router also knows *which* role each client is, and its access-control
-rules (services/bus/access.py) let each role do only its own part.
+rules (services/bus/access.py) let each role do only its own part; in peer mode the role
+certificates (services/bus/certs.py) tell every peer the same.
 
 The credentials live in ``<data_dir>/bus-secret`` (mode 0600, like the API token), one line
 ``piezolab-<role>:<password>`` per role — also the dictionary file Zenoh reads. The first

@@ -13,6 +13,11 @@ stack's own endpoints are TLS ones: clients check the router's certificate again
 CA, and a router (or a listening peer) presents ``bus_tls_cert`` / ``bus_tls_key``. The
 bus credentials (``bus_auth``, services/bus/auth.py) go into every session, each presenting
 its role's user; a router also gets the access-control rules of services/bus/access.py.
+
+Peer mode with ``bus_auth = "auto"`` (the default) and no TLS files given: every link is
+mutual TLS, each process presenting its role's certificate from the stack's own CA
+(services/bus/certs.py), and every peer applies the same access-control rules to what it
+receives, naming each sender by its certificate's common name.
 Other Zenoh keys go in a JSON5 file named by ``zenoh_config``; the keys this module sets
 (mode, endpoints, scouting, TLS, auth, access control) are applied over that file.
 """
@@ -25,6 +30,7 @@ import zenoh
 
 from services.bus.access import access_control
 from services.bus.auth import bus_credentials, dictionary_path
+from services.bus.certs import role_certificate
 from services.settings import Settings
 
 
@@ -66,17 +72,30 @@ def zenoh_config(settings: Settings, *, listen: bool | None = None, role: str = 
     # #2577): the pair then never gets a link, and in peer-to-peer routing nothing passes
     # between them. It left the backend of about one stack in six unable to query its stage.
     _insert(config, "scouting/gossip/autoconnect_strategy", {"peer": {"to_router": "always", "to_peer": "greater-zid"}})
-    if settings.bus_tls_ca or settings.bus_tls_cert:
+    if settings.bus_role_certificates:
+        # Mutual TLS with a certificate per role (services/bus/certs.py): each end of every link
+        # learns the other's role from its certificate, so every peer enforces the roles' rules
+        # on what it receives, as a router does for its clients.
+        files = role_certificate(settings, role)
+        _insert(config, "transport/link/tls", {
+            "root_ca_certificate": str(files.ca), "enable_mtls": True,
+            "listen_certificate": str(files.certificate), "listen_private_key": str(files.key),
+            "connect_certificate": str(files.certificate), "connect_private_key": str(files.key),
+            # The identity that matters is the role the stack's CA signed, not a host name: every
+            # peer is on loopback, and gossip hands out the endpoints each peer listens on.
+            "verify_name_on_connect": False})
+        _insert(config, "access_control", access_control(by="certificate"))
+    elif settings.bus_tls_ca or settings.bus_tls_cert:
         tls = {"root_ca_certificate": str(settings.bus_tls_ca) if settings.bus_tls_ca else None,
                "listen_certificate": str(settings.bus_tls_cert) if settings.bus_tls_cert else None,
                "listen_private_key": str(settings.bus_tls_key) if settings.bus_tls_key else None}
         _insert(config, "transport/link/tls", {key: value for key, value in tls.items() if value})
-    if settings.bus_auth == "usrpwd":
+    if settings.bus_auth != "off":
         if mode == "router":
             # A router only accepts links (its clients dial it): it checks, it presents nothing,
             # and it knows each client's role, so it enforces what each role may do.
             _insert(config, "transport/auth/usrpwd", {"dictionary_file": str(dictionary_path(settings))})
-            _insert(config, "access_control", access_control())
+            _insert(config, "access_control", access_control(by="user"))
         else:
             # Every session presents its role's credentials and checks its peers' against the
             # same dictionary: a session without them cannot open a transport to any of ours.

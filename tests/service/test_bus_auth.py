@@ -4,8 +4,9 @@ A real stage process on a free loopback port with the default ``bus_auth = "usrp
 The attacks of the issue, each refused: a session without the credentials (or with a
 wrong password) sees no stage, cannot query or command it, and a queryable it declares on
 the stage's key never answers the stack's clients. An insider with the credentials that
-declares a second queryable on the stage's key makes the stack's client fail loudly
-instead of using its replies.
+declares a second queryable on the stage's key (it must hold a stage's credentials: the
+access rules drop a queryable on a stage key from any other role, test_bus_roles.py) makes
+the stack's client fail loudly instead of using its replies.
 """
 
 from __future__ import annotations
@@ -93,7 +94,8 @@ def test_a_session_without_the_credentials_can_neither_see_nor_command_the_stage
 
 def test_a_second_replier_on_the_stage_key_fails_the_operation_loudly(stack):
     settings, session = stack
-    insider = open_session(settings, listen=False)  # has the credentials: auth alone cannot stop it
+    # has a stage's credentials (another stage's, stolen): neither auth nor the rules can stop it
+    insider = open_session(settings, listen=False, role="stage")
     try:
         fake = insider.declare_queryable(
             keys.stage(settings.stage_id, keys.STAGE_STATUS),
@@ -118,7 +120,7 @@ def test_a_second_replier_on_loop_steps_ends_the_remote_loop(stack):
     settings, session = stack
     client = StageClient(session, settings.stage_id, timeout_s=5)
     loop = client.open_loop(["x"], watchdog_ms=10_000)
-    insider = open_session(settings, listen=False)
+    insider = open_session(settings, listen=False, role="stage")
     try:
         low, high = client.info().axes[0].input_range
         loop.step({"x": (low + high) / 2})
@@ -144,34 +146,53 @@ def test_a_second_replier_on_loop_steps_ends_the_remote_loop(stack):
             time.sleep(0.1)
 
 
-def test_authenticated_peers_that_meet_by_gossip_all_reach_each_other(tmp_path):
+@pytest.mark.parametrize("bus_auth", ["usrpwd", "auto"])
+def test_authenticated_peers_that_meet_by_gossip_all_reach_each_other(tmp_path, bus_auth):
     """Six peers of one stack, started together as ``piezolab up`` starts its services: every
-    one answers every other's query. Two peers that dial each other at once over user/password
+    one reaches every other. Two peers that dial each other at once over user/password
     authentication end up with no link at all (Zenoh refuses to merge the two transports), which
     left about one stack in six with a backend that could not reach its stage; only the peer with
-    the greater Zenoh id dials now. Several rounds, since the race was one of timing."""
+    the greater Zenoh id dials now. Several rounds, since the race was one of timing.
+
+    With the credentials only, each peer answers every other's query. With the role
+    certificates (the default) the rules let a role serve only its own keys, so the peers are
+    two of each serving role and each sees every other's liveliness token: peers forward no
+    other peer's declarations, so a token seen is a link."""
+    roles = ["stage", "control", "ident"] * 2
+    prefixes = {"stage": "piezolab/stage", "control": "piezolab/control", "ident": "piezolab/ident"}
     for round_ in range(5):
-        settings = Settings(data_dir=tmp_path / f"var{round_}", zenoh_port=free_port(), extra_stages=[])
-        first = open_session(settings)  # the one on the well-known port, as the stage is
+        settings = Settings(data_dir=tmp_path / f"var{round_}", zenoh_port=free_port(), extra_stages=[],
+                            bus_auth=bus_auth)
+        first = open_session(settings, role=roles[0])  # the one on the well-known port, as the stage is
         with ThreadPoolExecutor(5) as pool:  # the others at once, so that they meet by gossip together
-            sessions = [first, *pool.map(lambda _: open_session(settings), range(5))]
+            sessions = [first, *pool.map(lambda role: open_session(settings, role=role), roles[1:])]
         try:
-            queryables = [session.declare_queryable(f"piezolab/test/mesh/{index}",
-                                                     lambda query, index=index: query.reply(query.key_expr, str(index)))
-                          for index, session in enumerate(sessions)]
+            if bus_auth == "usrpwd":
+                targets = [f"piezolab/test/mesh/{index}" for index in range(len(sessions))]
+                declared = [session.declare_queryable(key, lambda query, index=index: query.reply(query.key_expr,
+                                                                                                    str(index)))
+                            for index, (session, key) in enumerate(zip(sessions, targets))]
+            else:
+                targets = [f"{prefixes[role]}/mesh{index}/alive" for index, role in enumerate(roles)]
+                declared = [session.liveliness().declare_token(key) for session, key in zip(sessions, targets)]
+
+            def reached(session, key) -> bool:
+                replies = (session.get(key, timeout=2.0) if bus_auth == "usrpwd"
+                           else session.liveliness().get(key, timeout=2.0))
+                return any(reply.ok is not None for reply in replies)
+
             missing = []
             for asker, session in enumerate(sessions):
-                for target in range(len(sessions)):
+                for target, key in enumerate(targets):
                     deadline = time.monotonic() + 10
-                    while not [reply for reply in session.get(f"piezolab/test/mesh/{target}", timeout=2.0)
-                               if reply.ok is not None]:
+                    while not reached(session, key):
                         if time.monotonic() > deadline:
                             missing.append((asker, target))
                             break
                         time.sleep(0.1)
             assert not missing, f"round {round_}: (asker, target) pairs with no route: {missing}"
-            for queryable in queryables:
-                queryable.undeclare()
+            for item in declared:
+                item.undeclare()
         finally:
             for session in sessions:
                 session.close()
@@ -182,7 +203,7 @@ def test_an_answer_from_a_session_that_is_not_the_stage_is_refused(stack, sessio
     """An insider that announces a stage (its alive token) and answers for it, but is not the
     session named by the stage's session token, is refused: its answer is never used."""
     settings, session = stack
-    insider = open_session(settings, listen=False)
+    insider = open_session(settings, listen=False, role="stage")
     declared = []
     try:
         declared.append(insider.liveliness().declare_token(keys.stage("ghost1", keys.STAGE_ALIVE)))

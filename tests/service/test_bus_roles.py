@@ -1,16 +1,17 @@
-"""Each role does only its part on a routed bus: the router's access-control rules (services/bus/access.py).
+"""Each role does only its part on the bus: the access-control rules (services/bus/access.py).
 
-Real Zenoh sessions through a real router on a free loopback port, each client presenting
-one role's credentials from the stack's bus-secret. What the rules must refuse, each by
-a query that a real stage or service would otherwise answer:
+Real Zenoh sessions on a free loopback port, in both topologies: clients of a real router,
+each presenting one role's credentials from the stack's bus-secret (the router applies the
+rules), and peers of the embedded default, each presenting its role's certificate on mutual
+TLS links (every peer applies the rules). What the rules must refuse, each by a query that
+a real stage or service would otherwise answer:
 
 - a tool (or anything but a stage) declaring a queryable on a stage's key is never asked;
 - a stage serving a control service's key (posing as the control service) is never asked;
 - a stage cannot query a stage (it commands nothing) nor submit a job;
 - the stack's own roles still do their part (the positive controls).
 
-In peer mode these rules are not applied (services/bus/access.py says why); the
-credentials still keep outsiders off (test_bus_auth.py).
+Outsiders without credentials are kept off by authentication (test_bus_auth.py).
 """
 
 from __future__ import annotations
@@ -26,14 +27,19 @@ from services.settings import Settings
 pytestmark = pytest.mark.service
 
 
-@pytest.fixture(scope="module")
-def bus(tmp_path_factory):
+@pytest.fixture(scope="module", params=["router", "peer"])
+def bus(tmp_path_factory, request):
     data_dir = tmp_path_factory.mktemp("var")
     port = free_port()
-    router = open_session(Settings(zenoh_mode="router", zenoh_port=port, data_dir=data_dir))
-    client = Settings(zenoh_mode="client", zenoh_connect=[f"tcp/127.0.0.1:{port}"], data_dir=data_dir)
-    sessions = {role: open_session(client, role=role) for role in ("stage", "control", "ident", "backend", "tool")}
-    sessions["another stage"] = open_session(client, role="stage")
+    if request.param == "router":
+        router = open_session(Settings(zenoh_mode="router", zenoh_port=port, data_dir=data_dir))
+        member = Settings(zenoh_mode="client", zenoh_connect=[f"tcp/127.0.0.1:{port}"], data_dir=data_dir)
+    else:  # the first peer takes the well-known port, as the first process of a stack does
+        member = Settings(zenoh_port=port, data_dir=data_dir, extra_stages=[])
+        assert member.bus_role_certificates
+        router = None
+    sessions = {role: open_session(member, role=role) for role in ("stage", "control", "ident", "backend", "tool")}
+    sessions["another stage"] = open_session(member, role="stage")
     served = []
 
     def serve(role: str, key: str, answer: bytes) -> None:
@@ -45,13 +51,14 @@ def bus(tmp_path_factory):
     serve("control", "piezolab/control/c1/runs/list", b"the control service")
     serve("stage", "piezolab/control/c2/runs/submit", b"a stage posing as a control service")
     serve("ident", "piezolab/ident/i1/models/get", b"the ident service")
-    time.sleep(0.5)  # declarations reach the router
+    time.sleep(1.0)  # declarations reach the router, or every peer
     yield sessions
     for queryable in served:
         queryable.undeclare()
     for session in sessions.values():
         session.close()
-    router.close()
+    if router is not None:
+        router.close()
 
 
 def _answers(session, key: str) -> list[bytes]:

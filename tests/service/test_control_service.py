@@ -21,7 +21,7 @@ def stack(tmp_path_factory):
     settings = Settings(zenoh_port=free_port(), data_dir=tmp_path_factory.mktemp("var"), stage_id="ctl1",
                         control_id="ctl")
     with running(settings, ("stage", "stage ctl1 ready"), ("control", "control ctl ready")):
-        session = open_session(settings, listen=False)
+        session = open_session(settings, listen=False, role="backend")  # it submits jobs, as the backend does
         client = ControlClient(session, "ctl")
         deadline = time.monotonic() + 20
         while True:
@@ -109,7 +109,7 @@ def test_an_imc_built_from_an_identified_model_id(tmp_path):
     warnings.simplefilter("ignore")
     settings = Settings(zenoh_port=free_port(), data_dir=tmp_path, stage_id="imc1", ident_id="idn", control_id="ctn")
     with running(settings, ("stage", "stage imc1 ready"), ("ident", "ident idn ready"), ("control", "control ctn ready")):
-        session = open_session(settings, listen=False)
+        session = open_session(settings, listen=False, role="backend")  # it submits jobs, as the backend does
         try:
             ident, control = IdentClient(session, "idn"), ControlClient(session, "ctn")
             deadline = time.monotonic() + 20

@@ -31,7 +31,7 @@ def test_a_second_stage_or_control_service_with_the_same_id_exits_and_the_first_
             second = _second(role, settings)
             assert second.returncode == 2, second.stdout
             assert f"{what} is already on the bus" in second.stdout and ready not in second.stdout
-        session = open_session(settings, listen=False)
+        session = open_session(settings, listen=False, role="backend")  # it submits jobs, as the backend does
         try:
             deadline = time.monotonic() + 20
             while "dup1" not in list_stages(session, timeout_s=0.5):

@@ -20,7 +20,7 @@ from services.settings import Settings
 def ident(tmp_path_factory):
     settings = Settings(zenoh_port=free_port(), data_dir=tmp_path_factory.mktemp("var"), ident_id="idt")
     with running(settings, ("ident", "ident idt ready")):
-        session = open_session(settings, listen=False)
+        session = open_session(settings, listen=False, role="backend")  # it submits jobs, as the backend does
         client = IdentClient(session, "idt")
         deadline = time.monotonic() + 20
         while True:

@@ -34,7 +34,7 @@ def stage(tmp_path_factory):
     settings = Settings(zenoh_port=free_port(), data_dir=tmp_path_factory.mktemp("var"), stage_id="own1",
                         control_id="own")
     with stage_process(settings):
-        session = open_session(settings, listen=False)
+        session = open_session(settings, listen=False, role="backend")  # it submits jobs, as the backend does
         deadline = time.monotonic() + 20
         while "own1" not in list_stages(session, timeout_s=0.5):
             assert time.monotonic() < deadline, "the stage never appeared"

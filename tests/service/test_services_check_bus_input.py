@@ -25,7 +25,7 @@ pytestmark = pytest.mark.service
 def bus(tmp_path_factory):
     settings = Settings(data_dir=tmp_path_factory.mktemp("var"), zenoh_port=free_port(), extra_stages=[])
     with running(settings, ("ident", f"ident {settings.ident_id} ready"), ("control", f"control {settings.control_id} ready")):
-        session = open_session(settings, listen=False)
+        session = open_session(settings, listen=False, role="backend")  # it submits jobs, as the backend does
         try:
             yield settings, session
         finally:

@@ -43,13 +43,28 @@ def _get(config, key):
     return json.loads(config.get_json(key)) if isinstance(config.get_json(key), str) else config.get_json(key)
 
 
-def test_default_peer_config_stays_on_loopback_without_multicast():
-    config = zenoh_config(Settings(zenoh_port=17001))
+def test_default_peer_config_stays_on_loopback_without_multicast(tmp_path):
+    config = zenoh_config(Settings(zenoh_port=17001, data_dir=tmp_path))
     assert _get(config, "mode") == "peer"
     assert _get(config, "scouting/multicast/enabled") is False
     listen = _get(config, "listen/endpoints")
-    assert listen and all(endpoint.startswith("tcp/127.0.0.1:") for endpoint in listen)
-    assert "tcp/127.0.0.1:17001" in _get(config, "connect/endpoints")
+    assert listen and all(endpoint.startswith("tls/127.0.0.1:") for endpoint in listen)
+    assert "tls/127.0.0.1:17001" in _get(config, "connect/endpoints")
+
+
+def test_the_default_peer_config_is_mutual_tls_with_the_role_s_certificate_and_the_rules(tmp_path):
+    config = zenoh_config(Settings(zenoh_port=17003, data_dir=tmp_path), role="stage")
+    tls = _get(config, "transport/link/tls")
+    assert tls["enable_mtls"] is True
+    assert tls["listen_certificate"] == tls["connect_certificate"] == str(tmp_path / "bus-tls" / "stage.pem")
+    assert tls["listen_private_key"] == tls["connect_private_key"] == str(tmp_path / "bus-tls" / "stage.key")
+    acl = _get(config, "access_control")
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert {subject["id"]: subject["cert_common_names"] for subject in acl["subjects"]}["stage"] == ["piezolab-stage"]
+    # with the credentials only (the previous default) no link is TLS and no rule applies
+    plain = zenoh_config(Settings(zenoh_port=17003, data_dir=tmp_path, bus_auth="usrpwd"), role="stage")
+    assert all(endpoint.startswith("tcp/") for endpoint in _get(plain, "listen/endpoints"))
+    assert not _get(plain, "access_control").get("enabled")
 
 
 def test_client_mode_connects_to_the_router_and_listens_nowhere():
@@ -62,6 +77,6 @@ def test_client_mode_connects_to_the_router_and_listens_nowhere():
 def test_a_zenoh_config_file_adds_keys_and_settings_keep_the_endpoints(tmp_path):
     path = tmp_path / "zenoh.json5"
     path.write_text('{ // comments are allowed in JSON5\n  transport: { link: { tx: { lease: 12345 } } } }')
-    config = zenoh_config(Settings(zenoh_config=path, zenoh_port=17002))
+    config = zenoh_config(Settings(zenoh_config=path, zenoh_port=17002, data_dir=tmp_path))
     assert _get(config, "transport/link/tx/lease") == 12345
-    assert "tcp/127.0.0.1:17002" in _get(config, "connect/endpoints")
+    assert "tls/127.0.0.1:17002" in _get(config, "connect/endpoints")
