@@ -7,6 +7,7 @@
     piezolab backend   serve the REST API
     piezolab stages    list the stages on the bus
     piezolab router    a Zenoh router for a stack spread over several hosts
+    piezolab bus-config  the Zenoh config of one role on this stack's bus (a vendor stage's start)
     piezolab bench N   run benchmark N (faults, ident, loop, runpage, runs, stage, tracking, zoo), write benchmarks/results/N.json
     piezolab batch F   submit batch spec F (experiments/*.toml) over REST, wait, write its report
 
@@ -104,6 +105,21 @@ def cmd_stages(args: argparse.Namespace) -> int:
             print(f"{stage_id}\t{kind}\taxes {axes}\t{info.sample_rate:g} Hz\t{status.state}")
     finally:
         session.close()
+    return 0
+
+
+def cmd_bus_config(args: argparse.Namespace) -> int:
+    """Print the Zenoh configuration a process of one role presents on this stack's bus (JSON, a
+    valid JSON5 config file): what a vendor's process starts from (docs/stage-protocol.md §1)."""
+    from services.bus.auth import ROLES
+    from services.bus.config import config_entries, nested
+
+    if args.role not in ROLES:
+        raise SystemExit(f"piezolab bus-config: --role {args.role!r} is not one of {', '.join(ROLES)}")
+    settings = _settings(args)
+    settings = settings.model_copy(update={"data_dir": Path(settings.data_dir).resolve()})  # paths from anywhere
+    # listen=False: an ephemeral port only; the well-known one is the stack's rendezvous point.
+    print(json.dumps(nested(config_entries(settings, listen=False, role=args.role)), indent=2))
     return 0
 
 
@@ -233,6 +249,11 @@ def build_parser() -> argparse.ArgumentParser:
     stages.add_argument("--json", action="store_true", help="print their info as JSON")
     stages.set_defaults(run=cmd_stages)
 
+    bus_config = commands.add_parser("bus-config", help="print the Zenoh config of one role on this stack's bus "
+                                                        "(credentials, certificates, access rules): a vendor's start")
+    bus_config.add_argument("--role", default="stage", help="stage (default), control, ident, backend or tool")
+    bus_config.set_defaults(run=cmd_bus_config)
+
     router = commands.add_parser("router", help="run a Zenoh router (several hosts)")
     router.set_defaults(run=cmd_router)
 
@@ -252,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     batch.add_argument("--no-wait", action="store_true", help="submit, print the run ids and return")
     batch.set_defaults(run=cmd_batch)
 
-    for sub in (up, stage, ident, control, backend, stages, router, bench):
+    for sub in (up, stage, ident, control, backend, stages, bus_config, router, bench):
         _add_settings_flags(sub)
     for sub in (stage, ident, control, backend):
         sub.add_argument("--spare", action="store_true",

@@ -20,7 +20,9 @@ Client to server, each message is plain msgpack of ``{"type": "<MessageClass>", 
 
 from __future__ import annotations
 
+import socket
 import threading
+import urllib.parse
 from collections.abc import Callable
 from typing import Any
 
@@ -71,11 +73,20 @@ class HeadlessViserClient:
     :meth:`wait_for`, which waits until a predicate over the client holds.
     """
 
-    def __init__(self, url: str, *, timeout_s: float = 10.0) -> None:
+    def __init__(self, url: str, *, timeout_s: float = 10.0, origin: str | None = None,
+                 host: str | None = None) -> None:
+        """``origin``: the handshake's ``Origin`` header (a browser's page; default none, as a
+        script). ``host``: the name the page was opened as (a DNS-rebound name): the TCP
+        connection still goes to ``url``'s address, the handshake's one ``Host`` header says ``host``."""
         ws_url = "ws" + url[len("http"):] if url.startswith("http") else url
+        parsed = urllib.parse.urlsplit(ws_url)
+        sock = None
+        if host is not None:
+            sock = socket.create_connection((parsed.hostname, parsed.port), timeout=timeout_s)
+            ws_url = parsed._replace(netloc=f"{host}:{parsed.port}").geturl()
         self._socket = websockets.sync.client.connect(
-            ws_url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None, compression=None,
-            open_timeout=timeout_s)
+            ws_url, sock=sock, origin=origin, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
+            compression=None, open_timeout=timeout_s)
         self.gui: dict[str, dict[str, Any]] = {}
         self.scene: dict[str, dict[str, Any]] = {}
         self.notifications: list[dict[str, Any]] = []

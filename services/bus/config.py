@@ -41,6 +41,16 @@ def zenoh_config(settings: Settings, *, listen: bool | None = None, role: str = 
     take the well-known port; by default peers and routers listen.
     """
     config = zenoh.Config.from_file(str(settings.zenoh_config)) if settings.zenoh_config else zenoh.Config()
+    for key, value in config_entries(settings, listen=listen, role=role).items():
+        config.insert_json5(key, json.dumps(value))
+    return config
+
+
+def config_entries(settings: Settings, *, listen: bool | None = None, role: str = "tool") -> dict[str, object]:
+    """The Zenoh config keys (``a/b/c`` paths) this module sets for one process of ``role``, and their
+    values: what :func:`zenoh_config` applies over the ``zenoh_config`` file, and what
+    ``piezolab bus-config`` prints for a vendor's process."""
+    entries: dict[str, object] = {}
     host = "127.0.0.1" if settings.bind in ("0.0.0.0", "::") and settings.zenoh_mode == "peer" else settings.bind
     scheme = settings.bus_scheme
     well_known = f"{scheme}/{host}:{settings.zenoh_port}"
@@ -57,58 +67,65 @@ def zenoh_config(settings: Settings, *, listen: bool | None = None, role: str = 
         listen_endpoints = []
         connect = list(settings.zenoh_connect) or [well_known]
 
-    _insert(config, "mode", mode)
-    _insert(config, "listen/endpoints", listen_endpoints)
+    entries["mode"] = mode
+    entries["listen/endpoints"] = listen_endpoints
     # A peer that finds the well-known port taken simply joins the peer that has it.
-    _insert(config, "listen/exit_on_failure", mode == "router")
-    _insert(config, "connect/endpoints", connect)
-    _insert(config, "connect/exit_on_failure", False)
-    _insert(config, "connect/timeout_ms", 0)
-    _insert(config, "scouting/multicast/enabled", False)
-    _insert(config, "scouting/gossip/enabled", mode != "client")
+    entries["listen/exit_on_failure"] = mode == "router"
+    entries["connect/endpoints"] = connect
+    entries["connect/exit_on_failure"] = False
+    entries["connect/timeout_ms"] = 0
+    entries["scouting/multicast/enabled"] = False
+    entries["scouting/gossip/enabled"] = mode != "client"
     # Of two peers that learn of each other by gossip only the one with the greater Zenoh id
     # connects. With both dialling at once ("always", Zenoh's default) the two transports are
     # merged, and with user/password authentication that merge is refused (zenoh issue
     # #2577): the pair then never gets a link, and in peer-to-peer routing nothing passes
     # between them. It left the backend of about one stack in six unable to query its stage.
-    _insert(config, "scouting/gossip/autoconnect_strategy", {"peer": {"to_router": "always", "to_peer": "greater-zid"}})
+    entries["scouting/gossip/autoconnect_strategy"] = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
     if settings.bus_role_certificates:
         # Mutual TLS with a certificate per role (services/bus/certs.py): each end of every link
         # learns the other's role from its certificate, so every peer enforces the roles' rules
         # on what it receives, as a router does for its clients.
         files = role_certificate(settings, role)
-        _insert(config, "transport/link/tls", {
+        entries["transport/link/tls"] = {
             "root_ca_certificate": str(files.ca), "enable_mtls": True,
             "listen_certificate": str(files.certificate), "listen_private_key": str(files.key),
             "connect_certificate": str(files.certificate), "connect_private_key": str(files.key),
             # The identity that matters is the role the stack's CA signed, not a host name: every
             # peer is on loopback, and gossip hands out the endpoints each peer listens on.
-            "verify_name_on_connect": False})
-        _insert(config, "access_control", access_control(by="certificate"))
+            "verify_name_on_connect": False}
+        entries["access_control"] = access_control(by="certificate")
     elif settings.bus_tls_ca or settings.bus_tls_cert:
         tls = {"root_ca_certificate": str(settings.bus_tls_ca) if settings.bus_tls_ca else None,
                "listen_certificate": str(settings.bus_tls_cert) if settings.bus_tls_cert else None,
                "listen_private_key": str(settings.bus_tls_key) if settings.bus_tls_key else None}
-        _insert(config, "transport/link/tls", {key: value for key, value in tls.items() if value})
+        entries["transport/link/tls"] = {key: value for key, value in tls.items() if value}
     if settings.bus_auth != "off":
         if mode == "router":
             # A router only accepts links (its clients dial it): it checks, it presents nothing,
             # and it knows each client's role, so it enforces what each role may do.
-            _insert(config, "transport/auth/usrpwd", {"dictionary_file": str(dictionary_path(settings))})
-            _insert(config, "access_control", access_control(by="user"))
+            entries["transport/auth/usrpwd"] = {"dictionary_file": str(dictionary_path(settings))}
+            entries["access_control"] = access_control(by="user")
         else:
             # Every session presents its role's credentials and checks its peers' against the
             # same dictionary: a session without them cannot open a transport to any of ours.
             user, password, dictionary = bus_credentials(settings, role)
-            _insert(config, "transport/auth/usrpwd", {"user": user, "password": password,
-                                                       "dictionary_file": str(dictionary)})
-    return config
+            entries["transport/auth/usrpwd"] = {"user": user, "password": password, "dictionary_file": str(dictionary)}
+    return entries
+
+
+def nested(entries: dict[str, object]) -> dict[str, object]:
+    """``{"a/b": 1}`` -> ``{"a": {"b": 1}}``: a config file's shape."""
+    out: dict[str, object] = {}
+    for key, value in entries.items():
+        *parents, leaf = key.split("/")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return out
 
 
 def open_session(settings: Settings, *, listen: bool | None = None, role: str = "tool") -> zenoh.Session:
     """Open a Zenoh session with :func:`zenoh_config`."""
     return zenoh.open(zenoh_config(settings, listen=listen, role=role))
-
-
-def _insert(config: zenoh.Config, key: str, value: object) -> None:
-    config.insert_json5(key, json.dumps(value))

@@ -17,7 +17,7 @@ from piezolab.control.certificate import record_certificate
 from piezolab.control.tuning import ziegler_nichols
 from piezolab.models import SecondOrderModel, model_from_json
 from piezolab.metrics import per_pass_metrics, tracking_metrics
-from piezolab.signals import design
+from piezolab.signals import SignalValidationError, design
 from services.bus.messages import LoopSummary
 from services.control.messages import TrackingRequest
 from services.ident.client import IdentClient
@@ -35,8 +35,13 @@ def reference_passes(request: TrackingRequest, info) -> dict[str, np.ndarray]:
         if axis not in axis_names:
             raise ValueError(f"axes.{axis}: stage {info.id!r} has axes {axis_names}")
         output_range = next(a.output_range for a in info.axes if a.name == axis)
-        out[axis] = design(spec.reference.type, spec.reference.params, info.sample_rate,
-                           value_range=tuple(output_range), max_samples=info.max_samples).samples
+        try:
+            out[axis] = design(spec.reference.type, spec.reference.params, info.sample_rate,
+                               value_range=tuple(output_range), max_samples=info.max_samples).samples
+        except SignalValidationError as error:
+            first = error.errors[0] if error.errors else None
+            where = f"axes.{axis}.reference" + (f".{first.field}" if first and first.field else "")
+            raise ValueError(f"{where}: {first.message if first else error}") from None
         played = len(out[axis]) * spec.repeat
         if played > info.max_samples:
             raise ValueError(f"axes.{axis}.repeat: {spec.repeat} passes of {len(out[axis])} samples are {played} "

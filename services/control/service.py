@@ -25,11 +25,14 @@ import zenoh
 
 from piezolab.control.compiled import warm_up_client, warm_up_steps
 from services.bus import frames, rpc
+from services.bus.rpc import RemoteError
+from services.control.checks import SpecProblem, check_controllers
 from services.control.messages import RecordRequest, TrackingRequest
-from services.control.runner import run_tracking
+from services.control.runner import reference_passes, run_tracking
 from services.files import atomic_write
 from services.job_service import JobService
 from services.jobs import Job, JobFailed
+from services.stage.client import StageClient
 
 ROLE = "control"
 
@@ -61,7 +64,29 @@ class ControlService(JobService):
 
     def _on_submit(self, query: zenoh.Query) -> dict:
         request = rpc.parse(query, TrackingRequest)
+        self._check(request)
         return self.queue.submit(request.model_dump()).public()
+
+    def _check(self, request: TrackingRequest) -> None:
+        """Refuse, naming the field, what the backend refuses at submission (services/control/checks.py):
+        a job may come straight from the bus. The models it names are not fetched here (the
+        run does that when it starts), so a controller that names one gets the checks that
+        need no model."""
+        try:
+            info = StageClient(self.session, request.stage, timeout_s=3.0).info()
+        except RemoteError as error:
+            raise rpc.RequestError("invalid" if error.code == "not_found" else error.code,
+                                   f"stage: no stage {request.stage!r} answered on the bus ({error})",
+                                   field="stage") from None
+        try:
+            passes = reference_passes(request, info)
+            references = {axis: np.tile(values, request.axes[axis].repeat) for axis, values in passes.items()}
+            check_controllers(request, info, references, lambda model, field: None)
+        except SpecProblem as problem:
+            raise rpc.RequestError("invalid", str(problem), field=problem.field) from None
+        except ValueError as error:  # reference_passes: "axes.<axis>…: …"
+            field = str(error).split(":", 1)[0]
+            raise rpc.RequestError("invalid", str(error), field=field if field.startswith("axes.") else None) from None
 
     def _on_record(self, query: zenoh.Query) -> bytes:
         request = rpc.parse(query, RecordRequest)

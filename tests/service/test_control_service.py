@@ -89,14 +89,20 @@ def test_bad_requests_are_refused_naming_the_field(stack):
     client, _ = stack
     with pytest.raises(ValueError, match="placement"):
         client.submit({**_request("colocated"), "placement": "sideways"})
+    before = len(client.runs())
+    # Refused at submission, naming the field, as the backend refuses them (services/control/checks.py):
     bad_reference = _request("colocated")
-    bad_reference["axes"]["x"]["reference"]["params"] = {"offset_um": 45.0}
-    done = client.wait(client.submit(bad_reference)["job"], timeout_s=60)
-    assert done["status"] == "failed" and "offset_um" in done["error"]
+    bad_reference["axes"]["x"]["reference"]["params"] = {"offset_um": 45.0}  # leaves the stroke
+    with pytest.raises(RemoteError) as refused:
+        client.submit(bad_reference)
+    assert refused.value.code == "invalid" and refused.value.field.startswith("axes.x.reference")
+    assert "offset_um" in str(refused.value)
     unknown_axis = _request("colocated")
     unknown_axis["axes"] = {"z": unknown_axis["axes"]["x"]}
-    done = client.wait(client.submit(unknown_axis)["job"], timeout_s=60)
-    assert done["status"] == "failed" and "axes.z" in done["error"]
+    with pytest.raises(RemoteError) as refused:
+        client.submit(unknown_axis)
+    assert refused.value.code == "invalid" and refused.value.field == "axes.z"
+    assert len(client.runs()) == before  # nothing queued
 
 
 def test_an_imc_built_from_an_identified_model_id(tmp_path):

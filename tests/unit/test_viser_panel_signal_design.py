@@ -131,6 +131,30 @@ def test_launch_without_the_stage_on_the_bus_shows_the_managers_error_naming_the
     assert panels.signal_panel._runs.list() == []
 
 
+@pytest.mark.parametrize("page, named", [
+    ({"origin": "http://evil.example"}, "'http://evil.example'"),  # another site's page, a script in it
+    ({"host": "attacker.example", "origin": None}, "'attacker.example:"),  # a DNS-rebound name for loopback
+])
+def test_a_launch_from_a_page_that_is_not_the_panels_is_refused_before_the_manager(manager, page, named):
+    """The same click as above, from a connection whose handshake is a foreign page's: refused by
+    the launch guard (backend/panels/launch_guard.py), so the manager never sees it (above, the
+    panels' own page reaches the manager, which refuses for want of the stage)."""
+    settings, runs = manager
+    panels = start_panels(settings, runs)
+    if page.get("host"):
+        page = {**page, "origin": f"http://{page['host']}:{settings.viser_port}"}  # its own page, rebound
+    client = HeadlessViserClient(panels.url, **page)
+    try:
+        client.click(client.wait_for(lambda c: c.find(LAUNCH_LABEL), what="the launch button"))
+        status = client.wait_for(lambda c: _markdown(c, "Nothing launched"), what="the refusal")
+        assert named in status, status
+        assert _markdown(client, "Not launched") is None  # the manager was never asked
+        assert runs.list() == []
+    finally:
+        client.close()
+        panels.close()
+
+
 def test_tracking_without_an_identified_model_is_refused_saying_what_to_do(panel):
     _, client = panel
     client.set_value(client.find(TYPE_LABEL), "xt_reference")
