@@ -1,9 +1,11 @@
 """Only the stack's own sessions join its bus, and a second replier on a stage key is caught.
 
-A real stage process on a free loopback port with the default ``bus_auth = "usrpwd"``.
-The attacks of the issue, each refused: a session without the credentials (or with a
-wrong password) sees no stage, cannot query or command it, and a queryable it declares on
-the stage's key never answers the stack's clients. An insider with the credentials that
+A real stage process on a free loopback port with the default ``bus_auth = "auto"``: the
+credentials, and mutual TLS with the stack's role certificates (services/bus/certs.py).
+The attacks of the issue, each refused: a session without the credentials, with a wrong
+password, with the password but a certificate of another CA, or with the stack's
+certificates but not its password sees no stage, cannot query or command it, and a
+queryable it declares on the stage's key never answers the stack's clients. An insider with the credentials that
 declares a second queryable on the stage's key (it must hold a stage's credentials: the
 access rules drop a queryable on a stage key from any other role, test_bus_roles.py) makes
 the stack's client fail loudly instead of using its replies.
@@ -12,6 +14,7 @@ the stack's client fail loudly instead of using its replies.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -20,6 +23,7 @@ import zenoh
 
 from services.bus import keys
 from services.bus.auth import ROLES, SECRET_FILE, bus_credentials, user_of
+from services.bus.certs import CERTS_DIR
 from services.bus.config import open_session
 from services.launch import free_port, stage_process
 from services.settings import Settings
@@ -61,11 +65,20 @@ def test_the_secret_is_private_and_shared_by_the_stack(stack, tmp_path):
     assert StageClient(session, settings.stage_id, timeout_s=5).info().id == settings.stage_id
 
 
-@pytest.mark.parametrize("outsider", ["no credentials", "wrong password"])
+@pytest.mark.parametrize("outsider", ["no credentials", "wrong password", "the password, another CA's certificate",
+                                      "the certificates, not the password"])
 def test_a_session_without_the_credentials_can_neither_see_nor_command_the_stage(stack, tmp_path, outsider):
     settings, session = stack
-    changes = {"bus_auth": "off"} if outsider == "no credentials" else {
-        "bus_secret": "not-the-stack-s-password-0123456789", "data_dir": tmp_path}
+    if outsider == "no credentials":
+        changes = {"bus_auth": "off"}
+    elif outsider == "wrong password":
+        changes = {"bus_secret": "not-the-stack-s-password-0123456789", "data_dir": tmp_path}
+    elif outsider == "the password, another CA's certificate":  # its own bus-tls/ is generated in tmp_path
+        shutil.copy(settings.data_dir / SECRET_FILE, tmp_path / SECRET_FILE)
+        changes = {"data_dir": tmp_path}
+    else:
+        shutil.copytree(settings.data_dir / CERTS_DIR, tmp_path / CERTS_DIR)
+        changes = {"data_dir": tmp_path}  # its own bus-secret is generated in tmp_path
     rogue = _outsider(settings, **changes)
     try:
         time.sleep(1.0)  # time to try and join
