@@ -42,7 +42,7 @@ def test_health(api):
     status, body = _call(api, "GET", "/api/health")
     assert status == 200
     assert body["status"] == "ok" and body["version"]
-    assert body["bus"]["mode"] == "peer" and body["bus"]["endpoint"].startswith("tcp/127.0.0.1:")
+    assert body["bus"]["mode"] == "peer" and body["bus"]["endpoint"].startswith("tls/127.0.0.1:")  # mutual TLS by default
 
 
 def test_stages_list_has_the_stage_online_with_its_axes(api):
