@@ -97,7 +97,7 @@ services:
       PIEZOLAB_ZENOH_MODE: "client"
       PIEZOLAB_ZENOH_CONNECT: "tls/router:7447"
       PIEZOLAB_BUS_TLS_CA: "/certs/ca.pem"
-      PIEZOLAB_BIND: "0.0.0.0"   # beyond loopback: mutating requests need the bearer token (printed on first start)
+      PIEZOLAB_BIND: "0.0.0.0"   # beyond loopback: mutating requests need the bearer token (in the data volume's api-token)
       PIEZOLAB_HTTP_PORT: "8600"
       PIEZOLAB_VISER_PORT: "8601"
       PIEZOLAB_DATA_DIR: "/data"

@@ -68,22 +68,5 @@ def create_app(settings: Settings) -> FastAPI:
     for module in (health, stages, halt, signals, datasets, models, runs, batches, registry):
         app.include_router(module.router, prefix="/api")
     console.mount(app)  # the browser console at / (after the API routes, which it must not shadow)
-    _add_batch_body_schemas(app)
     return app
-
-
-def _add_batch_body_schemas(app: FastAPI) -> None:
-    """OpenAPI: the batch body's model and its run specs (the batches route parses JSON or TOML itself)."""
-    build = app.openapi
-
-    def openapi() -> dict:
-        if app.openapi_schema is None:
-            schema = build()
-            components = schema.setdefault("components", {}).setdefault("schemas", {})
-            for name, definition in batches.BATCH_BODY_COMPONENTS.items():
-                components.setdefault(name, definition)
-            app.openapi_schema = schema
-        return app.openapi_schema
-
-    app.openapi = openapi
 

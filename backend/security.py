@@ -123,9 +123,13 @@ class RequestGuard:
             return
         status, code, field, message, extra = refusal
         if scope["type"] == "websocket":
-            # Refusing before accepting: uvicorn answers the handshake with 403.
             await receive()  # websocket.connect
-            await send({"type": "websocket.close", "code": 1008, "reason": message[:120]})
+            if "websocket.http.response" in scope.get("extensions", {}):
+                # The ASGI denial response: the handshake gets the same status and body as HTTP
+                # (421 for a Host this backend does not serve, 403 for a foreign Origin).
+                await _send_error(send, status, code, field, message, extra, kind="websocket.http.response")
+            else:  # a server without it answers a handshake closed before accepting with 403
+                await send({"type": "websocket.close", "code": 1008, "reason": message[:120]})
             return
         await _send_error(send, status, code, field, message, extra)
 
@@ -179,10 +183,11 @@ def _has_body(headers: dict[str, str]) -> bool:
     return "transfer-encoding" in headers
 
 
-async def _send_error(send: Send, status: int, code: str, field: str, message: str, extra: dict[str, str]) -> None:
+async def _send_error(send: Send, status: int, code: str, field: str, message: str, extra: dict[str, str],
+                      kind: str = "http.response") -> None:
     body = json.dumps({"error": {"code": code, "message": message,
                                  "fields": [{"field": field, "message": message, "limit": None}]}}).encode()
     headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]
     headers += [(key.encode(), value.encode()) for key, value in extra.items()]
-    await send({"type": "http.response.start", "status": status, "headers": headers})
-    await send({"type": "http.response.body", "body": body})
+    await send({"type": f"{kind}.start", "status": status, "headers": headers})
+    await send({"type": f"{kind}.body", "body": body})

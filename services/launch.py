@@ -75,11 +75,29 @@ def stop_child_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
+# Tells the child its output is relayed to a terminal (backend/auth.py shows a new API token only
+# there: never into a log). Not a setting: settings_env drops it from what a child inherits.
+RELAYED_TO_TERMINAL_ENV = "PIEZOLAB_RELAYED_TO_TERMINAL"
+
+
+def relays_to_terminal(echo: bool) -> bool:
+    """Whether a child whose output we ``echo`` is heard on a terminal (ours is one), not in a log."""
+    try:
+        return echo and sys.stdout.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
 def spawn_service(role: str, settings: Settings, *, extra_args: list[str] | None = None,
-                  prefix: list[str] | None = None, stdin: int | None = None) -> subprocess.Popen:
-    """Start ``piezolab <role>`` with exactly ``settings``, its output on one text pipe; do not wait."""
+                  prefix: list[str] | None = None, stdin: int | None = None,
+                  to_terminal: bool = False) -> subprocess.Popen:
+    """Start ``piezolab <role>`` with exactly ``settings``, its output on one text pipe; do not wait.
+    ``to_terminal``: that pipe is relayed to a terminal (``relays_to_terminal``)."""
+    env = settings_env(settings)
+    if to_terminal:
+        env[RELAYED_TO_TERMINAL_ENV] = "1"
     return subprocess.Popen(
-        [*(prefix or []), sys.executable, "-m", "stack.cli", role, *(extra_args or [])], env=settings_env(settings),
+        [*(prefix or []), sys.executable, "-m", "stack.cli", role, *(extra_args or [])], env=env,
         stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
         preexec_fn=stop_child_with_parent,
     )
@@ -114,7 +132,7 @@ def start_service(role: str, settings: Settings, *, ready_line: str, timeout_s: 
     ``prefix`` runs it through a command that then executes it (``ip netns exec NAME``: the
     child keeps the process id, so stopping it stops the service).
     """
-    process = spawn_service(role, settings, extra_args=extra_args, prefix=prefix)
+    process = spawn_service(role, settings, extra_args=extra_args, prefix=prefix, to_terminal=relays_to_terminal(echo))
     deadline = time.monotonic() + timeout_s
     seen: list[str] = []
     while time.monotonic() < deadline:

@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from backend.deps import SessionDep, SettingsDep
 from backend.errors import ApiError, FieldErrorBody, signal_error
+from backend.runs.schemas import SignalTypeName
 from piezolab.plants.base import INPUT_RANGE, OUTPUT_RANGE
 from piezolab.signals import DEFAULT_FS, SIGNAL_TYPES, SignalValidationError, design, signal_schemas
 from services.bus.messages import StageInfo
@@ -19,18 +20,22 @@ from services.stage.client import StageClient
 
 router = APIRouter(prefix="/signals", tags=["signals"])
 
+KEY_CHUNK = r"^[A-Za-z0-9_-]+$"  # a stage or axis id is one Zenoh key chunk (services/bus/keys.py)
 # Without a stage, the xt-stage's rated ranges (PLANT.md): commands in V, references in µm.
 DEFAULT_RANGES = {"command": INPUT_RANGE, "reference": OUTPUT_RANGE}
 
 
 class PreviewRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    type: str = Field(description="Signal type, a key of GET /api/signals/schemas.", examples=["degenerated"])
+    type: SignalTypeName = Field(description="Signal type, a key of GET /api/signals/schemas.",
+                                 examples=["degenerated"])
     params: dict[str, Any] = Field(default_factory=dict, description="Parameters; missing ones take the paper's values.")
-    fs: float | None = Field(None, description="Sample rate, Hz (default: the stage's, else 30 kHz).")
-    stage: str | None = Field(None, description="Check the range against this stage's axis instead of the xt-stage defaults.")
-    axis: str | None = Field(None, description="Axis of the stage whose range applies (default: its first).")
+    fs: float | None = Field(None, gt=0, description="Sample rate, Hz (default: the stage's, else 30 kHz).")
+    stage: str | None = Field(None, min_length=1, max_length=64, pattern=KEY_CHUNK,
+                              description="Check the range against this stage's axis instead of the xt-stage defaults.")
+    axis: str | None = Field(None, min_length=1, max_length=64, pattern=KEY_CHUNK,
+                             description="Axis of the stage whose range applies (default: its first).")
     max_points: int = Field(2000, ge=2, le=200_000, description="Most samples returned; longer signals are decimated.")
 
 

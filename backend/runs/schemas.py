@@ -8,11 +8,13 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, GetJsonSchemaHandler, WithJsonSchema
 
+from piezolab.control import CONTROLLER_TYPES
 from piezolab.identify.registry import DEFAULT_METHODS
-from services.bus.messages import Message
-from services.control.messages import AxisTracking, Placement
+from piezolab.signals import SIGNAL_TYPES
+from services.bus.messages import LoopOpenRequest, Message
+from services.control.messages import AxisTracking, Placement, ReferenceSpec
 from services.ident.messages import Method
 
 RunKind = Literal["identification", "tracking"]
@@ -28,8 +30,36 @@ class Strict(Message):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
-class SignalSpec(Strict):
-    type: str = Field(description="A signal type of piezolab.signals (GET /api/signals/schemas).")
+SignalTypeName = Literal[tuple(SIGNAL_TYPES)]  # piezolab.signals: the one list
+
+
+class _SchemaPerSignalType:
+    """The JSON schema of a signal spec: one variant per signal type, whose ``params`` is that
+    type's parameter model (piezolab.signals), the model ``design`` validates them with.
+
+    The body stays ``{"type", "params": {...}}`` and ``params`` a plain dict: ``design`` checks it
+    at submission (backend/runs/plan.py), its errors naming ``params.<name>``. What no schema
+    says is checked there too: rules between parameters (e.g. ``m_A > 2·m_f``), the stage's
+    range, its sample rate (Nyquist) and its ``max_samples``."""
+
+    @classmethod
+    def __get_pydantic_json_schema__(cls, core_schema, handler: GetJsonSchemaHandler) -> dict[str, Any]:
+        own = handler.resolve_ref_schema(handler(core_schema))
+        # The generator's own entry point gives each parameter model one component ($ref); the
+        # handler alone (pydantic's for this model) would inline it into every signal spec.
+        generator = getattr(handler, "generate_json_schema", None)
+        schema_of = generator.generate_inner if generator is not None else handler
+        variants = [{"type": "object", "title": name, "additionalProperties": False, "required": ["type"],
+                     "properties": {"type": {"const": name},
+                                    "params": schema_of(kind.params_model.__pydantic_core_schema__)}}
+                    for name, kind in SIGNAL_TYPES.items()]
+        return {"title": own["title"], "description": own.get("description", ""), "oneOf": variants}
+
+
+class SignalSpec(_SchemaPerSignalType, Strict):
+    """A signal of piezolab.signals: its type and its parameters (omitted ones take the paper's values)."""
+
+    type: SignalTypeName = Field(description="A signal type of piezolab.signals (GET /api/signals/schemas).")
     params: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -64,11 +94,42 @@ class IdentificationRunCreate(RunCommon):
     options: dict[str, Any] = Field(default_factory=dict, description="Estimator settings, e.g. {'family': 'auto'}.")
 
 
+# The controller JSON stays a dict (services/control/checks.py checks it, the control service builds it);
+# the schema names its types, which that check refuses otherwise (422 on controller.type). Its other
+# fields are the controller's constructor's (piezolab.control), checked by building it.
+ControllerJson = Annotated[dict[str, Any], WithJsonSchema({
+    "type": "object", "required": ["type"], "additionalProperties": True,
+    "properties": {"type": {"enum": sorted(CONTROLLER_TYPES), "description": "A controller type of piezolab.control "
+                                                                                "(GET /api/registry)."}}})]
+
+
+# The control service's ReferenceSpec and AxisTracking with their types named in the schema:
+# subclasses, so that the control service's TrackingRequest takes them as they are.
+class TrackingReference(_SchemaPerSignalType, ReferenceSpec):
+    """A tracking run's reference (µm): a signal of piezolab.signals and its parameters."""
+
+    type: SignalTypeName = Field(description=ReferenceSpec.model_fields["type"].description)
+
+
+class TrackingAxis(AxisTracking):
+    """One axis of a tracking run: its controller, the reference it tracks, how to start and how often."""
+
+    controller: ControllerJson = Field(description=AxisTracking.model_fields["controller"].description)
+    reference: TrackingReference
+
+
+# The stage's bound on a loop's watchdog (LoopOpenRequest): a remote run above it would fail when it starts.
+MAX_WATCHDOG_MS = next(rule.le for rule in LoopOpenRequest.model_fields["watchdog_ms"].metadata
+                       if getattr(rule, "le", None) is not None)
+
+
 class TrackingRunCreate(RunCommon):
     kind: Literal["tracking"]
     placement: Placement = "colocated"
-    axes: dict[str, AxisTracking] = Field(min_length=1)
-    watchdog_ms: float | None = Field(None, gt=0, description="Remote placement: the stage's watchdog for this run.")
+    axes: dict[str, TrackingAxis] = Field(min_length=1)
+    watchdog_ms: float | None = Field(None, gt=0, le=MAX_WATCHDOG_MS,
+                                      description="Remote placement: the stage's watchdog for this run (at most "
+                                                  "60 s, as the stage takes it).")
     allow_foreign_model: bool = Field(False, description="Use a model identified on another stage or axis "
                                                          "(refused otherwise: backend/runs/provenance.py).")
 

@@ -9,16 +9,23 @@ still work.
 
 from __future__ import annotations
 
+import base64
+import importlib
 import json
+import os
+import pkgutil
+import socket
 import urllib.error
 import urllib.request
 from pathlib import Path
 
 import pytest
 from rest_client import request
+from starlette.routing import WebSocketRoute
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
+import backend.routes
 from backend.auth import TOKEN_FILE
 from services.launch import free_port, running
 from services.settings import Settings
@@ -103,16 +110,73 @@ def test_the_console_origin_a_script_and_the_token_are_accepted(stack):
     assert status == 401 and error["error"]["code"] == "unauthorized"
 
 
+def _websocket_paths() -> list[str]:
+    """Every WebSocket route of the backend's routers (backend/app.py mounts each under /api)."""
+    paths = []
+    for module in pkgutil.iter_modules(backend.routes.__path__):
+        router = getattr(importlib.import_module(f"backend.routes.{module.name}"), "router", None)
+        paths += [f"/api{route.path}" for route in getattr(router, "routes", ()) if isinstance(route, WebSocketRoute)]
+    return sorted(paths)
+
+
+def _handshake(port: int, path: str, host: str, origin: str | None = None) -> tuple[int, bytes]:
+    """A WebSocket upgrade to 127.0.0.1:``port`` whose bytes we write ourselves, so it carries exactly one
+    ``Host`` (and ``Origin``, if given): (the reply's status, the reply's head and what came with it)."""
+    lines = [f"GET {path} HTTP/1.1", f"Host: {host}", "Upgrade: websocket", "Connection: Upgrade",
+             f"Sec-WebSocket-Key: {base64.b64encode(os.urandom(16)).decode()}", "Sec-WebSocket-Version: 13"]
+    if origin is not None:
+        lines.append(f"Origin: {origin}")
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as connection:
+        connection.sendall(("\r\n".join(lines) + "\r\n\r\n").encode())
+        reply = b""
+        while b"\r\n\r\n" not in reply:
+            chunk = connection.recv(4096)
+            if not chunk:
+                break
+            reply += chunk
+    head = reply.split(b"\r\n", 1)[0].split()
+    assert len(head) >= 2 and head[0].startswith(b"HTTP/1."), reply
+    return int(head[1]), reply
+
+
+def test_websockets_from_a_rebound_host_name_are_refused(stack):
+    """DNS rebinding against every WebSocket: the page's name re-pointed at 127.0.0.1, so the
+    browser sends ``Host: attacker.example:<port>`` (once) and its own origin, which matches it."""
+    _, base = stack
+    port = int(base.rsplit(":", 1)[1])
+    status, run, _ = request(base, "POST", "/api/runs", _pid_run(300))
+    assert status == 201, run
+    paths = _websocket_paths()
+    assert {"/api/events", "/api/runs/{run_id}/live"} <= set(paths), paths
+    for route in paths:
+        path = route.replace("{run_id}", run["id"])
+        rebound = f"attacker.example:{port}"
+        for origin in (f"http://{rebound}", None):
+            status, reply = _handshake(port, path, rebound, origin)
+            assert status == 421, (path, origin, reply)  # the guard's answer to a Host it does not serve
+            assert b"misdirected_request" in reply, reply
+        # The positive control: the same handshake, addressed by a loopback name, from the console's page.
+        for own in (f"127.0.0.1:{port}", f"localhost:{port}"):
+            status, reply = _handshake(port, path, own, f"http://{own}")
+            assert status == 101, (path, own, reply)
+        status, reply = _handshake(port, path, f"127.0.0.1:{port}", "http://evil.example")
+        assert status == 403 and b"forbidden" in reply, (path, reply)
+
+
 def test_websockets_from_a_foreign_page_are_refused(stack):
     _, base = stack
     ws = base.replace("http://", "ws://") + "/api/events"
     with pytest.raises(InvalidStatus) as refused:
         connect(ws, origin="http://evil.example", open_timeout=10).close()
     assert refused.value.response.status_code == 403
-    with pytest.raises(InvalidStatus):
-        connect(ws, additional_headers={"Host": "attacker.example"}, open_timeout=10).close()
+    port = base.rsplit(":", 1)[1]
+    # websockets takes the Host from the URI and connects over ``sock``: exactly one Host, the rebound name.
+    with pytest.raises(InvalidStatus) as refused:
+        connect(f"ws://attacker.example:{port}/api/events", sock=socket.create_connection(("127.0.0.1", int(port))),
+                proxy=None, open_timeout=10).close()
+    assert refused.value.response.status_code == 421
     with connect(ws, origin=base, open_timeout=10) as own:  # the console's own page
+        assert own.request.headers.get_all("Host") == [base.removeprefix("http://")]
         own.ping().wait(10)
     with connect(ws, open_timeout=10) as script:  # no browser, no Origin
         script.ping().wait(10)
-

@@ -438,29 +438,6 @@ export interface components {
                 number
             ];
         };
-        /** AxisTracking */
-        AxisTracking: {
-            /**
-             * Controller
-             * @description Controller JSON ({'type': …, …}). 'model': '<id>' is replaced by that model's JSON from the identification service (for a compound controller: a second_order model, whose m/T, c/T, k/T become its linear part); 'reference': 'auto' by the axis' reference samples (preview): every pass played, except for a compound controller, which gets one pass and repeats it itself.
-             */
-            controller: {
-                [key: string]: unknown;
-            };
-            /**
-             * Initial Offset Um
-             * @description Pre-position at r(0) − offset before the reference starts.
-             * @default 0
-             */
-            initial_offset_um: number;
-            reference: components["schemas"]["ReferenceSpec"];
-            /**
-             * Repeat
-             * @description Play the reference this many times in a row; the metrics are of the last pass (an adaptive controller needs cycles to learn, PAPER-NOTES note 10), with per_pass_max_err_um beside them. The stage's max_samples applies to the whole.
-             * @default 1
-             */
-            repeat: number;
-        };
         /** BatchAccepted */
         BatchAccepted: {
             /** Id */
@@ -629,6 +606,36 @@ export interface components {
             count: number;
             /** Data */
             data: components["schemas"]["DatasetPublic"][];
+        };
+        /**
+         * DegeneratedParams
+         * @description Step-1 degenerated excitation ``u(k) = m_f + m_A·k + m_f·n(k)`` (XT eq. 5–6, err. 7).
+         */
+        DegeneratedParams: {
+            /**
+             * m_A
+             * @description Ramp slope m_A (V/sample); must exceed 2·m_f
+             * @default 0.01
+             */
+            m_A: number;
+            /**
+             * m_f
+             * @description Inverse-repeat M-sequence amplitude m_f (V)
+             * @default 0.003
+             */
+            m_f: number;
+            /**
+             * n_samples
+             * @description Record length (samples)
+             * @default 700
+             */
+            n_samples: number;
+            /**
+             * register_length
+             * @description M-sequence shift-register length r; period 2^r − 1 (bits)
+             * @default 8
+             */
+            register_length: number;
         };
         /**
          * ErrorBody
@@ -921,6 +928,90 @@ export interface components {
             /** Data */
             data: components["schemas"]["ModelPublic"][];
         };
+        /**
+         * MultisineParams
+         * @description Random-phase multisine with log-spaced tones, scaled to a given peak.
+         */
+        MultisineParams: {
+            /**
+             * amplitude
+             * @description Peak deviation from the offset (V)
+             * @default 1
+             */
+            amplitude: number;
+            /**
+             * f_max
+             * @description Highest tone (Hz)
+             * @default 1000
+             */
+            f_max: number;
+            /**
+             * f_min
+             * @description Lowest tone (Hz)
+             * @default 10
+             */
+            f_min: number;
+            /**
+             * n_samples
+             * @description Record length (samples)
+             * @default 30000
+             */
+            n_samples: number;
+            /**
+             * n_tones
+             * @description Number of log-spaced tones
+             * @default 20
+             */
+            n_tones: number;
+            /**
+             * offset
+             * @description Offset (V)
+             * @default 2
+             */
+            offset: number;
+            /**
+             * seed
+             * @description Seed of the random phases
+             * @default 0
+             */
+            seed: number;
+        };
+        /**
+         * PrbsParams
+         * @description Two-level pseudo-random binary sequence from the M-sequence.
+         */
+        PrbsParams: {
+            /**
+             * high
+             * @description High level (V)
+             * @default 3
+             */
+            high: number;
+            /**
+             * low
+             * @description Low level (V)
+             * @default 1
+             */
+            low: number;
+            /**
+             * n_samples
+             * @description Record length (samples)
+             * @default 3069
+             */
+            n_samples: number;
+            /**
+             * register_length
+             * @description M-sequence shift-register length r; period 2^r − 1 (bits)
+             * @default 10
+             */
+            register_length: number;
+            /**
+             * samples_per_bit
+             * @description Samples each bit is held (samples)
+             * @default 3
+             */
+            samples_per_bit: number;
+        };
         /** PreviewPublic */
         PreviewPublic: {
             /**
@@ -989,20 +1080,9 @@ export interface components {
              * Type
              * @description Signal type, a key of GET /api/signals/schemas.
              * @example degenerated
+             * @enum {string}
              */
-            type: string;
-        };
-        /** ReferenceSpec */
-        ReferenceSpec: {
-            /** Params */
-            params?: {
-                [key: string]: unknown;
-            };
-            /**
-             * Type
-             * @description A signal type of piezolab.signals, e.g. xt_reference (µm).
-             */
-            type: string;
+            type: "degenerated" | "swept_sine" | "xt_validation" | "xt_reference" | "step" | "sine" | "multisine" | "prbs";
         };
         /** RegistryPublic */
         RegistryPublic: {
@@ -1185,17 +1265,42 @@ export interface components {
             /** Data */
             data: components["schemas"]["RunPublic"][];
         };
-        /** SignalSpec */
+        /**
+         * SignalSpec
+         * @description A signal of piezolab.signals: its type and its parameters (omitted ones take the paper's values).
+         */
         SignalSpec: {
-            /** Params */
-            params?: {
-                [key: string]: unknown;
-            };
-            /**
-             * Type
-             * @description A signal type of piezolab.signals (GET /api/signals/schemas).
-             */
-            type: string;
+            params?: components["schemas"]["DegeneratedParams"];
+            /** @constant */
+            type: "degenerated";
+        } | {
+            params?: components["schemas"]["SweptSineParams"];
+            /** @constant */
+            type: "swept_sine";
+        } | {
+            params?: components["schemas"]["XtValidationParams"];
+            /** @constant */
+            type: "xt_validation";
+        } | {
+            params?: components["schemas"]["XtReferenceParams"];
+            /** @constant */
+            type: "xt_reference";
+        } | {
+            params?: components["schemas"]["StepParams"];
+            /** @constant */
+            type: "step";
+        } | {
+            params?: components["schemas"]["SineParams"];
+            /** @constant */
+            type: "sine";
+        } | {
+            params?: components["schemas"]["MultisineParams"];
+            /** @constant */
+            type: "multisine";
+        } | {
+            params?: components["schemas"]["PrbsParams"];
+            /** @constant */
+            type: "prbs";
         };
         /** SimulatePublic */
         SimulatePublic: {
@@ -1209,6 +1314,42 @@ export interface components {
              * @description Input samples (V), at the model's sample rate; finite.
              */
             u: number[];
+        };
+        /**
+         * SineParams
+         * @description ``offset + amplitude·sin(2π·frequency·k/fs + phase)``.
+         */
+        SineParams: {
+            /**
+             * amplitude
+             * @description Amplitude (V)
+             * @default 1
+             */
+            amplitude: number;
+            /**
+             * frequency
+             * @description Frequency (Hz)
+             * @default 100
+             */
+            frequency: number;
+            /**
+             * n_samples
+             * @description Record length (samples)
+             * @default 3000
+             */
+            n_samples: number;
+            /**
+             * offset
+             * @description Offset (V)
+             * @default 2
+             */
+            offset: number;
+            /**
+             * phase
+             * @description Phase (rad)
+             * @default 0
+             */
+            phase: number;
         };
         /**
          * StagePublic
@@ -1301,6 +1442,153 @@ export interface components {
             /** Data */
             data: components["schemas"]["StagePublic"][];
         };
+        /**
+         * StepParams
+         * @description A single step from ``initial`` to ``final`` at sample ``step_at``.
+         */
+        StepParams: {
+            /**
+             * final
+             * @description Value from the step on (V)
+             * @default 1
+             */
+            final: number;
+            /**
+             * initial
+             * @description Value before the step (V)
+             * @default 0
+             */
+            initial: number;
+            /**
+             * n_samples
+             * @description Record length (samples)
+             * @default 1000
+             */
+            n_samples: number;
+            /**
+             * step_at
+             * @description First sample at the final value (samples)
+             * @default 100
+             */
+            step_at: number;
+        };
+        /**
+         * SweptSineParams
+         * @description Step-2 full-range excitation, a decaying down-chirp (XT eq. 21, erratum 5).
+         */
+        SweptSineParams: {
+            /**
+             * A_m
+             * @description Initial amplitude A_m (V); peak-to-peak 2·A_m
+             * @default 3
+             */
+            A_m: number;
+            /**
+             * alpha
+             * @description Amplitude decay α (1/sample), e^(−αk)
+             * @default 0.0003
+             */
+            alpha: number;
+            /**
+             * beta
+             * @description Frequency decay β (1/sample), f_m·e^(−βk)
+             * @default 0.0006
+             */
+            beta: number;
+            /**
+             * f_m
+             * @description Initial (maximum) frequency f_m (Hz)
+             * @default 800
+             */
+            f_m: number;
+            /**
+             * n_samples
+             * @description Record length (samples)
+             * @default 4000
+             */
+            n_samples: number;
+            /**
+             * offset
+             * @description Offset γ (V), the minimum of the sweep
+             * @default 1.1
+             */
+            offset: number;
+            /**
+             * phi
+             * @description Phase φ (rad)
+             * @default 0
+             */
+            phi: number;
+        };
+        /**
+         * TrackingAxis
+         * @description One axis of a tracking run: its controller, the reference it tracks, how to start and how often.
+         */
+        TrackingAxis: {
+            /**
+             * Controller
+             * @description Controller JSON ({'type': …, …}). 'model': '<id>' is replaced by that model's JSON from the identification service (for a compound controller: a second_order model, whose m/T, c/T, k/T become its linear part); 'reference': 'auto' by the axis' reference samples (preview): every pass played, except for a compound controller, which gets one pass and repeats it itself.
+             */
+            controller: {
+                /**
+                 * @description A controller type of piezolab.control (GET /api/registry).
+                 * @enum {unknown}
+                 */
+                type: "compound" | "ff_pid" | "imc" | "pid";
+            } & {
+                [key: string]: unknown;
+            };
+            /**
+             * Initial Offset Um
+             * @description Pre-position at r(0) − offset before the reference starts.
+             * @default 0
+             */
+            initial_offset_um: number;
+            reference: components["schemas"]["TrackingReference"];
+            /**
+             * Repeat
+             * @description Play the reference this many times in a row; the metrics are of the last pass (an adaptive controller needs cycles to learn, PAPER-NOTES note 10), with per_pass_max_err_um beside them. The stage's max_samples applies to the whole.
+             * @default 1
+             */
+            repeat: number;
+        };
+        /**
+         * TrackingReference
+         * @description A tracking run's reference (µm): a signal of piezolab.signals and its parameters.
+         */
+        TrackingReference: {
+            params?: components["schemas"]["DegeneratedParams"];
+            /** @constant */
+            type: "degenerated";
+        } | {
+            params?: components["schemas"]["SweptSineParams"];
+            /** @constant */
+            type: "swept_sine";
+        } | {
+            params?: components["schemas"]["XtValidationParams"];
+            /** @constant */
+            type: "xt_validation";
+        } | {
+            params?: components["schemas"]["XtReferenceParams"];
+            /** @constant */
+            type: "xt_reference";
+        } | {
+            params?: components["schemas"]["StepParams"];
+            /** @constant */
+            type: "step";
+        } | {
+            params?: components["schemas"]["SineParams"];
+            /** @constant */
+            type: "sine";
+        } | {
+            params?: components["schemas"]["MultisineParams"];
+            /** @constant */
+            type: "multisine";
+        } | {
+            params?: components["schemas"]["PrbsParams"];
+            /** @constant */
+            type: "prbs";
+        };
         /** TrackingRunCreate */
         TrackingRunCreate: {
             /**
@@ -1311,7 +1599,7 @@ export interface components {
             allow_foreign_model: boolean;
             /** Axes */
             axes: {
-                [key: string]: components["schemas"]["AxisTracking"];
+                [key: string]: components["schemas"]["TrackingAxis"];
             };
             /**
              * @description discriminator enum property added by openapi-typescript
@@ -1347,9 +1635,123 @@ export interface components {
             stage: string;
             /**
              * Watchdog Ms
-             * @description Remote placement: the stage's watchdog for this run.
+             * @description Remote placement: the stage's watchdog for this run (at most 60 s, as the stage takes it).
              */
             watchdog_ms?: number | null;
+        };
+        /**
+         * XtReferenceParams
+         * @description Tracking reference r(k) of XT section 5 (erratum 5), in micrometres.
+         */
+        XtReferenceParams: {
+            /**
+             * amplitude_um
+             * @description Amplitude A (µm); peak-to-peak 2·A
+             * @default 15
+             */
+            amplitude_um: number;
+            /**
+             * beta
+             * @description Frequency decay β (1/sample)
+             * @default 0.001
+             */
+            beta: number;
+            /**
+             * f
+             * @description Initial (maximum) frequency (Hz)
+             * @default 150
+             */
+            f: number;
+            /**
+             * n_samples
+             * @description Record length (samples)
+             * @default 5000
+             */
+            n_samples: number;
+            /**
+             * offset_um
+             * @description Offset (µm), the minimum of the reference
+             * @default 10
+             */
+            offset_um: number;
+            /**
+             * phase
+             * @description Phase (rad)
+             * @default -0.7853981633974483
+             */
+            phase: number;
+            /**
+             * shift
+             * @description Start shift (samples): r_shifted(k) = r(k + shift)
+             * @default 0
+             */
+            shift: number;
+        };
+        /**
+         * XtValidationParams
+         * @description Validation input u_v of XT section 5: a decaying chirp plus ±pulses (erratum 5, 8).
+         */
+        XtValidationParams: {
+            /**
+             * A
+             * @description Initial amplitude (V); peak-to-peak 2·A
+             * @default 2.5
+             */
+            A: number;
+            /**
+             * alpha
+             * @description Amplitude decay (1/sample)
+             * @default 0.0006
+             */
+            alpha: number;
+            /**
+             * beta
+             * @description Frequency decay (1/sample)
+             * @default 0.0003
+             */
+            beta: number;
+            /**
+             * f
+             * @description Initial (maximum) frequency (Hz)
+             * @default 300
+             */
+            f: number;
+            /**
+             * n_pulses
+             * @description Number of pulses, one per equal segment
+             * @default 10
+             */
+            n_pulses: number;
+            /**
+             * n_samples
+             * @description Record length (samples)
+             * @default 5000
+             */
+            n_samples: number;
+            /**
+             * offset
+             * @description Offset (V), the minimum of the chirp
+             * @default 1.1
+             */
+            offset: number;
+            /**
+             * pulse_amplitude
+             * @description Pulse height added or subtracted (V)
+             * @default 10
+             */
+            pulse_amplitude: number;
+            /**
+             * pulse_width
+             * @description Pulse width (samples); 3 = 0.1 ms at 30 kHz
+             * @default 3
+             */
+            pulse_width: number;
+            /**
+             * seed
+             * @description Seed of the pulse positions and signs
+             * @default 0
+             */
+            seed: number;
         };
     };
     responses: never;
