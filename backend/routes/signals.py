@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from backend.deps import SessionDep, SettingsDep
 from backend.errors import ApiError, FieldErrorBody, signal_error
-from backend.runs.schemas import SignalTypeName
+from backend.runs.schemas import SchemaPerSignalType, SignalTypeName
 from piezolab.plants.base import INPUT_RANGE, OUTPUT_RANGE
 from piezolab.signals import DEFAULT_FS, SIGNAL_TYPES, SignalValidationError, design, signal_schemas
 from services.bus.messages import StageInfo
@@ -25,13 +25,14 @@ KEY_CHUNK = r"^[A-Za-z0-9_-]+$"  # a stage or axis id is one Zenoh key chunk (se
 DEFAULT_RANGES = {"command": INPUT_RANGE, "reference": OUTPUT_RANGE}
 
 
-class PreviewRequest(BaseModel):
+class PreviewRequest(SchemaPerSignalType, BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     type: SignalTypeName = Field(description="Signal type, a key of GET /api/signals/schemas.",
                                  examples=["degenerated"])
     params: dict[str, Any] = Field(default_factory=dict, description="Parameters; missing ones take the paper's values.")
-    fs: float | None = Field(None, gt=0, description="Sample rate, Hz (default: the stage's, else 30 kHz).")
+    fs: float | None = Field(None, ge=1.0, le=10_000_000.0,
+                             description="Sample rate, Hz, 1 Hz to 10 MHz (default: the stage's, else 30 kHz).")
     stage: str | None = Field(None, min_length=1, max_length=64, pattern=KEY_CHUNK,
                               description="Check the range against this stage's axis instead of the xt-stage defaults.")
     axis: str | None = Field(None, min_length=1, max_length=64, pattern=KEY_CHUNK,

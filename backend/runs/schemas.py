@@ -33,7 +33,7 @@ class Strict(Message):
 SignalTypeName = Literal[tuple(SIGNAL_TYPES)]  # piezolab.signals: the one list
 
 
-class _SchemaPerSignalType:
+class SchemaPerSignalType:
     """The JSON schema of a signal spec: one variant per signal type, whose ``params`` is that
     type's parameter model (piezolab.signals), the model ``design`` validates them with.
 
@@ -49,14 +49,17 @@ class _SchemaPerSignalType:
         # handler alone (pydantic's for this model) would inline it into every signal spec.
         generator = getattr(handler, "generate_json_schema", None)
         schema_of = generator.generate_inner if generator is not None else handler
-        variants = [{"type": "object", "title": name, "additionalProperties": False, "required": ["type"],
+        # The model's other fields (a preview's fs, stage, …) stay in every variant as they are.
+        others = {key: value for key, value in own.get("properties", {}).items() if key not in ("type", "params")}
+        variants = [{"type": "object", "title": name, "additionalProperties": False,
+                     "required": sorted({"type", *own.get("required", [])}),
                      "properties": {"type": {"const": name},
-                                    "params": schema_of(kind.params_model.__pydantic_core_schema__)}}
+                                    "params": schema_of(kind.params_model.__pydantic_core_schema__), **others}}
                     for name, kind in SIGNAL_TYPES.items()]
         return {"title": own["title"], "description": own.get("description", ""), "oneOf": variants}
 
 
-class SignalSpec(_SchemaPerSignalType, Strict):
+class SignalSpec(SchemaPerSignalType, Strict):
     """A signal of piezolab.signals: its type and its parameters (omitted ones take the paper's values)."""
 
     type: SignalTypeName = Field(description="A signal type of piezolab.signals (GET /api/signals/schemas).")
@@ -105,7 +108,7 @@ ControllerJson = Annotated[dict[str, Any], WithJsonSchema({
 
 # The control service's ReferenceSpec and AxisTracking with their types named in the schema:
 # subclasses, so that the control service's TrackingRequest takes them as they are.
-class TrackingReference(_SchemaPerSignalType, ReferenceSpec):
+class TrackingReference(SchemaPerSignalType, ReferenceSpec):
     """A tracking run's reference (µm): a signal of piezolab.signals and its parameters."""
 
     type: SignalTypeName = Field(description=ReferenceSpec.model_fields["type"].description)

@@ -6,13 +6,12 @@ the attacks and the fuzzer found queued (201, then a failed run) or answered wit
 
 from __future__ import annotations
 
-import http.client
 import json
 import urllib.error
 import urllib.request
 
 import pytest
-from rest_client import request
+from rest_client import announced_body, request
 
 from services.launch import free_port, running
 from services.settings import Settings
@@ -133,26 +132,11 @@ def test_405_says_which_methods_the_path_allows(base):
     assert status == 405 and headers["allow"] == "POST", headers
 
 
-def _announced_body(base, path, length):
-    """Send only the headers of a ``length``-byte body: the limit is enforced on Content-Length, at once."""
-    host, port = base.removeprefix("http://").split(":")
-    connection = http.client.HTTPConnection(host, int(port), timeout=30)
-    try:
-        connection.putrequest("POST", path)
-        connection.putheader("Content-Type", "application/json")
-        connection.putheader("Content-Length", str(length))
-        connection.endheaders()
-        response = connection.getresponse()
-        return response.status, json.loads(response.read())
-    finally:
-        connection.close()
-
-
 def test_bodies_over_the_limit_are_413_before_they_are_parsed(base):
     # simulate answers as many samples as it is given: bounded by its body limit and u's length.
-    status, body = _announced_body(base, "/api/models/job-000000000000/simulate", 200 << 20)
+    status, body = announced_body(base, "/api/models/job-000000000000/simulate", 200 << 20)
     assert status == 413 and body["error"]["code"] == "too_large" and body["error"]["fields"][0]["limit"] > 0, body
-    status, body = _announced_body(base, "/api/runs", 2 << 20)
+    status, body = announced_body(base, "/api/runs", 2 << 20)
     assert status == 413, body
     status, body, _ = _raw(base, "POST", "/api/models/job-000000000000/simulate",
                            json.dumps({"u": [1.0] * 200_001}).encode())

@@ -31,7 +31,7 @@ from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-from rest_client import request
+from rest_client import announced_body, request, wait_for_run
 
 from services.launch import free_port, start_service, stop_process
 from services.settings import Settings
@@ -43,7 +43,6 @@ REQUESTS = 10_000  # the issue's count: "RSS after 10,000 fuzzing requests"
 CONNECTIONS = 4  # clients at once, each on its own keep-alive connection
 LONG_RUN_SAMPLES = 3_000_000  # 100 s at 30 kHz: its chunks outpace the log writer
 SIMULATE_MAX = 200_000  # the most samples simulate takes (backend/routes/models.py)
-TERMINAL = ("succeeded", "failed", "aborted", "interrupted")
 # A model to simulate: an identification run on the simulated stage (short validation record).
 IDENT_SPEC = {"kind": "identification", "stage": "xt1", "methods": ["arx", "sandwich"], "options": {"family": "bw"},
               "axes": {"x": {"signals": {"validation": {"type": "xt_validation", "params": {"n_samples": 3000}}}}}}
@@ -139,17 +138,7 @@ class Client:
 
     def announce(self, path: str, length: int) -> int:
         """A POST that announces ``length`` bytes and sends none: refused on Content-Length alone."""
-        connection = http.client.HTTPConnection(self.host, self.port, timeout=30)
-        try:
-            connection.putrequest("POST", path)
-            connection.putheader("Content-Type", "application/json")
-            connection.putheader("Content-Length", str(length))
-            connection.endheaders()
-            response = connection.getresponse()
-            response.read()
-            return response.status
-        finally:
-            connection.close()
+        return announced_body(f"http://{self.host}:{self.port}", path, length)[0]
 
 
 def _tracking(n_samples, controller=None, **extra):
@@ -161,17 +150,6 @@ def _tracking(n_samples, controller=None, **extra):
 
 def _j(body) -> bytes:
     return json.dumps(body).encode()
-
-
-def _wait(base, run_id, timeout_s):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        status, run, _ = request(base, "GET", f"/api/runs/{run_id}")
-        assert status == 200, run
-        if run["status"] in TERMINAL:
-            return run
-        assert time.monotonic() < deadline, f"run {run_id} still {run['status']}"
-        time.sleep(0.5)
 
 
 class Fuzz:
@@ -275,7 +253,7 @@ def test_rss_after_ten_thousand_fuzzing_requests_stays_under_the_bound(stack):
         status, run, _ = request(base, "POST", "/api/runs", _tracking(LONG_RUN_SAMPLES))
         assert status == 201, run
         long_runs.append(run["id"])
-    identified = _wait(base, ident["id"], 600)
+    identified = wait_for_run(base, ident["id"], 600, poll_s=0.5)
     assert identified["status"] == "succeeded", identified
     identified_s = time.monotonic() - began
     fuzz = Fuzz(Client(base), long_runs[0])
@@ -300,10 +278,10 @@ def test_rss_after_ten_thousand_fuzzing_requests_stays_under_the_bound(stack):
     assert by_kind["good run"] == {201: REQUESTS // 250}, by_kind
     assert by_kind["simulate 2,000"] == {200: sum(by_kind["simulate 2,000"].values())}, by_kind
     for run_id in long_runs:
-        run = _wait(base, run_id, 900)
+        run = wait_for_run(base, run_id, 900, poll_s=0.5)
         assert run["status"] == "succeeded" and run["samples"] >= LONG_RUN_SAMPLES, run
     for run_id in fuzz.runs:
-        assert _wait(base, run_id, 300)["status"] == "succeeded"
+        assert wait_for_run(base, run_id, 300, poll_s=0.5)["status"] == "succeeded"
     end_rss, end_anon, end_shared = _rss_mb(pid), _rss_mb(pid, "RssAnon"), _rss_mb(pid, "RssShmem")
     print(f"backend RSS: {start_rss:.0f} MB after start-up ({start_anon:.0f} MB anonymous, {start_shared:.0f} MB "
           f"shared), {end_rss:.0f} MB ({end_anon:.0f} MB anonymous, {end_shared:.0f} MB shared: Zenoh's "

@@ -112,6 +112,12 @@ STATE_DEPENDENT: dict[str, list[tuple[str, str]]] = {
         ("axis", r"has no axis"),
         # Between fields: an axis names an axis of the stage given beside it.
         ("axis", r"an axis needs a stage"),
+        # Between fields too: the signal's parameters against each other (as for runs, above), against
+        # the body's fs (Nyquist; samples that are not finite when fs is far too low for the
+        # parameters) and against the range the preview checks (the stage's, or the xt-stage's).
+        (r"params\.(\w+|samples)", r"the range (maximum|minimum)|should be at most|itself is (above|below) it|Nyquist"
+                                    r"|not finite|must exceed|shorter than pulse_width|is not inside the record of "
+                                    r"n_samples|exceeds the maximum of \d+ samples"),
     ],
 }
 # Where the schema is still looser than the check, in a file whose schema this test does not
@@ -120,7 +126,6 @@ STATE_DEPENDENT: dict[str, list[tuple[str, str]]] = {
 # ``params`` per type like backend/runs/schemas.py ``SignalSpec``; backend/routes/datasets.py:
 # ``fs`` is a form field, which cannot be null, but the schema says ``number | null``).
 NOT_YET_IN_THE_SCHEMA: dict[str, list[tuple[str, str]]] = {
-    "POST /api/signals/preview": [(r"params(\.\w+)?", r".*")],
     "POST /api/datasets": [("fs", r"Input should be a valid number")],
 }
 

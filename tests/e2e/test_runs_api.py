@@ -16,7 +16,8 @@ import time
 from pathlib import Path
 
 import pytest
-from rest_client import request
+from rest_client import TERMINAL, request
+from rest_client import wait_for_run as wait_for
 from websockets.sync.client import connect
 
 from piezolab.identify.registry import FAMILY_NAMES
@@ -26,7 +27,6 @@ from services.settings import Settings
 
 pytestmark = pytest.mark.service
 
-TERMINAL = ("succeeded", "failed", "aborted", "interrupted")
 # Short records keep the suite quick: the paper's identification signals, a shorter validation.
 IDENT_SPEC = {"kind": "identification", "stage": "xt1", "methods": ["sandwich", "arx"],
               "axes": {"x": {"signals": {"validation": {"type": "xt_validation", "params": {"n_samples": 3000}}}}}}
@@ -34,17 +34,6 @@ IDENT_SPEC = {"kind": "identification", "stage": "xt1", "methods": ["sandwich", 
 
 def call(base, method, path, body=None, *, raw=False, headers=None):
     return request(base, method, path, body, raw=raw, headers=headers)
-
-
-def wait_for(base, run_id, timeout_s=240.0, states=TERMINAL):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        status, run, _ = call(base, "GET", f"/api/runs/{run_id}")
-        assert status == 200, run
-        if run["status"] in states:
-            return run
-        assert time.monotonic() < deadline, f"run {run_id} still {run['status']} after {timeout_s} s"
-        time.sleep(0.2)
 
 
 def tracking_spec(model_id, n_samples=None, **extra):

@@ -1055,7 +1055,7 @@ export interface components {
             axis?: string | null;
             /**
              * Fs
-             * @description Sample rate, Hz (default: the stage's, else 30 kHz).
+             * @description Sample rate, Hz, 1 Hz to 10 MHz (default: the stage's, else 30 kHz).
              */
             fs?: number | null;
             /**
@@ -1064,25 +1064,189 @@ export interface components {
              * @default 2000
              */
             max_points: number;
-            /**
-             * Params
-             * @description Parameters; missing ones take the paper's values.
-             */
-            params?: {
-                [key: string]: unknown;
-            };
+            params?: components["schemas"]["DegeneratedParams"];
             /**
              * Stage
              * @description Check the range against this stage's axis instead of the xt-stage defaults.
              */
             stage?: string | null;
+            /** @constant */
+            type: "degenerated";
+        } | {
             /**
-             * Type
-             * @description Signal type, a key of GET /api/signals/schemas.
-             * @example degenerated
-             * @enum {string}
+             * Axis
+             * @description Axis of the stage whose range applies (default: its first).
              */
-            type: "degenerated" | "swept_sine" | "xt_validation" | "xt_reference" | "step" | "sine" | "multisine" | "prbs";
+            axis?: string | null;
+            /**
+             * Fs
+             * @description Sample rate, Hz, 1 Hz to 10 MHz (default: the stage's, else 30 kHz).
+             */
+            fs?: number | null;
+            /**
+             * Max Points
+             * @description Most samples returned; longer signals are decimated.
+             * @default 2000
+             */
+            max_points: number;
+            params?: components["schemas"]["SweptSineParams"];
+            /**
+             * Stage
+             * @description Check the range against this stage's axis instead of the xt-stage defaults.
+             */
+            stage?: string | null;
+            /** @constant */
+            type: "swept_sine";
+        } | {
+            /**
+             * Axis
+             * @description Axis of the stage whose range applies (default: its first).
+             */
+            axis?: string | null;
+            /**
+             * Fs
+             * @description Sample rate, Hz, 1 Hz to 10 MHz (default: the stage's, else 30 kHz).
+             */
+            fs?: number | null;
+            /**
+             * Max Points
+             * @description Most samples returned; longer signals are decimated.
+             * @default 2000
+             */
+            max_points: number;
+            params?: components["schemas"]["XtValidationParams"];
+            /**
+             * Stage
+             * @description Check the range against this stage's axis instead of the xt-stage defaults.
+             */
+            stage?: string | null;
+            /** @constant */
+            type: "xt_validation";
+        } | {
+            /**
+             * Axis
+             * @description Axis of the stage whose range applies (default: its first).
+             */
+            axis?: string | null;
+            /**
+             * Fs
+             * @description Sample rate, Hz, 1 Hz to 10 MHz (default: the stage's, else 30 kHz).
+             */
+            fs?: number | null;
+            /**
+             * Max Points
+             * @description Most samples returned; longer signals are decimated.
+             * @default 2000
+             */
+            max_points: number;
+            params?: components["schemas"]["XtReferenceParams"];
+            /**
+             * Stage
+             * @description Check the range against this stage's axis instead of the xt-stage defaults.
+             */
+            stage?: string | null;
+            /** @constant */
+            type: "xt_reference";
+        } | {
+            /**
+             * Axis
+             * @description Axis of the stage whose range applies (default: its first).
+             */
+            axis?: string | null;
+            /**
+             * Fs
+             * @description Sample rate, Hz, 1 Hz to 10 MHz (default: the stage's, else 30 kHz).
+             */
+            fs?: number | null;
+            /**
+             * Max Points
+             * @description Most samples returned; longer signals are decimated.
+             * @default 2000
+             */
+            max_points: number;
+            params?: components["schemas"]["StepParams"];
+            /**
+             * Stage
+             * @description Check the range against this stage's axis instead of the xt-stage defaults.
+             */
+            stage?: string | null;
+            /** @constant */
+            type: "step";
+        } | {
+            /**
+             * Axis
+             * @description Axis of the stage whose range applies (default: its first).
+             */
+            axis?: string | null;
+            /**
+             * Fs
+             * @description Sample rate, Hz, 1 Hz to 10 MHz (default: the stage's, else 30 kHz).
+             */
+            fs?: number | null;
+            /**
+             * Max Points
+             * @description Most samples returned; longer signals are decimated.
+             * @default 2000
+             */
+            max_points: number;
+            params?: components["schemas"]["SineParams"];
+            /**
+             * Stage
+             * @description Check the range against this stage's axis instead of the xt-stage defaults.
+             */
+            stage?: string | null;
+            /** @constant */
+            type: "sine";
+        } | {
+            /**
+             * Axis
+             * @description Axis of the stage whose range applies (default: its first).
+             */
+            axis?: string | null;
+            /**
+             * Fs
+             * @description Sample rate, Hz, 1 Hz to 10 MHz (default: the stage's, else 30 kHz).
+             */
+            fs?: number | null;
+            /**
+             * Max Points
+             * @description Most samples returned; longer signals are decimated.
+             * @default 2000
+             */
+            max_points: number;
+            params?: components["schemas"]["MultisineParams"];
+            /**
+             * Stage
+             * @description Check the range against this stage's axis instead of the xt-stage defaults.
+             */
+            stage?: string | null;
+            /** @constant */
+            type: "multisine";
+        } | {
+            /**
+             * Axis
+             * @description Axis of the stage whose range applies (default: its first).
+             */
+            axis?: string | null;
+            /**
+             * Fs
+             * @description Sample rate, Hz, 1 Hz to 10 MHz (default: the stage's, else 30 kHz).
+             */
+            fs?: number | null;
+            /**
+             * Max Points
+             * @description Most samples returned; longer signals are decimated.
+             * @default 2000
+             */
+            max_points: number;
+            params?: components["schemas"]["PrbsParams"];
+            /**
+             * Stage
+             * @description Check the range against this stage's axis instead of the xt-stage defaults.
+             */
+            stage?: string | null;
+            /** @constant */
+            type: "prbs";
         };
         /** RegistryPublic */
         RegistryPublic: {
