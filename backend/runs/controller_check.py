@@ -10,9 +10,7 @@ from backend.errors import ApiError, FieldErrorBody
 from backend.runs.schemas import TrackingRunCreate
 from services.bus.messages import StageInfo
 from services.control import checks
-from services.control.checks import ModelLookup, non_finite_path
-
-__all__ = ["check_controllers", "non_finite_path"]
+from services.control.checks import ModelLookup
 
 
 def check_controllers(spec: TrackingRunCreate, info: StageInfo, references: dict[str, np.ndarray],

@@ -16,12 +16,13 @@ from fastapi import FastAPI
 
 from backend.errors import install_error_handlers
 from backend.panels.launch_guard import launch_refusal
-from backend.runs.controller_check import check_controllers, non_finite_path
+from backend.runs.controller_check import check_controllers
 from backend.runs.schemas import TrackingRunCreate
 from backend.security import allowed_hosts, host_name
 from piezolab.models.arx import ARXModel
 from piezolab.models.second_order import SecondOrderModel
 from services.bus.messages import AxisInfo, StageInfo
+from services.control.checks import non_finite_path
 from services.launch import free_port
 from services.settings import Settings
 
