@@ -248,6 +248,7 @@ class Executor:
         self._lock = threading.RLock()
         self._loop: RemoteLoop | None = None
         self._compiled_running: CompiledLoop | None = None  # the co-located loop in its kernel, for abort()
+        self._abort_announced = False  # stop_now() said `aborted`: abort() does not say it again
         self._recording: Recorder | None = None  # the running loop's record (its length when an abort came)
         self._stop_requested_at: int | None = None
         self.last_record: Recorder | None = None  # the last loop's record, whatever its end (until the next loop)
@@ -264,6 +265,7 @@ class Executor:
                 raise Busy(f"stage is running {self.operation}")
             self.state, self.operation, self.fault = "running", operation, None
             self._abort.clear()
+            self._abort_announced = False
             self._stop_requested_at = None
             if cancelled():  # checked after the clear: an abort() from here on sets the event again
                 self._abort.set()
@@ -291,6 +293,7 @@ class Executor:
         at the end of its chunk. The state is ``aborting`` until the safe ramp is done.
         """
         with self._lock:
+            announced, self._abort_announced = self._abort_announced, False  # by stop_now()
             running = self.state == "running"
             self._abort.set()
             loop = self._loop
@@ -306,9 +309,31 @@ class Executor:
                         self._stop_requested_at = loop.compiled.rows if loop.compiled is not None else loop.recorder.length
         if loop is not None and not loop.closed:
             self._finish_remote(loop, fault=None, aborted=True)
-        if running:
+        if running and not announced:
             self._on_event("aborted", reason)
-        return running
+        return running or announced
+
+    def stop_now(self, reason: str) -> bool:
+        """Stop a running compiled loop's kernel at its next check, without waiting for the lock.
+
+        The first step of :meth:`abort`, for a caller that must not wait: the owner's
+        liveliness callback, on Zenoh's thread, when the loop's controller died. The
+        executor's lock can be held for tens of milliseconds on a loaded machine (its holder
+        waits for the GIL), and the stage must be safe within 100 ms of that death.
+        :meth:`abort` follows and does the rest; it does not announce the abort again.
+        Safe from any thread: it reads one attribute and writes the kernel's stop flag, which
+        the kernel reads itself. The ``aborted`` event goes out before the flag is set, so it
+        precedes the loop's ``safe_state``. False when no compiled loop runs.
+        """
+        compiled = self._compiled_running
+        if compiled is None:
+            return False
+        self._abort_announced = True
+        self._on_event("aborted", reason)
+        requested_at = compiled.request_stop()
+        if self._stop_requested_at is None:
+            self._stop_requested_at = requested_at
+        return True
 
     def halt(self, reason: str = "halt requested") -> bool:
         """STOP: abort what runs; an idle stage that holds a command ramps to its safe state too. True if it ran."""

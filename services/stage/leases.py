@@ -106,6 +106,10 @@ class LeaseManager:
             if self._lease is lease and lease.owner.startswith("implicit:"):
                 self._lease = None
 
+    def holds(self, lease: Lease) -> bool:
+        """Whether ``lease`` is the current one, read without the lock (for a check that must not wait)."""
+        return self._lease is lease
+
     def abort_current(self) -> Lease | None:
         """Mark the current lease aborted (an abort ends its holder's run, also one not begun yet)."""
         with self._lock:

@@ -358,7 +358,11 @@ class StageService:
 
         def on_liveliness(sample: zenoh.Sample) -> None:
             if sample.kind == zenoh.SampleKind.DELETE:
-                # Zenoh's thread: the stop itself is quick (a flag, or a remote loop's ramp).
+                # On Zenoh's thread, and without a lock: the loop's kernel stops at its next
+                # check (1 ms of stage time) at once; the rest (event, ramp, lease) waits for
+                # locks, so it runs on a thread of its own.
+                if self.leases.holds(lease):
+                    self.executor.stop_now(_holder_gone(lease, alive_key))
                 threading.Thread(target=self._owner_gone, args=(lease, alive_key), name="stage-owner-gone",
                                  daemon=True).start()
 
@@ -368,8 +372,7 @@ class StageService:
         """The lease holder's token went: stop what runs under its lease (safe state) and free the stage."""
         if self.leases.abort_current() is not lease:
             return  # released or replaced meanwhile
-        reason = f"the lease holder {lease.owner!r} went away (liveliness {alive_key} withdrawn)"
-        self.executor.abort(reason)  # announces the abort (event `aborted`) when something ran
+        self.executor.abort(_holder_gone(lease, alive_key))  # announces the abort (event `aborted`) when something ran
         self.leases.drop(lease)
         watch = self._owner_watch
         if watch is not None and watch[0] is lease:
@@ -574,3 +577,6 @@ class StageService:
         query.reply(keys.stage(self.stage_id, keys.STAGE_ABORT), json.dumps({"aborted": was_running}), encoding=JSON)
 
 
+def _holder_gone(lease: Lease, alive_key: str) -> str:
+    """The reason of an abort because the lease holder went away."""
+    return f"the lease holder {lease.owner!r} went away (liveliness {alive_key} withdrawn)"

@@ -88,6 +88,32 @@ def test_an_abort_stops_a_compiled_colocated_loop_within_30_samples_and_keeps_ev
     assert executor.state == "idle" and executor.last_applied.tolist() == [0.0, 0.0]
 
 
+def test_stop_now_stops_the_loop_while_the_lock_is_held_and_the_abort_is_announced_once():
+    """The owner's liveliness callback stops the kernel without the executor's lock (issue 12:
+    the lock's holder can wait for the GIL for tens of ms); the abort that follows adds nothing."""
+    executor, events = _executor()
+    stopped = threading.Event()
+
+    def on_telemetry(columns, start):
+        if not stopped.is_set() and start >= 3 * COMPILED_BLOCK_SAMPLES:
+            stopped.set()
+            with executor._lock:  # someone holds the lock: stop_now must not need it
+                assert executor.stop_now("the lease holder went away")
+
+    executor._on_telemetry = on_telemetry
+    outcome = executor.run_colocated({"x": _pid()}, np.full((N_LONG, 1), 5.0), chunk_samples=5000,
+                                     on_chunk=lambda columns, start: None)
+    assert outcome.aborted and outcome.n_samples < N_LONG
+    assert outcome.stop_requested_at <= outcome.n_samples <= outcome.stop_requested_at + STOP_CHECK_SAMPLES
+    assert executor.abort("the lease holder went away") is True  # it ran, and stop_now announced it
+    names = [event for event, _ in events]
+    assert names.count("aborted") == 1
+    assert names.index("aborted") < names.index("safe_state")
+    assert executor.state == "idle" and executor.last_applied.tolist() == [0.0, 0.0]
+    assert executor.stop_now("idle") is False  # nothing runs: nothing to stop
+    assert executor.abort("idle") is False  # and the next abort is its own again
+
+
 def test_an_abort_stops_a_python_stepped_loop_at_the_next_sample():
     executor, _ = _executor()
     executor.compiled_loops = False
