@@ -16,6 +16,9 @@ COPY services ./services
 COPY benchmarks ./benchmarks
 COPY backend ./backend
 COPY experiments ./experiments
+COPY runlog ./runlog
+COPY stack ./stack
+COPY cli ./cli
 COPY --from=console /app/frontend/dist ./frontend/dist
 # Editable, so that the backend finds the console at /app/frontend/dist beside its package.
 RUN pip install --no-cache-dir -e .

@@ -1,5 +1,5 @@
 # The same services on several hosts, joined by a Zenoh router.
-# Every process is configured through the settings of services/settings.py (PIEZOLAB_*),
+# Every process is configured through the settings of stack/settings.py (PIEZOLAB_*),
 # exactly as `make run` configures them; tests/service/test_compose.py checks this file
 # against the code (every command a real `piezolab` subcommand, every variable a setting).
 # Services connect to the router in client mode; to put a stage on another host, run its

@@ -16,6 +16,7 @@ from fastapi import FastAPI
 
 from backend import __version__
 from backend.auth import install_auth
+from backend.config import BackendSettings
 from backend.errors import ERROR_RESPONSES, install_error_handlers
 from backend.limits import BodyLimit
 from backend.memory import trim_after_runs
@@ -26,12 +27,11 @@ from backend.runs.recovery import complete_interrupted_logs, stop_orphaned_jobs
 from backend.runs.store import RunStore
 from piezolab import decimation
 from services.bus.config import open_session
-from services.settings import Settings
 
 STORE_FILE = "piezolab.sqlite3"
 
 
-def create_app(settings: Settings) -> FastAPI:
+def create_app(settings: BackendSettings) -> FastAPI:
     """The backend for ``settings``."""
 
     @asynccontextmanager

@@ -22,9 +22,8 @@ from pathlib import Path
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
+from backend.config import RELAYED_TO_TERMINAL_ENV, BackendSettings
 from backend.security import RequestGuard, allowed_hosts
-from services.launch import RELAYED_TO_TERMINAL_ENV
-from services.settings import Settings
 
 TOKEN_FILE = "api-token"
 
@@ -38,7 +37,7 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def api_token(settings: Settings) -> tuple[str, bool]:
+def api_token(settings: BackendSettings) -> tuple[str, bool]:
     """The token, and whether it was generated just now (so the caller prints it once)."""
     if settings.api_token:
         return settings.api_token, False
@@ -53,7 +52,7 @@ def api_token(settings: Settings) -> tuple[str, bool]:
     return token, True
 
 
-def install_auth(app: FastAPI, settings: Settings) -> str:
+def install_auth(app: FastAPI, settings: BackendSettings) -> str:
     """Add the request guard (Host, Origin, content type, bearer token: backend/security.py) and CORS
     for the console's own origin; returns the token.
 
@@ -75,7 +74,7 @@ def install_auth(app: FastAPI, settings: Settings) -> str:
 
 def on_terminal() -> bool:
     """Whether what this process writes to stderr reaches a terminal and no log: stderr is one, or the
-    process that started it relays its output to one (``piezolab up`` in a terminal: services/launch.py)."""
+    process that started it relays its output to one (``piezolab up`` in a terminal: stack/launch.py)."""
     try:
         return sys.stderr.isatty() or os.environ.get(RELAYED_TO_TERMINAL_ENV) == "1"
     except (AttributeError, ValueError):  # no stderr, or a closed one
@@ -93,5 +92,5 @@ def show_generated_token(token: str, path: Path) -> None:
               f"is not a terminal and may be a log: read it from that file", file=sys.stderr, flush=True)
 
 
-def auth_required(settings: Settings) -> bool:
+def auth_required(settings: BackendSettings) -> bool:
     return settings.api_auth == "token" or not is_loopback(settings.bind)

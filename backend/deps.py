@@ -7,11 +7,11 @@ from typing import Annotated
 import zenoh
 from fastapi import Depends, Request
 
+from backend.config import BackendSettings
 from backend.runs.manager import RunManager
-from services.settings import Settings
 
 
-def get_settings(request: Request) -> Settings:
+def get_settings(request: Request) -> BackendSettings:
     return request.app.state.settings
 
 
@@ -19,7 +19,7 @@ def get_session(request: Request) -> zenoh.Session:
     return request.app.state.session
 
 
-SettingsDep = Annotated[Settings, Depends(get_settings)]
+SettingsDep = Annotated[BackendSettings, Depends(get_settings)]
 SessionDep = Annotated[zenoh.Session, Depends(get_session)]
 
 

@@ -13,7 +13,7 @@ import json
 import re
 from typing import Any
 
-from services.settings import Settings
+from backend.config import BackendSettings
 
 DEFAULT_BODY_LIMIT = 1 << 20  # a run spec, a batch, a preview request: JSON of at most 1 MiB
 SIMULATE_BODY_LIMIT = 8 << 20  # POST /api/models/{id}/simulate: ~200,000 samples as JSON text
@@ -25,7 +25,7 @@ class BodyTooLarge(Exception):
     pass
 
 
-def body_limit(path: str, settings: Settings) -> int:
+def body_limit(path: str, settings: BackendSettings) -> int:
     """The largest body ``path`` accepts, bytes."""
     if path == "/api/datasets":
         return settings.max_upload_bytes + UPLOAD_OVERHEAD
@@ -37,7 +37,7 @@ def body_limit(path: str, settings: Settings) -> int:
 class BodyLimit:
     """ASGI middleware: refuse request bodies larger than :func:`body_limit` with 413."""
 
-    def __init__(self, app: Any, *, settings: Settings) -> None:
+    def __init__(self, app: Any, *, settings: BackendSettings) -> None:
         self.app, self.settings = app, settings
 
     async def __call__(self, scope: dict, receive: Any, send: Any) -> None:

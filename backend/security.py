@@ -33,7 +33,7 @@ import secrets
 from collections.abc import Awaitable, Callable, Iterable
 from typing import Any
 
-from services.settings import Settings
+from backend.config import BackendSettings
 
 MUTATING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "::1"})
@@ -50,7 +50,7 @@ Receive = Callable[[], Awaitable[dict[str, Any]]]
 Send = Callable[[dict[str, Any]], Awaitable[None]]
 
 
-def allowed_hosts(settings: Settings) -> frozenset[str]:
+def allowed_hosts(settings: BackendSettings) -> frozenset[str]:
     """The host names (without port) a request may address this backend by."""
     names = set(LOOPBACK_NAMES) | {name.lower() for name in settings.allowed_hosts}
     if settings.bind not in WILDCARD_BINDS:

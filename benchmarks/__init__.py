@@ -12,7 +12,7 @@ import os
 import platform
 from pathlib import Path
 
-from services.settings import Settings
+from stack.settings import Settings
 
 BENCHMARKS = {"stage": "benchmarks.stage", "ident": "benchmarks.ident", "tracking": "benchmarks.tracking",
               "loop": "benchmarks.loop", "runs": "benchmarks.runs", "runpage": "benchmarks.runpage",

@@ -40,11 +40,11 @@ from pathlib import Path
 
 from services.bus import frames, keys
 from services.bus.config import open_session
-from services.launch import free_port, start_service, stop_process
+from stack.launch import free_port, start_service, stop_process
 from runlog.read import RunLogError, read_run, recover
-from services.settings import Settings
+from stack.settings import Settings
 from services.stage.client import StageClient, list_stages
-from services.launch import read_state, serving_child
+from stack.launch import read_state, serving_child
 
 KILLS = ("control", "stage", "backend")
 PLACEMENTS = ("colocated", "remote")

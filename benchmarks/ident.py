@@ -29,7 +29,7 @@ from piezolab.metrics import validation_metrics
 from piezolab.models import model_from_json
 from piezolab.plants import make_plant
 from piezolab.signals import design
-from services.settings import Settings
+from stack.settings import Settings
 
 FS = 30000.0
 RECORDS = ("degenerated", "swept_sine", "pulse_sweep", "heldout", "validation", "validation_nopulse")

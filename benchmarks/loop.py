@@ -26,9 +26,9 @@ from benchmarks.tracking import identify_models
 from piezolab.control.imc import IMCController
 from piezolab.signals import design
 from services.bus.config import open_session
-from services.launch import free_port, settings_env, stage_process
-from services.settings import Settings
 from services.stage.client import StageClient, list_stages, run_remote_loop
+from stack.launch import free_port, settings_env, stage_process
+from stack.settings import Settings
 
 FS = 30000.0
 COLOCATED_SAMPLES = 30_000
@@ -41,7 +41,7 @@ TARGETS = {"colocated_samples_per_s": 300_000, "remote_over_transport": 0.8}
 _ECHO = """
 import sys
 from services.bus.config import open_session
-from services.settings import load_settings
+from stack.settings import load_settings
 session = open_session(load_settings())
 q = session.declare_queryable("piezolab/bench/echo", lambda query: query.reply("piezolab/bench/echo", query.payload))
 print("echo ready", flush=True)

@@ -24,9 +24,9 @@ import time
 from pathlib import Path
 
 from benchmarks.runs import _request, _wait
-from services.launch import free_port, start_service, stop_process
+from stack.launch import free_port, start_service, stop_process
 from runlog.read import read_run
-from services.settings import Settings
+from stack.settings import Settings
 
 SAMPLES = 300_000
 LOADS = 5

@@ -29,9 +29,9 @@ from pathlib import Path
 
 from piezolab.signals import design
 from services.bus.config import open_session
-from services.launch import free_port, start_service, stop_process
+from stack.launch import free_port, start_service, stop_process
 from runlog.read import read_run
-from services.settings import Settings
+from stack.settings import Settings
 from services.stage.client import StageClient, list_stages
 
 CLIENTS = 4

@@ -15,9 +15,9 @@ import numpy as np
 
 from piezolab.plants import make_plant, plant_throughput
 from services.bus.config import open_session
-from services.launch import free_port, stage_process
-from services.settings import Settings
 from services.stage.client import StageClient, list_stages
+from stack.launch import free_port, stage_process
+from stack.settings import Settings
 
 PLAYBACK_SAMPLES = 300_000
 TARGETS = {"plant_samples_per_s": 3_000_000, "playback_samples_per_s": 1_000_000}

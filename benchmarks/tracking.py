@@ -57,7 +57,7 @@ from piezolab.datasets import Dataset
 from piezolab.metrics import tracking_metrics, transition_time_ms
 from piezolab.plants import make_plant
 from piezolab.signals import XT_Y_SHIFT, design
-from services.settings import Settings
+from stack.settings import Settings
 
 FS = 30000.0
 INITIAL_OFFSET_UM = 3.0

@@ -37,7 +37,7 @@ from piezolab.metrics import validation_metrics
 from piezolab.models import model_from_json
 from piezolab.plants import make_plant, noise_floor_um, zoo_members
 from piezolab.signals import design
-from services.settings import Settings
+from stack.settings import Settings
 
 FS = 30000.0
 AXIS = "x"

@@ -7,7 +7,7 @@
     report.py            the report: metrics beside the paper's numbers, figures, report.json
     svg.py               line charts as inline SVG (no plotting library)
 
-``piezolab batch FILE`` (stack/cli.py) is the command line of :mod:`experiments.batch`.
+``piezolab batch FILE`` (cli/main.py) is the command line of :mod:`experiments.batch`.
 """
 
 from pathlib import Path

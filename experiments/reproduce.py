@@ -23,8 +23,8 @@ from pathlib import Path
 
 from experiments import PAPER_BATCHES, spec_path
 from experiments.batch import run_batch_file
-from services.launch import free_port, start_service, stop_process
-from services.settings import Settings
+from stack.launch import free_port, start_service, stop_process
+from stack.settings import Settings
 
 CC_STAGE_ID = "cc1"
 STAGE_WAIT_S = 30.0

@@ -3,7 +3,7 @@
 A dead child used to stop the whole stack. Now the supervisor restarts it (0.5 s after
 its death, doubling up to 10 s while it keeps dying within a minute of its start) and the
 rest of the stack stays up. With the ``standby`` setting (the default) each child also has
-a spare, started once the stack is up and prepared like the child (services/standby.py):
+a spare, started once the stack is up and prepared like the child (stack/standby.py):
 when the child dies its spare takes over at once, without the backoff and the several
 seconds of a fresh start, and a new spare is started behind it. Meanwhile: the stage goes to its safe state and frees its lease when its
 controller vanishes, the backend marks the runs that were on a dead service (``failed``
@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.files import atomic_write
-from services.launch import STATE_FILE, drain_output, spawn_service, start_service, stop_process
-from services.settings import Settings
-from services.standby import TAKE_OVER
+from stack.launch import STATE_FILE, drain_output, spawn_service, start_service, stop_process
+from stack.settings import Settings
+from stack.standby import TAKE_OVER
 
 FIRST_BACKOFF_S = 0.5
 MAX_BACKOFF_S = 10.0

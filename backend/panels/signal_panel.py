@@ -24,6 +24,7 @@ import numpy as np
 import viser
 
 from backend.auth import auth_required
+from backend.config import BackendSettings
 from backend.errors import ApiError
 from backend.panels.launch_guard import connection_headers, launch_refusal
 from backend.panels.run_specs import LaunchRefused, describe_launch, launch_spec, newest_sandwich_model
@@ -31,7 +32,6 @@ from backend.panels.schema_form import ControlSpec, control_specs, params_from_v
 from backend.security import allowed_hosts
 from piezolab.plants.base import INPUT_RANGE, OUTPUT_RANGE
 from piezolab.signals import DEFAULT_FS, DesignedSignal, SignalValidationError, design, signal_schemas
-from services.settings import Settings
 
 # Without a stage on hand, the xt-stage's rated ranges: commands in V, references in µm.
 PREVIEW_RANGES = {"command": INPUT_RANGE, "reference": OUTPUT_RANGE}
@@ -76,7 +76,7 @@ def decimated_preview(signal: DesignedSignal, max_points: int = PREVIEW_POINTS) 
 class SignalDesignPanel:
     """The panel's widgets in ``server.gui`` (inside the caller's container) and what they do."""
 
-    def __init__(self, server: viser.ViserServer, settings: Settings, runs: RunSubmitter) -> None:
+    def __init__(self, server: viser.ViserServer, settings: BackendSettings, runs: RunSubmitter) -> None:
         self._gui = server.gui
         self._server = server
         self._settings = settings

@@ -16,9 +16,9 @@ import logging
 
 import viser
 
+from backend.config import BackendSettings
 from backend.panels.signal_panel import SignalDesignPanel
 from backend.panels.stage_view import StageView
-from services.settings import Settings
 
 log = logging.getLogger(__name__)
 TITLE = "piezolab panels"
@@ -67,7 +67,7 @@ def _forward(panel_handlers: tuple[Callable[[Mapping[str, Any]], None], ...]) ->
     return on_event
 
 
-def start_panels(settings: Settings, runs: RunEvents) -> Panels:
+def start_panels(settings: BackendSettings, runs: RunEvents) -> Panels:
     """Serve the panels on ``settings.bind:settings.viser_port`` (0: any free port).
 
     Raises :class:`PanelPortInUse` when the port is taken: viser would otherwise try the

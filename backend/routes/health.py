@@ -10,7 +10,7 @@ from pydantic import BaseModel, Field
 from backend import __version__
 from backend.auth import auth_required
 from backend.deps import SettingsDep
-from services.settings import ZenohMode
+from services.config import ZenohMode
 
 router = APIRouter(tags=["health"])
 

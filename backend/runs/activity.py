@@ -17,12 +17,12 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
+from backend.config import BackendSettings
 from backend.runs.columns_cache import MAX_SAMPLES as COLUMNS_MAX_SAMPLES
 from backend.runs.columns_cache import ColumnCollector
 from backend.runs.events import EventHub, LiveDecimator
 from backend.runs.store import RunStore
 from runlog.mcap_log import PER_SAMPLE_LIMIT, RunLog
-from services.settings import Settings
 
 log = logging.getLogger(__name__)
 STATE_INTERVAL_S = 1.0
@@ -41,7 +41,7 @@ class RunAborted(RunEnded):
 
 
 class RunActivity:
-    def __init__(self, run: dict[str, Any], *, session: zenoh.Session, settings: Settings, store: RunStore,
+    def __init__(self, run: dict[str, Any], *, session: zenoh.Session, settings: BackendSettings, store: RunStore,
                  hub: EventHub, publish_state: Callable[[], None] = lambda: None) -> None:
         self.run_id: str = run["id"]
         self.spec: dict[str, Any] = run["spec"]

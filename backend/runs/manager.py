@@ -21,6 +21,7 @@ from typing import Any, Callable
 import zenoh
 from pydantic import TypeAdapter, ValidationError
 
+from backend.config import BackendSettings
 from backend.errors import ApiError, Busy, FieldErrorBody, NotFound, remote_error
 from backend.registry import wrong_model_kind
 from backend.runs import identification, tracking
@@ -34,7 +35,6 @@ from backend.runs.schemas import (TERMINAL_STATUSES, BatchCreate, Identification
 from backend.runs.store import INTERRUPTED_REASON, RunStore
 from services.bus.rpc import RemoteError
 from services.ident.client import IdentClient
-from services.settings import Settings
 from services.stage.client import StageClient
 
 log = logging.getLogger(__name__)
@@ -53,7 +53,7 @@ def validation_error(error: ValidationError, prefix: str = "") -> ApiError:
 
 
 class RunManager:
-    def __init__(self, session: zenoh.Session, settings: Settings, store: RunStore, hub: EventHub | None = None) -> None:
+    def __init__(self, session: zenoh.Session, settings: BackendSettings, store: RunStore, hub: EventHub | None = None) -> None:
         self.session, self.settings, self.store = session, settings, store
         self.hub = hub or EventHub()
         self._lock = threading.Condition()

@@ -22,12 +22,12 @@ from typing import Any
 
 import zenoh
 
+from backend.config import BackendSettings
 from backend.runs.log_rewrite import rewrite_in_own_process
 from backend.runs.store import RunStore
 from services.bus import keys
 from services.control.client import ControlClient
 from services.jobs import TERMINAL
-from services.settings import Settings
 from services.stage.client import StageClient
 
 log = logging.getLogger("piezolab.backend")
@@ -41,7 +41,7 @@ def _interrupted_tracking_runs(store: RunStore) -> list[dict[str, Any]]:
             if run is not None and run["kind"] == "tracking" and (run.get("result") or {}).get("control_job")]
 
 
-def stop_orphaned_jobs(session: zenoh.Session, settings: Settings, store: RunStore) -> list[str]:
+def stop_orphaned_jobs(session: zenoh.Session, settings: BackendSettings, store: RunStore) -> list[str]:
     """Cancel and abort the control jobs of runs this backend marked interrupted that still run (their ids)."""
     stopped = []
     runs = _interrupted_tracking_runs(store)
@@ -67,7 +67,7 @@ def stop_orphaned_jobs(session: zenoh.Session, settings: Settings, store: RunSto
     return stopped
 
 
-def complete_interrupted_logs(session: zenoh.Session, settings: Settings, store: RunStore) -> list[threading.Thread]:
+def complete_interrupted_logs(session: zenoh.Session, settings: BackendSettings, store: RunStore) -> list[threading.Thread]:
     """Start one thread per interrupted tracking run with a known control job (returns them)."""
     threads = []
     for run in _interrupted_tracking_runs(store):
@@ -81,7 +81,7 @@ def complete_interrupted_logs(session: zenoh.Session, settings: Settings, store:
     return threads
 
 
-def _complete(session: zenoh.Session, settings: Settings, store: RunStore, run: dict[str, Any], job: str) -> None:
+def _complete(session: zenoh.Session, settings: BackendSettings, store: RunStore, run: dict[str, Any], job: str) -> None:
     control = ControlClient(session, settings.control_id, timeout_s=5.0)
     deadline = time.monotonic() + JOB_WAIT_S
     try:

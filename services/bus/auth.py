@@ -29,7 +29,7 @@ import os
 import secrets
 from pathlib import Path
 
-from services.settings import Settings
+from services.config import ServiceSettings
 
 ROLES = ("stage", "control", "ident", "backend", "tool")
 SECRET_FILE = "bus-secret"
@@ -43,11 +43,11 @@ def user_of(role: str) -> str:
     return f"piezolab-{role}"
 
 
-def secret_path(settings: Settings) -> Path:
+def secret_path(settings: ServiceSettings) -> Path:
     return Path(settings.data_dir) / SECRET_FILE
 
 
-def bus_credentials(settings: Settings, role: str = "tool") -> tuple[str, str, Path]:
+def bus_credentials(settings: ServiceSettings, role: str = "tool") -> tuple[str, str, Path]:
     """(user, password, dictionary file) of ``role`` on this stack's bus; generates the secret on first use."""
     user = user_of(role)
     path = secret_path(settings)
@@ -75,7 +75,7 @@ def bus_credentials(settings: Settings, role: str = "tool") -> tuple[str, str, P
     return user, passwords[user], path
 
 
-def dictionary_path(settings: Settings) -> Path:
+def dictionary_path(settings: ServiceSettings) -> Path:
     """The dictionary file a session that accepts links checks its peers against (created if missing)."""
     path = secret_path(settings)
     if not path.exists():

@@ -34,7 +34,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from services.bus.auth import ROLES, user_of
-from services.settings import Settings
+from services.config import ServiceSettings
 
 CERTS_DIR = "bus-tls"
 CA_FILE = "ca.pem"
@@ -50,11 +50,11 @@ class RoleCertificate:
     key: Path
 
 
-def certificates_dir(settings: Settings) -> Path:
+def certificates_dir(settings: ServiceSettings) -> Path:
     return Path(settings.data_dir) / CERTS_DIR
 
 
-def role_certificate(settings: Settings, role: str) -> RoleCertificate:
+def role_certificate(settings: ServiceSettings, role: str) -> RoleCertificate:
     """The certificate files of ``role`` on this stack's bus; generates the stack's set on first use."""
     user_of(role)  # names the role's field when it is not one
     folder = certificates_dir(settings)

@@ -1,4 +1,4 @@
-"""The one Zenoh config of piezolab, built from :class:`services.settings.Settings`.
+"""The one Zenoh config of piezolab, built from the settings (:class:`services.config.ServiceSettings`).
 
 Embedded default (DESIGN.md): **peer** mode on loopback. Every process listens on the
 stack's well-known port if it is still free (the first one to start becomes the
@@ -31,10 +31,10 @@ import zenoh
 from services.bus.access import access_control
 from services.bus.auth import bus_credentials, dictionary_path
 from services.bus.certs import role_certificate
-from services.settings import Settings
+from services.config import ServiceSettings
 
 
-def zenoh_config(settings: Settings, *, listen: bool | None = None, role: str = "tool") -> zenoh.Config:
+def zenoh_config(settings: ServiceSettings, *, listen: bool | None = None, role: str = "tool") -> zenoh.Config:
     """Build the Zenoh config for one process of ``role`` (services/bus/auth.py's ROLES).
 
     ``listen=False`` makes a pure client of the bus (tools, tests) that does not try to
@@ -46,7 +46,7 @@ def zenoh_config(settings: Settings, *, listen: bool | None = None, role: str = 
     return config
 
 
-def config_entries(settings: Settings, *, listen: bool | None = None, role: str = "tool") -> dict[str, object]:
+def config_entries(settings: ServiceSettings, *, listen: bool | None = None, role: str = "tool") -> dict[str, object]:
     """The Zenoh config keys (``a/b/c`` paths) this module sets for one process of ``role``, and their
     values: what :func:`zenoh_config` applies over the ``zenoh_config`` file, and what
     ``piezolab bus-config`` prints for a vendor's process."""
@@ -126,6 +126,6 @@ def nested(entries: dict[str, object]) -> dict[str, object]:
     return out
 
 
-def open_session(settings: Settings, *, listen: bool | None = None, role: str = "tool") -> zenoh.Session:
+def open_session(settings: ServiceSettings, *, listen: bool | None = None, role: str = "tool") -> zenoh.Session:
     """Open a Zenoh session with :func:`zenoh_config`."""
     return zenoh.open(zenoh_config(settings, listen=listen, role=role))

@@ -121,7 +121,7 @@ def prepare_executor(driver, compiled_loops: bool = True) -> None:
     inside the first loop: the compiled loop's kernels on a simulated stage, and whatever the
     driver, the controllers' Python steps (a loop with a compound controller is stepped from
     Python, its PID, IMC or ff-PID axes through their kernels). A spare stage calls it before
-    it stands by (services/standby.py); done twice, the second is instant."""
+    it stands by (stack/standby.py); done twice, the second is instant."""
     plant = getattr(driver, "compiled_plant", None)
     if compiled_loops and plant_kind(plant) is not None:
         warm_up(type(plant))

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import Browser, Page, sync_playwright
 
-from services.launch import free_port, start_service, stop_process
-from services.settings import Settings
+from stack.launch import free_port, start_service, stop_process
+from stack.settings import Settings
 from rest_client import request
 
 REPO = Path(__file__).resolve().parents[2]

@@ -18,7 +18,7 @@ from fastapi import FastAPI
 
 from backend.errors import install_error_handlers
 from backend.routes import console
-from services.launch import free_port
+from stack.launch import free_port
 
 
 @contextmanager

@@ -31,9 +31,9 @@ from pydantic import ValidationError
 from services.bus import frames, keys
 from services.bus.config import open_session
 from services.bus.messages import ErrorReply, LoopSummary, StageEvent, StageInfo, StageStatus
-from services.launch import free_port, stage_process
-from services.settings import Settings
 from services.stage.client import StageClient, list_stages
+from stack.launch import free_port, stage_process
+from stack.settings import Settings
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM

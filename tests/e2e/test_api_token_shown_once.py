@@ -28,8 +28,8 @@ import pytest
 from rest_client import request
 
 from backend.auth import TOKEN_FILE
-from services.launch import free_port, settings_env
-from services.settings import Settings
+from stack.launch import free_port, settings_env
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 
@@ -45,7 +45,7 @@ class Up:
             reader, writer = pty.openpty()  # the operator's terminal: isatty() on both of its streams
         else:
             reader, writer = os.pipe()
-        self.process = subprocess.Popen([sys.executable, "-m", "stack.cli", "up"], env=settings_env(settings),
+        self.process = subprocess.Popen([sys.executable, "-m", "cli.main", "up"], env=settings_env(settings),
                                         stdin=subprocess.DEVNULL, stdout=writer, stderr=writer,
                                         start_new_session=True)
         os.close(writer)

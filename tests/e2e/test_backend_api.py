@@ -5,8 +5,8 @@ import urllib.request
 
 import pytest
 
-from services.launch import free_port, running
-from services.settings import Settings
+from stack.launch import free_port, running
+from stack.settings import Settings
 from rest_client import request
 
 

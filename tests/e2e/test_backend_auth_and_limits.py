@@ -13,8 +13,8 @@ import uuid
 import pytest
 from rest_client import request
 
-from services.launch import free_port, running
-from services.settings import Settings
+from stack.launch import free_port, running
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

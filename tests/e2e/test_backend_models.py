@@ -12,8 +12,8 @@ import pytest
 
 from benchmarks.ident import make_records
 from piezolab.identify.procedure import simulate_json
-from services.launch import free_port, running
-from services.settings import Settings
+from stack.launch import free_port, running
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

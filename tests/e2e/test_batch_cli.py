@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from services.launch import free_port, settings_env, start_service, stop_process
-from services.settings import Settings
+from stack.launch import free_port, settings_env, start_service, stop_process
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 
@@ -60,7 +60,7 @@ def stack(tmp_path_factory):
 
 def _batch(settings: Settings, spec: Path, report_dir: Path, *extra: str) -> subprocess.CompletedProcess:
     """``piezolab batch`` as a user runs it (the CLI module from this checkout)."""
-    return subprocess.run([sys.executable, "-m", "stack.cli", "batch", str(spec), "--url",
+    return subprocess.run([sys.executable, "-m", "cli.main", "batch", str(spec), "--url",
                            f"http://127.0.0.1:{settings.http_port}", "--report-dir", str(report_dir), *extra],
                           cwd=REPO, env=settings_env(settings), capture_output=True, text=True, timeout=600)
 

@@ -13,8 +13,8 @@ import urllib.request
 import pytest
 from rest_client import announced_body, request
 
-from services.launch import free_port, running
-from services.settings import Settings
+from stack.launch import free_port, running
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

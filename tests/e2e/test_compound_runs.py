@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 
 from experiments.specs import load_batch
-from services.launch import free_port, start_service, stop_process
-from services.settings import Settings
+from stack.launch import free_port, start_service, stop_process
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

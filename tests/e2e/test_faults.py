@@ -15,8 +15,8 @@ import signal
 import pytest
 
 from benchmarks import faults
-from services.launch import free_port
-from services.settings import Settings
+from stack.launch import free_port
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

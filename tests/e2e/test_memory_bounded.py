@@ -33,8 +33,8 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 from rest_client import announced_body, request, wait_for_run
 
-from services.launch import free_port, start_service, stop_process
-from services.settings import Settings
+from stack.launch import free_port, start_service, stop_process
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

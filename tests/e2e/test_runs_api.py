@@ -21,9 +21,9 @@ from rest_client import wait_for_run as wait_for
 from websockets.sync.client import connect
 
 from piezolab.identify.registry import FAMILY_NAMES
-from services.launch import free_port, start_service, stop_process
+from stack.launch import free_port, start_service, stop_process
 from runlog.read import read_run
-from services.settings import Settings
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

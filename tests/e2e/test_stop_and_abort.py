@@ -16,9 +16,9 @@ from rest_client import request
 
 from piezolab.control.compiled import STOP_CHECK_SAMPLES
 from services.bus.config import open_session
-from services.launch import free_port, start_service, stop_process
+from stack.launch import free_port, start_service, stop_process
 from runlog.read import read_run
-from services.settings import Settings
+from stack.settings import Settings
 from services.stage.client import StageClient, list_stages
 
 pytestmark = pytest.mark.service

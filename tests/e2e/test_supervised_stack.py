@@ -17,11 +17,11 @@ import pytest
 from rest_client import request
 
 from services.bus.config import open_session
-from services.launch import free_port, start_service, stop_process
+from stack.launch import free_port, start_service, stop_process
 from runlog.read import read_run
-from services.settings import Settings
+from stack.settings import Settings
 from services.stage.client import StageClient, list_stages
-from services.launch import read_state, serving_child
+from stack.launch import read_state, serving_child
 
 pytestmark = pytest.mark.service
 

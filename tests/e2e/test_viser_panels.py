@@ -14,8 +14,8 @@ from playwright.sync_api import sync_playwright
 
 from viser_client import HeadlessViserClient
 from backend.panels.signal_panel import LAUNCH_LABEL, STAGE_LABEL, TYPE_LABEL
-from services.launch import free_port, start_service, stop_process
-from services.settings import Settings
+from stack.launch import free_port, start_service, stop_process
+from stack.settings import Settings
 from rest_client import request
 
 STAGE = "xtv"

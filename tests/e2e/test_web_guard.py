@@ -27,8 +27,8 @@ from websockets.sync.client import connect
 
 import backend.routes
 from backend.auth import TOKEN_FILE
-from services.launch import free_port, running
-from services.settings import Settings
+from stack.launch import free_port, running
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

@@ -38,8 +38,8 @@ def run(url: str, spec: str) -> dict:
 def bus(role: str, stage_id: str) -> dict:
     from services.bus.config import open_session
     from services.bus.rpc import RemoteError, call
-    from services.settings import Settings
     from services.stage.client import StageClient, list_stages
+    from stack.settings import Settings
 
     settings = Settings()
     try:

@@ -25,9 +25,9 @@ from services.bus import keys
 from services.bus.auth import ROLES, SECRET_FILE, bus_credentials, user_of
 from services.bus.certs import CERTS_DIR
 from services.bus.config import open_session
-from services.launch import free_port, stage_process
-from services.settings import Settings
 from services.stage.client import StageClient, StageError, list_stages
+from stack.launch import free_port, stage_process
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

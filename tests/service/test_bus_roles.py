@@ -21,8 +21,8 @@ import time
 import pytest
 
 from services.bus.config import open_session
-from services.launch import free_port
-from services.settings import Settings
+from stack.launch import free_port
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

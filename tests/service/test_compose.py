@@ -4,8 +4,8 @@ from pathlib import Path
 
 import yaml
 
-from stack.cli import build_parser
-from services.settings import Settings
+from cli.main import build_parser
+from stack.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -65,5 +65,5 @@ def test_services_reach_each_other_through_the_router():
 
 def test_the_image_copies_every_package_the_console_script_needs():
     dockerfile = (ROOT / "Dockerfile").read_text()
-    for package in ("piezolab", "services", "benchmarks", "backend"):
+    for package in ("piezolab", "runlog", "services", "backend", "stack", "benchmarks", "experiments", "cli"):
         assert f"COPY {package} " in dockerfile, package

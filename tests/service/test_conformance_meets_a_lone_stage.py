@@ -17,10 +17,10 @@ import zenoh
 
 from services.bus.auth import bus_credentials
 from services.bus.certs import role_certificate
-from services.launch import free_port
-from services.settings import Settings
 from services.stage.driver import SimulatedStageDriver
 from services.stage.service import StageService
+from stack.launch import free_port
+from stack.settings import Settings
 
 REPO = Path(__file__).resolve().parents[2]
 PROTOCOL = REPO / "docs" / "stage-protocol.md"

@@ -11,8 +11,8 @@ from services.bus.config import open_session
 from services.bus import keys, rpc
 from services.bus.rpc import RemoteError
 from services.control.client import ControlClient
-from services.launch import free_port, running
-from services.settings import Settings
+from stack.launch import free_port, running
+from stack.settings import Settings
 from services.stage.client import list_stages
 
 

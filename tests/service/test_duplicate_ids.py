@@ -11,15 +11,15 @@ import pytest
 from services.bus.config import open_session
 from services.bus.rpc import RemoteError
 from services.control.client import ControlClient
-from services.launch import free_port, running, settings_env
-from services.settings import Settings
 from services.stage.client import StageClient, list_stages
+from stack.launch import free_port, running, settings_env
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 
 
 def _second(role: str, settings: Settings) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "stack.cli", role], env=settings_env(settings),
+    return subprocess.run([sys.executable, "-m", "cli.main", role], env=settings_env(settings),
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=180)
 
 

@@ -12,8 +12,8 @@ from piezolab.signals import design
 from services.bus.config import open_session
 from services.bus.rpc import RemoteError
 from services.ident.client import IdentClient
-from services.launch import free_port, running
-from services.settings import Settings
+from stack.launch import free_port, running
+from stack.settings import Settings
 
 
 @pytest.fixture(scope="module")

@@ -22,9 +22,9 @@ from services.bus import keys
 from services.bus.config import open_session
 from services.bus.rpc import RemoteError
 from services.control.client import ControlClient
-from services.launch import free_port, start_service, stage_process, stop_process
-from services.settings import Settings
 from services.stage.client import StageClient, list_stages
+from stack.launch import free_port, start_service, stage_process, stop_process
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

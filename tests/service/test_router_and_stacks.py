@@ -7,9 +7,9 @@ import urllib.request
 import numpy as np
 
 from services.bus.config import open_session
-from services.launch import free_port, stage_process, start_service, stop_process
-from services.settings import Settings
 from services.stage.client import StageClient, list_stages
+from stack.launch import free_port, stage_process, start_service, stop_process
+from stack.settings import Settings
 
 
 def _wait_for_stage(session, stage_id, timeout_s=20.0, also=()):

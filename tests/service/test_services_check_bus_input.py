@@ -18,9 +18,9 @@ import pytest
 from services.bus import keys
 from services.bus.config import open_session
 from services.bus.rpc import RemoteError, call
-from services.launch import free_port, running
+from stack.launch import free_port, running
 from services.stage.client import list_stages
-from services.settings import Settings
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

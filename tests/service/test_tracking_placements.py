@@ -7,9 +7,9 @@ import pytest
 
 from piezolab.signals import design
 from services.bus.config import open_session
-from services.launch import free_port, stage_process
-from services.settings import Settings
 from services.stage.client import StageClient, list_stages, run_remote_loop
+from stack.launch import free_port, stage_process
+from stack.settings import Settings
 
 
 @pytest.fixture(scope="module")

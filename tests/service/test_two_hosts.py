@@ -27,8 +27,8 @@ from pathlib import Path
 import pytest
 
 from services.bus.auth import SECRET_FILE, bus_credentials, user_of
-from services.launch import settings_env, start_service, stop_process
-from services.settings import Settings
+from stack.launch import settings_env, start_service, stop_process
+from stack.settings import Settings
 
 pytestmark = pytest.mark.service
 

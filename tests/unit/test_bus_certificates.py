@@ -7,7 +7,7 @@ from cryptography import x509
 
 from services.bus.auth import ROLES, user_of
 from services.bus.certs import CERTS_DIR, common_name, role_certificate
-from services.settings import Settings
+from stack.settings import Settings
 
 
 def test_each_role_gets_its_own_certificate_signed_by_the_stack_s_ca(tmp_path):

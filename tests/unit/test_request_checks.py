@@ -23,8 +23,8 @@ from piezolab.models.arx import ARXModel
 from piezolab.models.second_order import SecondOrderModel
 from services.bus.messages import AxisInfo, StageInfo
 from services.control.checks import non_finite_path
-from services.launch import free_port
-from services.settings import Settings
+from stack.launch import free_port
+from stack.settings import Settings
 
 HOSTS = allowed_hosts(Settings())
 

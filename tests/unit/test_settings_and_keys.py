@@ -4,9 +4,11 @@ import json
 
 import pytest
 
+from backend.config import BackendSettings
 from services.bus import keys
 from services.bus.config import zenoh_config
-from services.settings import Settings, load_settings
+from services.config import ServiceSettings
+from stack.settings import Settings, load_settings
 
 
 def test_flags_override_environment_which_overrides_defaults(monkeypatch):
@@ -22,6 +24,13 @@ def test_bad_settings_name_the_field(monkeypatch):
     monkeypatch.setenv("PIEZOLAB_ZENOH_PORT", "70000")
     with pytest.raises(ValueError, match="zenoh_port"):
         load_settings()
+
+
+def test_the_settings_have_what_the_services_and_the_backend_read():
+    # services/ and backend/ name what they read as protocols; the stack's Settings is what they get
+    settings = Settings()
+    assert isinstance(settings, ServiceSettings) and isinstance(settings, BackendSettings)
+    assert all(isinstance(extra, BackendSettings) for extra in settings.extra_stage_settings())
 
 
 def test_unknown_setting_is_an_error():

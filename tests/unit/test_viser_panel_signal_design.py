@@ -15,8 +15,8 @@ from backend.panels.signal_panel import LAUNCH_LABEL, STAGE_LABEL, TYPE_LABEL
 from backend.runs.manager import RunManager
 from backend.runs.store import RunStore
 from services.bus.config import open_session
-from services.launch import free_port
-from services.settings import Settings
+from stack.launch import free_port
+from stack.settings import Settings
 
 
 @pytest.fixture

@@ -8,7 +8,7 @@ import viser
 from viser_client import HeadlessViserClient
 from backend.panels.stage_view import (PLATFORM_SIZE, TRACE_HEIGHT, UM_PER_SCENE_UNIT, StageView, TrajectoryTrace,
                                        xy_columns)
-from services.launch import free_port
+from stack.launch import free_port
 
 
 def test_a_trace_keeps_every_point_until_full():

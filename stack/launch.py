@@ -17,8 +17,13 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
 
-from services.settings import Settings
+from backend.config import RELAYED_TO_TERMINAL_ENV
+from stack.settings import Settings
 
+
+# The `piezolab` command, as the console script runs it (cli/main.py). A child is started by
+# this module's name, never imported here: the command sits above the stack and starts it.
+PIEZOLAB = [sys.executable, "-m", "cli.main"]
 
 _handed_out: set[int] = set()
 
@@ -75,11 +80,6 @@ def stop_child_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-# Tells the child its output is relayed to a terminal (backend/auth.py shows a new API token only
-# there: never into a log). Not a setting: settings_env drops it from what a child inherits.
-RELAYED_TO_TERMINAL_ENV = "PIEZOLAB_RELAYED_TO_TERMINAL"
-
-
 def relays_to_terminal(echo: bool) -> bool:
     """Whether a child whose output we ``echo`` is heard on a terminal (ours is one), not in a log."""
     try:
@@ -97,7 +97,7 @@ def spawn_service(role: str, settings: Settings, *, extra_args: list[str] | None
     if to_terminal:
         env[RELAYED_TO_TERMINAL_ENV] = "1"
     return subprocess.Popen(
-        [*(prefix or []), sys.executable, "-m", "stack.cli", role, *(extra_args or [])], env=env,
+        [*(prefix or []), *PIEZOLAB, role, *(extra_args or [])], env=env,
         stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
         preexec_fn=stop_child_with_parent,
     )
@@ -185,7 +185,7 @@ def stage_process(settings: Settings, timeout_s: float = 60.0) -> Iterator[subpr
 
 
 # What `piezolab up` (stack/supervise.py) writes into its data directory, and its reader: which
-# process serves each child (benchmarks and tests read it; the supervisor above writes it).
+# process serves each child (benchmarks and tests read it; the supervisor beside it writes it).
 STATE_FILE = "up.json"
 
 

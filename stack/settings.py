@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-ZenohMode = Literal["peer", "client", "router"]
+from backend.config import ApiAuth
+from services.config import BusAuth, ZenohMode
 
 
 class Settings(BaseSettings):
@@ -48,14 +49,14 @@ class Settings(BaseSettings):
     max_samples: int = Field(10_000_000, gt=0, description="Longest waveform accepted, in samples.")
     api_token: str | None = Field(None, min_length=16, description="Bearer token of mutating REST requests when the "
                                   "backend listens beyond loopback (generated into <data_dir>/api-token if unset).")
-    api_auth: Literal["auto", "token"] = Field("auto", description="auto: a bearer token beyond loopback only; "
+    api_auth: ApiAuth = Field("auto", description="auto: a bearer token beyond loopback only; "
                                                "token: on loopback too (e.g. behind a local reverse proxy).")
     allowed_hosts: Annotated[list[str], NoDecode] = Field(
         default_factory=list,
         description="Host names the backend answers to besides loopback and its bind address (comma-separated), "
                     "e.g. the lab machine's name when it binds 0.0.0.0; any other Host header is refused "
                     "(DNS rebinding, backend/security.py).")
-    bus_auth: Literal["auto", "usrpwd", "off"] = Field(
+    bus_auth: BusAuth = Field(
         "auto", description="auto: only sessions with the stack's bus credentials join its Zenoh bus "
                             "(services/bus/auth.py), and in peer mode every link is mutual TLS with a "
                             "certificate per role (services/bus/certs.py) so that every process applies the "
@@ -71,7 +72,7 @@ class Settings(BaseSettings):
     bus_tls_cert: Path | None = Field(None, description="Certificate a router (or listening peer) presents on TLS links.")
     bus_tls_key: Path | None = Field(None, description="Private key of bus_tls_cert (keep it mode 0600).")
     standby: bool = Field(True, description="piezolab up keeps a spare of each service started and prepared, "
-                          "which takes over at once when the service dies (services/standby.py).")
+                          "which takes over at once when the service dies (stack/standby.py).")
     max_upload_bytes: int = Field(64 << 20, gt=0, le=512 << 20, description="Largest dataset file accepted, bytes.")
 
     @field_validator("zenoh_connect", "extra_stages", "allowed_hosts", mode="before")

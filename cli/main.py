@@ -12,7 +12,7 @@
     piezolab batch F   submit batch spec F (experiments/*.toml) over REST, wait, write its report
 
 Every subcommand takes the settings flags below; each flag has a ``PIEZOLAB_*``
-environment variable of the same name (services/settings.py).
+environment variable of the same name (stack/settings.py).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from services.settings import Settings, load_settings
+from stack.settings import Settings, load_settings
 
 # flag name -> settings field
 _SETTINGS_FLAGS = {
@@ -60,26 +60,26 @@ def _settings(args: argparse.Namespace) -> Settings:
 
 
 def cmd_stage(args: argparse.Namespace) -> int:
-    from services.stage.run import serve_stage
+    from stack.processes import serve_stage
 
     return serve_stage(_settings(args), spare=args.spare)
 
 
 def cmd_ident(args: argparse.Namespace) -> int:
-    from services.ident.run import serve_ident
+    from stack.processes import serve_ident
 
     settings = _settings(args)
     return serve_ident(settings, settings.ident_id, spare=args.spare)
 
 
 def cmd_control(args: argparse.Namespace) -> int:
-    from services.control.run import serve_control
+    from stack.processes import serve_control
 
     return serve_control(_settings(args), spare=args.spare)
 
 
 def cmd_backend(args: argparse.Namespace) -> int:
-    from backend.run import serve_backend
+    from stack.processes import serve_backend
 
     return serve_backend(_settings(args), spare=args.spare)
 
@@ -161,7 +161,7 @@ def _wait_until_backend_sees(settings: Settings, stage_ids: list[str], timeout_s
 def cmd_up(args: argparse.Namespace) -> int:
     """Start the stack's processes, print where to find them, stop them on Ctrl-C or SIGTERM."""
     from services.bus.config import open_session
-    from services.launch import STATE_FILE
+    from stack.launch import STATE_FILE
     from stack.supervise import Child, Supervisor
 
     settings = _settings(args)
@@ -277,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
         _add_settings_flags(sub)
     for sub in (stage, ident, control, backend):
         sub.add_argument("--spare", action="store_true",
-                         help="start, prepare, say 'standing by' and wait for 'take over' on stdin (services/standby.py)")
+                         help="start, prepare, say 'standing by' and wait for 'take over' on stdin (stack/standby.py)")
     return parser
 
 

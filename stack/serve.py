@@ -12,7 +12,7 @@ import zenoh
 
 from services.bus.config import open_session
 from services.presence import AlreadyOnTheBus
-from services.settings import Settings
+from stack.settings import Settings
 
 
 def serve_until_stopped(settings: Settings, make_service: Callable[[zenoh.Session], Any], ready_line: str, *,
