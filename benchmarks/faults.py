@@ -12,6 +12,10 @@ it). Measured per case:
   backend marked it);
 * ``stage_safe_ms``: from the kill to the stage's ``safe_state`` event (None when the
   stage itself was killed: a simulated stage dies with its plant);
+* ``process_exit_ms``: from the kill to the moment the killed process had exited (every
+  thread gone, from a pidfd). Its peers can notice it only then, when its sockets close:
+  the kernel's teardown of a service process takes ~20 ms on an idle 2-core machine and
+  several times that under a run's load, all of it before the stage can react;
 * ``samples_recorded``: what the stage recorded of the run (its kept record, or, for a
   killed stage, the last telemetry it published); ``samples_logged``: the rows of the
   run's MCAP log (recovered if torn);
@@ -19,7 +23,10 @@ it). Measured per case:
   as soon as the killed run ended (again every 0.2 s until one succeeds), less ``bench_read_s``:
   the bench's own read of what the stage kept, which has to come before the next run.
 
-``lost_samples_total`` sums recorded − logged over the cases. ``stop``: the wall time from
+``lost_samples_total`` sums recorded − logged over the cases; ``targets_met`` says which
+of ``targets`` the figures meet (``stage_safe_ms`` over the cases whose controller died: the
+control service's kills; a killed backend's run is stopped by the control service, which
+is reported but not a controller's death). ``stop``: the wall time from
 a REST abort (and a header STOP, ``/halt``) to the stage's ``safe_state`` event, co-located
 and remote (median of a few).
 """
@@ -29,6 +36,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import select
 import signal
 import statistics
 import tempfile
@@ -38,13 +46,12 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+from runlog.read import RunLogError, read_run, recover
 from services.bus import frames, keys
 from services.bus.config import open_session
-from stack.launch import free_port, start_service, stop_process
-from runlog.read import RunLogError, read_run, recover
-from stack.settings import Settings
 from services.stage.client import StageClient, list_stages
-from stack.launch import read_state, serving_child
+from stack.launch import free_port, read_state, serving_child, start_service, stop_process
+from stack.settings import Settings
 
 KILLS = ("control", "stage", "backend")
 PLACEMENTS = ("colocated", "remote")
@@ -183,6 +190,27 @@ def _recorded(stack: _Stack, kill: str, job_owner_prefix: str) -> int:
     return kept.n_samples if str(kept.header.get("owner", "")).startswith(job_owner_prefix) else 0
 
 
+class _ExitWatch:
+    """When a process (not ours to wait for: a child of ``up``) has exited, from its pidfd."""
+
+    def __init__(self, pid: int) -> None:
+        self._fd = os.pidfd_open(pid)
+        self.exited_at: float | None = None
+        self._thread = threading.Thread(target=self._wait, daemon=True)
+        self._thread.start()
+
+    def _wait(self) -> None:
+        poll = select.poll()
+        poll.register(self._fd, select.POLLIN)
+        if poll.poll(30_000):
+            self.exited_at = time.monotonic()
+
+    def ms_after(self, t0: float) -> float | None:
+        self._thread.join(timeout=35)
+        os.close(self._fd)
+        return None if self.exited_at is None else round((self.exited_at - t0) * 1000.0, 1)
+
+
 def _case(stack: _Stack, kill: str, placement: str, sig: signal.Signals, rng: random.Random) -> dict:
     stack._until(stack.healthy, 180)
     stack.watch.recorded = 0
@@ -190,9 +218,11 @@ def _case(stack: _Stack, kill: str, placement: str, sig: signal.Signals, rng: ra
     stack._until(lambda: (r := stack.run(run["id"])) is not None and r["samples"] > 0, 120)
     time.sleep(rng.uniform(0.0, 0.5))
     pid = stack.child(kill)
+    exit_watch = _ExitWatch(pid)
     t_kill = time.monotonic()
     os.kill(pid, sig)
     safe_ms = stack.watch.safe_after(t_kill) if kill != "stage" else None
+    exit_ms = exit_watch.ms_after(t_kill)
     ended = stack.wait_end(run["id"])
     # What the stage kept, read before the next run replaces it: the bench's own read, not
     # the stack's time, so it is left out of next_run_s (and reported as bench_read_s).
@@ -215,6 +245,7 @@ def _case(stack: _Stack, kill: str, placement: str, sig: signal.Signals, rng: ra
     logged = _logged(stack, ended)
     return {"kill": f"{kill}:{sig.name}", "placement": placement, "run_status": ended["status"],
             "reason": ended["reason"], "stage_safe_ms": None if safe_ms is None else round(safe_ms, 1),
+            "process_exit_ms": exit_ms,
             "samples_recorded": recorded, "samples_logged": logged, "next_run_s": None if next_s is None else round(next_s, 2),
             "bench_read_s": round(bench_read_s, 2)}
 
@@ -249,16 +280,36 @@ def run(settings: Settings) -> dict:
                     print(json.dumps(cases[-1]), flush=True)
     finally:
         stack.close()
-    return {"cases": cases,
-            "lost_samples_total": sum(max(0, c["samples_recorded"] - c["samples_logged"]) for c in cases),
-            "stop": stop, "targets": TARGETS}
+    result = {"cases": cases,
+              "lost_samples_total": sum(max(0, c["samples_recorded"] - c["samples_logged"]) for c in cases),
+              "stop": stop, "targets": TARGETS}
+    result["targets_met"] = targets_met(result)
+    return result
+
+
+def targets_met(result: dict) -> dict[str, bool]:
+    """Each target of :data:`TARGETS` against the figures (a case without a figure misses it)."""
+    cases = result["cases"]
+    controller_died = [c for c in cases if c["kill"].startswith("control:")]
+    return {
+        "lost_samples_total": result["lost_samples_total"] <= TARGETS["lost_samples_total"],
+        "cases": len(cases) >= TARGETS["cases"],
+        "stage_safe_ms": all(c["stage_safe_ms"] is not None and c["stage_safe_ms"] <= TARGETS["stage_safe_ms"]
+                             for c in controller_died),
+        "next_run_s": all(c["next_run_s"] is not None and c["next_run_s"] <= TARGETS["next_run_s"] for c in cases),
+        "stop_ms": all(v is not None and v <= TARGETS["stop_ms"] for v in result["stop"].values()),
+    }
 
 
 def table(result: dict) -> str:
-    lines = [f"{'kill':<16} {'placement':<10} {'run':<12} {'safe ms':>8} {'recorded':>9} {'logged':>9} {'next run s':>10}"]
+    lines = [f"{'kill':<16} {'placement':<10} {'run':<12} {'safe ms':>8} {'exit ms':>8} {'recorded':>9} {'logged':>9} "
+             f"{'next run s':>10}"]
     for c in result["cases"]:
         lines.append(f"{c['kill']:<16} {c['placement']:<10} {c['run_status']:<12} {str(c['stage_safe_ms']):>8} "
+                     f"{str(c.get('process_exit_ms')):>8} "
                      f"{c['samples_recorded']:>9} {c['samples_logged']:>9} {str(c['next_run_s']):>10}")
     lines.append(f"lost samples in all: {result['lost_samples_total']}   target {TARGETS['lost_samples_total']}")
     lines.append("STOP to safe ramp (ms): " + ", ".join(f"{k} {v}" for k, v in result["stop"].items()))
+    if "targets_met" in result:
+        lines.append("targets met: " + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in result["targets_met"].items()))
     return "\n".join(lines)

@@ -7,6 +7,8 @@ loads no web framework and a backend no stage driver.
 from __future__ import annotations
 
 import logging
+import os
+import sys
 
 from stack.serve import serve_until_stopped
 from stack.settings import Settings
@@ -16,8 +18,27 @@ from stack.standby import wait_for_takeover
 GRACEFUL_SHUTDOWN_S = 5.0
 
 
+def _one_blas_thread() -> None:
+    """BLAS in one thread, for the processes whose linear algebra is small: the stage and control.
+
+    Their matrices are a model's few states, so BLAS's worker threads (one per core) buy
+    nothing, and they cost where it counts: a peer notices a killed process only when its
+    sockets close, once every thread has exited. With three busy processes on two cores, a
+    process that had imported the control service took 28-141 ms to exit after SIGKILL with
+    those threads and 28-55 ms without (4 kills each, issue 12); a stage must be safe within
+    100 ms of its controller's death. Effective
+    only before numpy is first imported, which the commands here do after this call; a
+    value set in the environment is kept.
+    """
+    if "numpy" in sys.modules:
+        logging.getLogger("piezolab").warning("numpy was imported before its BLAS threads could be limited")
+    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(variable, "1")
+
+
 def serve_stage(settings: Settings, *, spare: bool = False) -> int:
     """Serve the stage; a ``spare`` builds its driver and compiles its loops first, then waits to take over."""
+    _one_blas_thread()
     from services.stage.driver import SimulatedStageDriver
     from services.stage.executor import prepare_executor
     from services.stage.service import StageService
@@ -47,6 +68,7 @@ def serve_ident(settings: Settings, service_id: str, *, spare: bool = False) -> 
 
 def serve_control(settings: Settings, *, spare: bool = False) -> int:
     """Serve the control service; a ``spare`` loads its kernels first, then waits to take over."""
+    _one_blas_thread()
     from services.control.service import ControlService, compile_remote_stepper
 
     if spare:
