@@ -20,8 +20,12 @@ it). Measured per case:
   killed stage, the last telemetry it published); ``samples_logged``: the rows of the
   run's MCAP log (recovered if torn);
 * ``next_run_s``: from the kill to the end of a short run that succeeded afterwards, submitted
-  as soon as the killed run ended (again every 0.2 s until one succeeds), less ``bench_read_s``:
-  the bench's own read of what the stage kept, which has to come before the next run.
+  as soon as the stage was safe (again every 0.2 s until one succeeds; the killed run may
+  still be completing its log), less ``bench_read_s``: the bench's own read of what the stage
+  kept, which has to come before the next run replaces it;
+* ``killed_run_end_s``: from the kill to the killed run's end as the backend announced it
+  (its log whole by then), less ``bench_read_s`` (for a killed stage, from the kill alone:
+  its run's end comes before that read).
 
 ``lost_samples_total`` sums recorded − logged over the cases; ``targets_met`` says which
 of ``targets`` the figures meet (``stage_safe_ms`` over the cases whose controller died: the
@@ -221,9 +225,17 @@ def _case(stack: _Stack, kill: str, placement: str, sig: signal.Signals, rng: ra
     exit_watch = _ExitWatch(pid)
     t_kill = time.monotonic()
     os.kill(pid, sig)
-    safe_ms = stack.watch.safe_after(t_kill) if kill != "stage" else None
+    # Watched beside what follows, not before it: a run whose loop ended by itself (a killed
+    # backend's, near its end) has no safe ramp, and the wait for one must not delay the next run.
+    safe: dict[str, float | None] = {}
+    safe_watch = threading.Thread(target=lambda: safe.update(ms=stack.watch.safe_after(t_kill)), daemon=True)
+    if kill != "stage":
+        safe_watch.start()
     exit_ms = exit_watch.ms_after(t_kill)
-    ended = stack.wait_end(run["id"])
+    ended = end_s = None
+    if kill == "stage":  # it died with its record: its telemetry up to the run's end says how far it got
+        ended = stack.wait_end(run["id"])
+        end_s = time.monotonic() - t_kill
     # What the stage kept, read before the next run replaces it: the bench's own read, not
     # the stack's time, so it is left out of next_run_s (and reported as bench_read_s).
     read_start = time.monotonic()
@@ -231,12 +243,18 @@ def _case(stack: _Stack, kill: str, placement: str, sig: signal.Signals, rng: ra
     bench_read_s = time.monotonic() - read_start
     next_s = None
     deadline = time.monotonic() + 180
-    while time.monotonic() < deadline:  # an operator's next run, submitted as soon as the last one ended
+    while time.monotonic() < deadline:  # an operator's next run, submitted at once (the stage is safe)
         again = stack.submit(_pid_run("colocated", 1500))
         if again is not None and stack.wait_end(again["id"])["status"] == "succeeded":
             next_s = time.monotonic() - t_kill - bench_read_s
             break
         time.sleep(0.2)
+    if ended is None:
+        ended = stack.wait_end(run["id"])
+        end_s = time.monotonic() - t_kill - bench_read_s  # the killed run's end, announced with its log whole
+    if kill != "stage":
+        safe_watch.join()
+    safe_ms = safe.get("ms")
     if kill == "backend":  # the restarted backend completes the torn log from the control service's record
         try:
             stack._until(lambda: (r := stack.run(run["id"])) is not None and r["samples"] >= recorded, 120)
@@ -247,6 +265,7 @@ def _case(stack: _Stack, kill: str, placement: str, sig: signal.Signals, rng: ra
             "reason": ended["reason"], "stage_safe_ms": None if safe_ms is None else round(safe_ms, 1),
             "process_exit_ms": exit_ms,
             "samples_recorded": recorded, "samples_logged": logged, "next_run_s": None if next_s is None else round(next_s, 2),
+            "killed_run_end_s": round(end_s, 2),
             "bench_read_s": round(bench_read_s, 2)}
 
 
@@ -303,11 +322,12 @@ def targets_met(result: dict) -> dict[str, bool]:
 
 def table(result: dict) -> str:
     lines = [f"{'kill':<16} {'placement':<10} {'run':<12} {'safe ms':>8} {'exit ms':>8} {'recorded':>9} {'logged':>9} "
-             f"{'next run s':>10}"]
+             f"{'next run s':>10} {'end s':>6}"]
     for c in result["cases"]:
         lines.append(f"{c['kill']:<16} {c['placement']:<10} {c['run_status']:<12} {str(c['stage_safe_ms']):>8} "
                      f"{str(c.get('process_exit_ms')):>8} "
-                     f"{c['samples_recorded']:>9} {c['samples_logged']:>9} {str(c['next_run_s']):>10}")
+                     f"{c['samples_recorded']:>9} {c['samples_logged']:>9} {str(c['next_run_s']):>10} "
+                     f"{str(c.get('killed_run_end_s')):>6}")
     lines.append(f"lost samples in all: {result['lost_samples_total']}   target {TARGETS['lost_samples_total']}")
     lines.append("STOP to safe ramp (ms): " + ", ".join(f"{k} {v}" for k, v in result["stop"].items()))
     if "targets_met" in result:

@@ -49,6 +49,9 @@ class RunActivity:
         self.session, self.settings, self.store, self.hub = session, settings, store, hub
         self.abort_requested = threading.Event()
         self.abort_reason = "aborted by request"
+        # The run needs its stage no more: the stage's next run may start (manager.py) while this
+        # one completes its log. Set at the run's end, or earlier by release_stage().
+        self.stage_released = threading.Event()
         # The backend is stopping: end now, leave the log's fill-in to the next start
         # (recovery.complete_interrupted_logs rewrites it from the stored record), so that a
         # restart is not held up by writing the rest of a long record.
@@ -79,6 +82,16 @@ class RunActivity:
         self._on_abort.append(stop)
         if self.abort_requested.is_set():
             stop()
+
+    def release_stage(self) -> None:
+        """Free the stage's lane before the run's end: all the run has left to do is write rows it already holds.
+
+        After its controller died, a run fills its log from the stage's kept record (a
+        simulated stage records far ahead of the relay: up to several seconds of writing).
+        The run's end is still announced only when its log is whole; the stage, which is
+        safe and free, takes its next run meanwhile (issue 12: a new run within 2 s of a fault).
+        """
+        self.stage_released.set()
 
     def check_abort(self) -> None:
         if self.abort_requested.is_set():

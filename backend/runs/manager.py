@@ -1,7 +1,9 @@
 """The run manager: checks run specs, queues them per stage, runs them, answers for them.
 
 One FIFO queue and one worker thread per stage (hardware is exclusive; DESIGN.md "Runs");
-stages run in parallel. Every state change is written to the store first, then published
+stages run in parallel. Each run goes on a thread of its own, and holds its stage's lane
+until it needs the stage no more: its end, or earlier when all it has left is to complete
+its log (``RunActivity.release_stage``, after its controller died). Every state change is written to the store first, then published
 to the watchers (``subscribe``), so what a watcher sees is always in the store.
 
 States: queued → running → succeeded | failed | aborted | interrupted (store.py sets
@@ -60,6 +62,7 @@ class RunManager:
         self._queues: dict[str, deque[str]] = {}
         self._workers: dict[str, threading.Thread] = {}
         self._active: dict[str, RunActivity] = {}
+        self._runners: dict[str, threading.Thread] = {}  # a thread per run until its end (its log whole)
         self._stopping = False
         for run in store.runs(status="queued", oldest_first=True):  # queued before a restart: still queued
             self._enqueue(run["stage"], run["id"])
@@ -158,7 +161,8 @@ class RunManager:
 
     def running_on(self, stage: str) -> str | None:
         with self._lock:
-            return next((run_id for run_id, a in self._active.items() if a.spec["stage"] == stage), None)
+            return next((run_id for run_id, a in self._active.items()
+                         if a.spec["stage"] == stage and not a.stage_released.is_set()), None)
 
     def queued_on(self, stage: str) -> list[str]:
         with self._lock:
@@ -187,8 +191,10 @@ class RunManager:
             activity.interrupting = True  # its log is completed by the next start (recovery.py), not now
             activity.request_abort()
         deadline = time.monotonic() + timeout_s
-        for worker in list(self._workers.values()):
-            worker.join(timeout=max(0.0, deadline - time.monotonic()))
+        with self._lock:
+            threads = list(self._workers.values()) + list(self._runners.values())
+        for thread in threads:
+            thread.join(timeout=max(0.0, deadline - time.monotonic()))
 
     # -- checking ---------------------------------------------------------------------------
     def check(self, spec: dict[str, Any], *, check_models: bool = True,
@@ -292,13 +298,23 @@ class RunManager:
                 activity = RunActivity(run, session=self.session, settings=self.settings, store=self.store,
                                        hub=self.hub, publish_state=lambda run_id=run_id: self._publish(run_id))
                 self._active[run_id] = activity
-            try:
-                self._execute(run, activity)
-            except Exception:  # the worker must outlive any run
-                log.exception("run %s crashed its worker", run_id)
-            finally:
-                with self._lock:
-                    self._active.pop(run_id, None)
+                runner = threading.Thread(target=self._run, args=(run, activity), name=f"run-{run_id}", daemon=True)
+                self._runners[run_id] = runner
+            runner.start()
+            # The lane is the stage's: the next run starts when this one needs the stage no
+            # more, at its end or when it has only its log to complete (RunActivity.release_stage).
+            activity.stage_released.wait()
+
+    def _run(self, run: dict[str, Any], activity: RunActivity) -> None:
+        try:
+            self._execute(run, activity)
+        except Exception:  # the lane must outlive any run
+            log.exception("run %s crashed its runner", run["id"])
+        finally:
+            with self._lock:
+                self._active.pop(run["id"], None)
+                self._runners.pop(run["id"], None)
+            activity.stage_released.set()
 
     def _publish(self, run_id: str) -> None:
         self.hub.publish({"type": "state", "run": self.get(run_id)})

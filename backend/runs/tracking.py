@@ -193,7 +193,11 @@ def execute(activity: RunActivity) -> dict[str, Any]:
         try:
             status = _wait(activity, control, job, presence, len(next(iter(refs.values()))), _stage_presence(spec.stage))
         except RunEnded:
-            _salvage_from_stage(activity, stage, f"control:{settings.control_id}:{job}")
+            kept = _kept_record(stage, f"control:{settings.control_id}:{job}")
+            if kept is None or not kept.header.get("running"):
+                activity.release_stage()  # what is left is writing rows held here: the stage's next run may start
+            if kept is not None:
+                _log_missing_rows(activity, kept)
             relay.wait_quiet(RELAY_QUIET_S, FINAL_FRAME_WAIT_S)  # frames relayed just before the job's end
             raise
         if activity.interrupting:
@@ -272,21 +276,29 @@ def _wait(activity: RunActivity, control: ControlClient, job: str, presence: Pre
         time.sleep(0.05)
 
 
-def _salvage_from_stage(activity: RunActivity, stage: StageClient, owner: str) -> None:
-    """The control service died mid-run: the stage stopped by itself and kept the loop's record; log what is missing."""
+def _kept_record(stage: StageClient, owner: str) -> frames.Frame | None:
+    """The control service died mid-run: the loop's record as the stage kept it (None: not this job's, or the stage is gone).
+
+    The stage stops within 1 ms of stage time once it sees the holder's token go, then
+    ramps to safe ("aborting"): its record is final only when its header says the loop is
+    no longer running (a record taken while "aborting" can miss the loop's last block).
+    Read before the stage's lane is released: the stage's next loop replaces it.
+    """
     deadline = time.monotonic() + SALVAGE_WAIT_S
     try:
-        # The stage stops within 1 ms of stage time once it sees the holder's token go, then
-        # ramps to safe ("aborting"): its record is final only when its header says the loop is
-        # no longer running (a record taken while "aborting" can miss the loop's last block).
         kept = stage.last_record()
         while kept.header.get("running") and time.monotonic() < deadline:
             time.sleep(0.02)
             kept = stage.last_record()
     except RemoteError:
-        return  # the stage is gone too: what was relayed is all there is
+        return None  # the stage is gone too: what was relayed is all there is
     if kept.header.get("owner") != owner or not kept.n_samples:
-        return
+        return None
+    return kept
+
+
+def _log_missing_rows(activity: RunActivity, kept: frames.Frame) -> None:
+    """Log the rows of the stage's kept record that the relay had not brought."""
     missing = activity.missing_rows({name: len(values) for name, values in kept.columns.items()})
     for start, names in missing.items():
         activity.event("log_filled", f"samples {start}..{kept.n_samples} of {sorted(names)} from the stage's record "

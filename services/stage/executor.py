@@ -132,8 +132,11 @@ class _RecordStream:
     """Hands a growing loop record out as telemetry blocks and reply chunks.
 
     Both co-located loops call :meth:`emit` after each step (a sample, or a compiled
-    block): every telemetry frame holds ``telemetry_block`` rows and every chunk
-    ``chunk_samples`` rows, whichever loop recorded them; :meth:`finish` sends the rest.
+    block): every telemetry frame holds whole blocks of ``telemetry_block`` rows (all that
+    are complete: one after a sample, 66 after a compiled block of 2,000 rows, handed out
+    as one piece rather than 66 small ones, which cost the loop thread GIL time that a stop
+    then waits behind) and every chunk ``chunk_samples`` rows, whichever loop recorded
+    them; :meth:`finish` sends the rest.
     With ``background`` the telemetry frames are published from a thread of their own,
     in order, while the loop goes on (a compiled block runs without the GIL, so on a
     second core publishing no longer adds to the loop's time); :meth:`finish` waits for
@@ -197,8 +200,9 @@ class _RecordStream:
             self.on_chunk(recorder.columns(self.sent, stop), self.sent)
             self.sent = stop
             self.on_progress(k_after(stop))
-        while self.sent - self.published >= self.telemetry_block:
-            stop = self.published + self.telemetry_block
+        whole = (self.sent - self.published) // self.telemetry_block
+        if whole:  # every whole block at once: a compiled block of 2,000 rows is one piece, not 66
+            stop = self.published + whole * self.telemetry_block
             self._telemetry(recorder.columns(self.published, stop), self.published)
             self.published = stop
 
@@ -494,12 +498,14 @@ class Executor:
             else:
                 fault, aborted, k = self._run_stepped(controllers, loop_axes, reference, include_internal, preposition,
                                                       recorder, saturated, stream)
+            # Safe first: before the bookkeeping below, which waits for the lock (its holder may
+            # wait for the GIL: 38 ms once, after a controller's SIGKILL), and before the rest of
+            # the record is sent.
+            ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
         finally:
             with self._lock:
                 self._compiled_running = None
                 self._recording = None
-        # Safe first, the record after: a stop must not wait for the rest of the record to be sent.
-        ramp = self._safe_state(fault or "loop aborted") if (fault or aborted) else 0
         stream.finish(k)
         self._end(fault)
         return Outcome(recorder.length, saturated, fault=fault, aborted=aborted, safe_ramp_samples=ramp,
