@@ -90,7 +90,10 @@ class RunActivity:
         simulated stage records far ahead of the relay: up to several seconds of writing).
         The run's end is still announced only when its log is whole; the stage, which is
         safe and free, takes its next run meanwhile (issue 12: a new run within 2 s of a fault).
+        An abort of this run from now on ends only its own writing: its stops (the stage's
+        abort among them) would now stop the stage's next run.
         """
+        self._on_abort.clear()
         self.stage_released.set()
 
     def check_abort(self) -> None:

@@ -63,6 +63,9 @@ def identification(console):
         run_id = _run_id(page)
         status = _wait_for_status(page, "succeeded", "failed", "aborted", "interrupted")
         expect(page.locator("#metrics")).to_be_visible()
+        # The plots redraw from the log once the run has ended (data-mode set), and a short
+        # record is replayed: read them when that is done, not while the live points still show.
+        page.wait_for_selector("#run-plots[data-mode]:not([data-replay='playing'])", timeout=60_000)
         seen = {"run": run_id, "status": status, "reason": page.locator("#run-header").inner_text(),
                 "metrics": page.locator("#metrics").inner_text(), "models": page.locator("#run-models").inner_text(),
                 "position_points": _points(page, "x: position and reference"),
