@@ -23,6 +23,8 @@ it). Measured per case:
   as soon as the stage was safe (again every 0.2 s until one succeeds; the killed run may
   still be completing its log), less ``bench_read_s``: the bench's own read of what the stage
   kept, which has to come before the next run replaces it;
+* ``reason_s``: from the kill to the moment the run's message (or its reason, at its end)
+  first named the true reason (the one it ended with), as REST showed it (polled every 50 ms);
 * ``killed_run_end_s``: from the kill to the killed run's end as the backend announced it
   (its log whole by then), less ``bench_read_s`` (for a killed stage, from the kill alone:
   its run's end comes before that read).
@@ -63,7 +65,7 @@ SIGNALS = (signal.SIGKILL, signal.SIGTERM)
 SAMPLES = {"colocated": 1_000_000, "remote": 100_000}
 TERMINAL = ("succeeded", "failed", "aborted", "interrupted")
 STOP_REPEATS = 3
-TARGETS = {"lost_samples_total": 0, "cases": 12, "stage_safe_ms": 100, "next_run_s": 2.0, "stop_ms": 100}
+TARGETS = {"lost_samples_total": 0, "cases": 12, "stage_safe_ms": 100, "next_run_s": 2.0, "stop_ms": 100, "reason_s": 1.0}
 
 
 def _request(base: str, method: str, path: str, body: dict | None = None, raw: bool = False, timeout_s: float = 30):
@@ -215,6 +217,32 @@ class _ExitWatch:
         return None if self.exited_at is None else round((self.exited_at - t0) * 1000.0, 1)
 
 
+class _RunWatch:
+    """What the backend says of a run (its message and reason), polled every 50 ms, with the time of each."""
+
+    def __init__(self, stack: _Stack, run_id: str) -> None:
+        self.seen: list[tuple[float, str, str]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, args=(stack, run_id), daemon=True)
+        self._thread.start()
+
+    def _poll(self, stack: _Stack, run_id: str) -> None:
+        while not self._stop.is_set():
+            run = stack.run(run_id)
+            if run is not None:
+                self.seen.append((time.monotonic(), run.get("message") or "", run.get("reason") or ""))
+                if run["status"] in TERMINAL:
+                    return
+            self._stop.wait(0.05)
+
+    def said_after(self, t0: float, reason: str) -> float | None:
+        """Seconds from ``t0`` until the run's message or reason first named ``reason``."""
+        self._stop.set()
+        self._thread.join(timeout=10)
+        return next((round(t - t0, 2) for t, message, said in self.seen if reason and (reason in message or reason in said)),
+                    None)
+
+
 def _case(stack: _Stack, kill: str, placement: str, sig: signal.Signals, rng: random.Random) -> dict:
     stack._until(stack.healthy, 180)
     stack.watch.recorded = 0
@@ -223,6 +251,7 @@ def _case(stack: _Stack, kill: str, placement: str, sig: signal.Signals, rng: ra
     time.sleep(rng.uniform(0.0, 0.5))
     pid = stack.child(kill)
     exit_watch = _ExitWatch(pid)
+    run_watch = _RunWatch(stack, run["id"])
     t_kill = time.monotonic()
     os.kill(pid, sig)
     # Watched beside what follows, not before it: a run whose loop ended by itself (a killed
@@ -261,11 +290,12 @@ def _case(stack: _Stack, kill: str, placement: str, sig: signal.Signals, rng: ra
         except TimeoutError:
             pass
     logged = _logged(stack, ended)
+    reason_s = run_watch.said_after(t_kill, ended["reason"] or "")
     return {"kill": f"{kill}:{sig.name}", "placement": placement, "run_status": ended["status"],
             "reason": ended["reason"], "stage_safe_ms": None if safe_ms is None else round(safe_ms, 1),
             "process_exit_ms": exit_ms,
             "samples_recorded": recorded, "samples_logged": logged, "next_run_s": None if next_s is None else round(next_s, 2),
-            "killed_run_end_s": round(end_s, 2),
+            "killed_run_end_s": round(end_s, 2), "reason_s": reason_s,
             "bench_read_s": round(bench_read_s, 2)}
 
 
@@ -317,17 +347,21 @@ def targets_met(result: dict) -> dict[str, bool]:
                              for c in controller_died),
         "next_run_s": all(c["next_run_s"] is not None and c["next_run_s"] <= TARGETS["next_run_s"] for c in cases),
         "stop_ms": all(v is not None and v <= TARGETS["stop_ms"] for v in result["stop"].values()),
+        # The backend marks the run when a service it follows went; a killed backend's run is
+        # marked by its successor, at its start.
+        "reason_s": all(c.get("reason_s") is not None and c["reason_s"] <= TARGETS["reason_s"]
+                        for c in cases if not c["kill"].startswith("backend:")),
     }
 
 
 def table(result: dict) -> str:
     lines = [f"{'kill':<16} {'placement':<10} {'run':<12} {'safe ms':>8} {'exit ms':>8} {'recorded':>9} {'logged':>9} "
-             f"{'next run s':>10} {'end s':>6}"]
+             f"{'next run s':>10} {'end s':>6} {'reason s':>8}"]
     for c in result["cases"]:
         lines.append(f"{c['kill']:<16} {c['placement']:<10} {c['run_status']:<12} {str(c['stage_safe_ms']):>8} "
                      f"{str(c.get('process_exit_ms')):>8} "
                      f"{c['samples_recorded']:>9} {c['samples_logged']:>9} {str(c['next_run_s']):>10} "
-                     f"{str(c.get('killed_run_end_s')):>6}")
+                     f"{str(c.get('killed_run_end_s')):>6} {str(c.get('reason_s')):>8}")
     lines.append(f"lost samples in all: {result['lost_samples_total']}   target {TARGETS['lost_samples_total']}")
     lines.append("STOP to safe ramp (ms): " + ", ".join(f"{k} {v}" for k, v in result["stop"].items()))
     if "targets_met" in result:

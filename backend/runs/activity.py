@@ -83,7 +83,7 @@ class RunActivity:
         if self.abort_requested.is_set():
             stop()
 
-    def release_stage(self) -> None:
+    def release_stage(self, reason: str | None = None) -> None:
         """Free the stage's lane before the run's end: all the run has left to do is write rows it already holds.
 
         After its controller died, a run fills its log from the stage's kept record (a
@@ -91,9 +91,13 @@ class RunActivity:
         The run's end is still announced only when its log is whole; the stage, which is
         safe and free, takes its next run meanwhile (issue 12: a new run within 2 s of a fault).
         An abort of this run from now on ends only its own writing: its stops (the stage's
-        abort among them) would now stop the stage's next run.
+        abort among them) would now stop the stage's next run. With ``reason`` (why the run
+        is ending) the run's message says it at once, before its end is announced.
         """
         self._on_abort.clear()
+        if reason:
+            self.store.update_run(self.run_id, message=f"{reason}; completing its log from the stage's record")
+            self._publish_state()
         self.stage_released.set()
 
     def check_abort(self) -> None:

@@ -192,10 +192,12 @@ def execute(activity: RunActivity) -> dict[str, Any]:
         activity.on_abort(lambda: (control.cancel(job), stage.abort()))
         try:
             status = _wait(activity, control, job, presence, len(next(iter(refs.values()))), _stage_presence(spec.stage))
-        except RunEnded:
+        except RunEnded as ended:
             kept = _kept_record(stage, f"control:{settings.control_id}:{job}")
             if kept is None or not kept.header.get("running"):
-                activity.release_stage()  # what is left is writing rows held here: the stage's next run may start
+                # What is left is writing rows held here: the stage's next run may start, and
+                # the run's message says why it ends while its log is completed.
+                activity.release_stage(str(ended))
             if kept is not None:
                 _log_missing_rows(activity, kept)
             relay.wait_quiet(RELAY_QUIET_S, FINAL_FRAME_WAIT_S)  # frames relayed just before the job's end
