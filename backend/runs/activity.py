@@ -96,9 +96,13 @@ class RunActivity:
         """
         self._on_abort.clear()
         if reason:
-            self.store.update_run(self.run_id, message=f"{reason}; completing its log from the stage's record")
-            self._publish_state()
+            self.say(f"{reason}; completing its log from the stage's record")
         self.stage_released.set()
+
+    def say(self, message: str) -> None:
+        """Set the run's message now (the store, then its watchers)."""
+        self.store.update_run(self.run_id, message=message)
+        self._publish_state()
 
     def check_abort(self) -> None:
         if self.abort_requested.is_set():

@@ -9,6 +9,7 @@ control service and of the stage it runs on; when one goes, the run ends within 
 from __future__ import annotations
 
 import threading
+import time
 
 import zenoh
 
@@ -30,8 +31,18 @@ class Presence:
             with self._lock:
                 self._gone.setdefault(name, f"{name} went away during the run (its liveliness token {key} was withdrawn)")
 
-    def check(self) -> str | None:
-        """Ask the bus for each token now (a query that failed may mean its service is gone); the reason, or None."""
+    def check(self, settle_s: float = 0.2) -> str | None:
+        """Ask the bus for each token now (a query that failed may mean its service is gone); the reason, or None.
+
+        A query fails when its service's link closes, which is also when the subscribers hear
+        its token go: wait ``settle_s`` for them first. Asking the bus for a token that is not
+        there takes the get's whole timeout (1 s), which would delay the run's true reason.
+        """
+        deadline = time.monotonic() + settle_s
+        while time.monotonic() < deadline:
+            if (reason := self.reason()) is not None:
+                return reason
+            time.sleep(0.01)
         for name, key in self._tokens.items():
             if not any(reply.ok is not None for reply in self._session.liveliness().get(key, timeout=1.0)):
                 with self._lock:

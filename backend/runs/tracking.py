@@ -256,7 +256,9 @@ def _wait(activity: RunActivity, control: ControlClient, job: str, presence: Pre
             # The stage went, its controller is here: a stage that stops sends its last rows
             # before its token goes, and they reach the log through the control service, which
             # ends the job once they stop coming. Wait for that end (bounded), not less.
-            stage_gone_at = stage_gone_at or time.monotonic()
+            if stage_gone_at is None:
+                stage_gone_at = time.monotonic()
+                activity.say(f"{gone}; waiting for the rows it sent")  # the true reason, at once
             if time.monotonic() - stage_gone_at > STAGE_GONE_WAIT_S:
                 raise RunEnded(gone)
         try:
