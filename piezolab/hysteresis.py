@@ -41,6 +41,7 @@ __all__ = [
     "kp_operator",
     "kp_step",
     "pi_inverse",
+    "pi_inverse_rest",
     "pi_inverse_parameters",
     "pi_operator",
     "bouc_wen_h",
@@ -528,6 +529,29 @@ def pi_inverse_parameters(thresholds, weights, linear: float = 0.0) -> tuple[np.
     r_inv = np.concatenate([[0.0], np.cumsum(np.diff(r) * slopes[:-1])])  # φ(rᵢ)
     w_inv = 1.0 / slopes[1:] - 1.0 / slopes[:-1]
     return r_inv[1:], w_inv, float(1.0 / slopes[0])
+
+
+def pi_inverse_rest(thresholds, weights, linear: float, rest) -> tuple[np.ndarray, float]:
+    """The memory of the inverse's plays (:func:`pi_inverse_parameters`) that matches the forward
+    PI operator's memory ``rest`` (its plays' outputs zᵢ, one per threshold) at x = 0, and the
+    forward output there, v₀ = Σ wᵢ zᵢ.
+
+    On every path the inverse's plays follow z′ᵢ = Wᵢ zᵢ + Σ_{j>i} w_j z_j (sorted thresholds,
+    Wᵢ = Σ_{j≤i} w_j with w₀ = p₀; Kuhnen 2003), so started from that memory the inverse maps
+    v₀ to 0 and stays PI⁻¹ of the forward operator started from ``rest``. Returns
+    ``(z′₁…z′_m, v₀)`` in the order of :func:`pi_inverse_parameters`' thresholds.
+    """
+    r_in, _ = _thresholds(thresholds)
+    z_in = np.broadcast_to(np.asarray(rest, dtype=np.float64), r_in.shape)
+    w_in = np.atleast_1d(np.asarray(weights, dtype=np.float64))
+    shift = float(w_in @ z_in)
+    r, w = _pi_terms(thresholds, weights, linear)  # sorted, merged, r[0] = 0 carrying p₀
+    z = np.zeros(len(r))
+    for threshold, memory in zip(r_in, z_in):  # equal thresholds share one memory (ρ·r)
+        z[np.searchsorted(r, threshold)] = memory
+    slopes = np.cumsum(w)
+    tail = np.concatenate([np.cumsum((w * z)[::-1])[::-1][1:], [0.0]])  # Σ_{j>i} w_j z_j
+    return (slopes * z + tail)[1:], shift
 
 
 def pi_inverse(v, thresholds, weights, linear: float = 0.0) -> np.ndarray:

@@ -69,7 +69,7 @@ import math
 import numpy as np
 from numba import njit
 
-from piezolab.hysteresis import kp_inverse_step, kp_step, pi_inverse_parameters
+from piezolab.hysteresis import kp_inverse_step, kp_step
 from piezolab.hysteresis import poly_inverse_one as _poly_inverse_one
 from piezolab.hysteresis import poly_out as _poly_out
 from piezolab.hysteresis import poly_slope as _poly_slope
@@ -153,16 +153,18 @@ def _play_sum(r, w, y, x):
 
 
 @njit(cache=True)
-def _gpi_forward_step(r, w, linear, coefs, scale, y, w1):
-    return _poly_out(linear * w1 + _play_sum(r, w, y, w1), coefs, scale)
+def _gpi_forward_step(r, w, linear, coefs, scale, shift, y, w1):
+    """One sample of :class:`GeneralizedPIHysteresis`: ``shift`` = Σ wᵢ ρ rᵢ, the plays' sum at rest."""
+    return _poly_out(linear * w1 + _play_sum(r, w, y, w1) - shift, coefs, scale)
 
 
 @njit(cache=True)
-def _gpi_inverse_step(coefs, scale, r_inv, w_inv, p_inv, y, w2):
+def _gpi_inverse_step(coefs, scale, r_inv, w_inv, p_inv, shift, y, w2):
     """One sample of :class:`GeneralizedPIInverse`: v = g⁻¹(w2) on g's increasing branch
     (:func:`piezolab.hysteresis.poly_inverse_one`: saturated at the branch's end, where an
-    IMC's target can ask for more than g gives), then the PI inverse."""
-    v = _poly_inverse_one(w2, coefs, scale)
+    IMC's target can ask for more than g gives), then the PI inverse of v + ``shift``
+    (the forward plays' sum at rest, which the forward model subtracts)."""
+    v = _poly_inverse_one(w2, coefs, scale) + shift
     return p_inv * v + _play_sum(r_inv, w_inv, y, v)
 
 
@@ -235,8 +237,8 @@ def _hysteresis_step(kind, p, s, lay, x):
     """One sample of a hysteresis block (forward or inverse) in its flat form.
 
     BW (both ways): p = [d, α·d, β, γ], s = [w1 or x, h, v]. GPI forward: lay = [n_r, n_c],
-    p = [linear, scale, r, w, coefs]; inverse: p = [scale, p′₀, r′, w′, coefs]; s = the
-    play outputs. Preisach (both ways): lay = [M], p = [p0 (linear), Δ (width), levels (M),
+    p = [linear, scale, shift, r, w, coefs]; inverse: p = [scale, p′₀, shift, r′, w′, coefs];
+    s = the play outputs (at rest: the model's memory at rest). Preisach (both ways): lay = [M], p = [p0 (linear), Δ (width), levels (M),
     μ (M(M+1)/2)], s = the hysteron states; the forward is :func:`~piezolab.hysteresis.kp_step`,
     the inverse :func:`~piezolab.hysteresis.kp_inverse_step` (the models' own recursions).
     NN: lay = [backlash, n_r, m+1, n_hidden, n], p = [bias, r, op_w, x_mean, x_scale,
@@ -248,10 +250,10 @@ def _hysteresis_step(kind, p, s, lay, x):
         return _bouc_wen_inverse_step(p, s, x)
     if kind == GPI_FORWARD or kind == GPI_INVERSE:
         nr, nc = lay[0], lay[1]
-        r, w, coefs = p[2:2 + nr], p[2 + nr:2 + 2 * nr], p[2 + 2 * nr:2 + 2 * nr + nc]
+        r, w, coefs = p[3:3 + nr], p[3 + nr:3 + 2 * nr], p[3 + 2 * nr:3 + 2 * nr + nc]
         if kind == GPI_FORWARD:
-            return _gpi_forward_step(r, w, p[0], coefs, p[1], s, x)
-        return _gpi_inverse_step(coefs, p[0], r, w, p[1], s, x)
+            return _gpi_forward_step(r, w, p[0], coefs, p[1], p[2], s, x)
+        return _gpi_inverse_step(coefs, p[0], r, w, p[1], p[2], s, x)
     if kind == PREISACH_FORWARD or kind == PREISACH_INVERSE:
         levels, weights = _preisach_arrays(p, lay)
         if kind == PREISACH_FORWARD:
@@ -610,16 +612,18 @@ STEP_KERNELS = {PID: step_pid, IMC: step_imc, FF_PID: step_ff_pid}
 
 
 class _Block:
-    """A block's state arrays (``_states``)."""
+    """A block's state arrays (``_states``) and their values at rest (``_rest``: zeros but for
+    a hysteresis memory that is not, :class:`_GPIBlock`'s)."""
 
-    __slots__ = ("_states",)
+    __slots__ = ("_states", "_rest")
 
     def _init_states(self, *states: np.ndarray) -> None:
         self._states = states
+        self._rest = tuple(x.copy() for x in states)
 
     def reset(self) -> None:
-        for x in self._states:
-            x[:] = 0.0
+        for x, rest in zip(self._states, self._rest):
+            x[:] = rest
 
 
 class LTIBlock(_Block):
@@ -665,24 +669,29 @@ class _BoucWenBlock(_Block):
 
 
 class _GPIBlock(_Block):
-    __slots__ = ("model", "r", "w", "coefs", "y", "inverse", "p_inv")
+    """:class:`GeneralizedPIHysteresis` or its inverse one sample at a time, the plays started
+    from the model's memory at rest (``rest_memory``), as ``simulate`` starts them."""
+
+    __slots__ = ("model", "r", "w", "coefs", "y", "inverse", "p_inv", "shift")
 
     def __init__(self, model, inverse: bool) -> None:
         self.model, self.inverse = model, inverse
         self.coefs = np.asarray(model.coefs, dtype=np.float64)
         if inverse:
-            self.r, self.w, self.p_inv = pi_inverse_parameters(model.thresholds, model.weights, model.linear)
+            self.r, self.w, self.p_inv, rest, self.shift = model.inverse_plays()
+            self.y = np.array(rest, dtype=np.float64)
         else:
             self.r = np.asarray(model.thresholds, dtype=np.float64)
             self.w = np.asarray(model.weights, dtype=np.float64)
-        self.y = np.zeros(len(self.r))
+            self.y = model.rest_memory * self.r
+            self.shift = float(self.w @ self.y)
         self._init_states(self.y)
 
     def step(self, x: float) -> float:
         m = self.model
         if self.inverse:
-            return _gpi_inverse_step(self.coefs, m.v_scale, self.r, self.w, self.p_inv, self.y, x)
-        return _gpi_forward_step(self.r, self.w, m.linear, self.coefs, m.v_scale, self.y, x)
+            return _gpi_inverse_step(self.coefs, m.v_scale, self.r, self.w, self.p_inv, self.shift, self.y, x)
+        return _gpi_forward_step(self.r, self.w, m.linear, self.coefs, m.v_scale, self.shift, self.y, x)
 
 
 class _PreisachBlock(_Block):
@@ -767,7 +776,7 @@ def flat_hysteresis(block) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
         return kind, _f(block.p), _f(block.s), _i([0])
     if isinstance(block, _GPIBlock):
         m = block.model
-        head = [m.v_scale, block.p_inv] if block.inverse else [m.linear, m.v_scale]
+        head = [m.v_scale, block.p_inv, block.shift] if block.inverse else [m.linear, m.v_scale, block.shift]
         p = np.concatenate([_f(head), _f(block.r), _f(block.w), _f(block.coefs)])
         return (GPI_INVERSE if block.inverse else GPI_FORWARD), p, _f(block.y), _i([len(block.r), len(block.coefs)])
     if isinstance(block, _PreisachBlock):

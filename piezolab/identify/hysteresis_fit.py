@@ -455,6 +455,11 @@ class ExpandedInputNN(_Estimator):
 # --------------------------------------------------------------------------- generalised PI
 
 
+# |ρ| of a fitted memory at rest: short of ±1, where a play sits on its threshold and the
+# records' first rise no longer tells ρ apart from a smaller threshold.
+REST_MEMORY_BOUND = 0.95
+
+
 class GeneralizedPI(_Estimator):
     """Play operators with a static output polynomial: w2 = g(p0·w1 + Σ wᵢ F_rᵢ[w1]).
 
@@ -462,19 +467,25 @@ class GeneralizedPI(_Estimator):
     PI model). For fixed c the model is linear in (p0, w) after g⁻¹: the weights are the
     non-negative least-squares fit of g⁻¹(ŵ2) (p0 ≥ ``min_linear``·the least-squares
     slope, so the PI part stays invertible), and c minimises the output error
-    ‖g(Φθ(c)) − ŵ2‖ by ``least_squares`` over the few cⱼ (variable projection).
-    Thresholds rᵢ = i·R/(N + 1), i = 1…N, R = max |ŵ1| (so every play moves on the data).
+    ‖g(Φθ(c)) − ŵ2‖ by ``least_squares`` over the few cⱼ (variable projection), and with
+    ``fit_rest_memory`` the plays' memory at rest ρ (|ρ| ≤ :data:`REST_MEMORY_BOUND`,
+    :class:`~piezolab.models.hysteresis_models.GeneralizedPIHysteresis`) with them: the
+    records start from rest, and a stage whose loading and unloading thresholds differ (an
+    asymmetric hysteresis) shows it in every first rise, which plays started at 0 cannot
+    follow. Thresholds rᵢ = i·R/(N + 1), i = 1…N, R = max |ŵ1| (so every play moves on the data).
 
     Learned: ``model_``, ``inverse_model_`` (analytic), ``rms_``, ``nfev_``, ``fit_seconds_``.
     """
 
     _limits = {"n_operators": Limit("int", 1, 1000), "degree": Limit("int", 1, 7),
-               "min_linear": Limit("real", 0.0, 1.0, low_closed=False), "max_nfev": Limit("int", 1)}
+               "min_linear": Limit("real", 0.0, 1.0, low_closed=False), "max_nfev": Limit("int", 1),
+               "fit_rest_memory": Limit("bool")}
     _choices = {}
 
     def __init__(self, *, n_operators: int = 12, degree: int = 3, min_linear: float = 1e-3,
-                 max_nfev: int = 100) -> None:
+                 max_nfev: int = 100, fit_rest_memory: bool = True) -> None:
         self.n_operators, self.degree, self.min_linear, self.max_nfev = n_operators, degree, min_linear, max_nfev
+        self.fit_rest_memory = fit_rest_memory
 
     @_single_blas
     def fit(self, w1, w2) -> "GeneralizedPI":
@@ -484,11 +495,21 @@ class GeneralizedPI(_Estimator):
         thresholds = _uniform_thresholds(records, self.n_operators, include_zero=False)
         x = np.concatenate([r[0] for r in records])
         y = np.concatenate([r[1] for r in records])
-        plays = np.vstack([play(r[0], thresholds) for r in records])
         v_scale = max(float(np.max(np.abs(y))), 1e-12)
         p_min = self.min_linear * abs(float(x @ y) / max(float(x @ x), 1e-300))
+        n_c = self.degree - 1
 
-        def weights(c):
+        @functools.lru_cache(maxsize=8)
+        def plays_at(rho: float) -> np.ndarray:
+            rest = rho * thresholds
+            return np.vstack([play(r[0], thresholds, rest) - rest for r in records])
+
+        def split(params):
+            rho = float(params[n_c]) if self.fit_rest_memory else 0.0
+            return params[:n_c], rho, plays_at(rho)
+
+        def weights(params):
+            c, _, plays = split(params)
             low, high = poly_reach(tuple(c), v_scale)
             if not (low <= y.min() and y.max() <= high):  # g cannot give the data's outputs: reject
                 return None
@@ -498,25 +519,29 @@ class GeneralizedPI(_Estimator):
             theta = nnls(np.column_stack([x, plays]), z, maxiter=50 * (self.n_operators + 1))[0]
             return theta[0] + p_min, theta[1:]
 
-        def residual(c):
-            fitted = weights(c)
+        def residual(params):
+            fitted = weights(params)
             if fitted is None:  # g not invertible on the data: reject
                 return np.full(len(y), 1e6)
+            c, _, plays = split(params)
             r = _poly_out(fitted[0] * x + plays @ fitted[1], tuple(c), v_scale) - y
             return np.where(np.isfinite(r), r, 1e6)
 
         nfev = 1
-        c = np.zeros(self.degree - 1)
-        if self.degree > 1:
-            sol = least_squares(residual, c, method="trf", x_scale=1.0, max_nfev=self.max_nfev)
-            c, nfev = sol.x, sol.nfev
-        fitted = weights(c)
+        params = np.zeros(n_c + (1 if self.fit_rest_memory else 0))
+        if len(params):
+            bound = np.r_[np.full(n_c, np.inf), [REST_MEMORY_BOUND] if self.fit_rest_memory else []]
+            sol = least_squares(residual, params, method="trf", x_scale=1.0, max_nfev=self.max_nfev,
+                                bounds=(-bound, bound))
+            params, nfev = sol.x, sol.nfev
+        fitted = weights(params)
         if fitted is None:
-            c = np.zeros(self.degree - 1)
-            fitted = weights(c)
+            params = np.zeros_like(params)
+            fitted = weights(params)
+        c, rho, _ = split(params)
         p0, w = fitted
         self.model_ = GeneralizedPIHysteresis(tuple(map(float, thresholds)), tuple(map(float, w)), float(p0),
-                                              tuple(map(float, c)), v_scale, self._fitted_on(records))
+                                              tuple(map(float, c)), v_scale, self._fitted_on(records), rho)
         e = self.model_.simulate(x) if len(records) == 1 else np.concatenate(
             [self.model_.simulate(r[0]) for r in records])
         self.rms_ = float(np.sqrt(np.mean((e - y) ** 2)))

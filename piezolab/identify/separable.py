@@ -10,7 +10,11 @@ sandwich's output is linear in the weights once L̂1 and L̂2 are fixed:
 
 so for every candidate (L̂1, L̂2) the weights and the offset c are a non-negative least
 squares problem, solved exactly, and only the few linear coefficients are searched
-(variable projection, Golub & Pereyra 1973). This finds linear parts where the joint
+(variable projection, Golub & Pereyra 1973), with the plays' memory at rest ρ (Fᵢ from
+ρ·rᵢ, :class:`~piezolab.models.hysteresis_models.GeneralizedPIHysteresis`: an asymmetric
+hysteresis's first rise from rest). With ``curve``, two free-sign columns of a static curve
+of ŵ1 stand in for Ĥ's output polynomial during the search; the Ĥ returned is the PI part
+(the refinement fits the polynomial). This finds linear parts where the joint
 refinement from a neutral start stalls in a local minimum: the weights are always the best
 ones for the linear parts tried, so the search sees the linear parts' own error surface.
 
@@ -28,7 +32,7 @@ from scipy.optimize import least_squares, nnls
 from scipy.signal import lfilter
 
 from piezolab.hysteresis import play
-from piezolab.identify.hysteresis_fit import _single_blas
+from piezolab.identify.hysteresis_fit import REST_MEMORY_BOUND, _single_blas
 from piezolab.identify.structure import LinearStructure
 from piezolab.models.hysteresis_models import GeneralizedPIHysteresis
 from piezolab.models.lti import LTIModel
@@ -93,7 +97,8 @@ class _Projection:
     """The weights' NNLS for given linear parts, on every record."""
 
     def __init__(self, records, structure: LinearStructure, n_operators: int,
-                 fixed_l1: LTIModel | None = None) -> None:
+                 fixed_l1: LTIModel | None = None, curve: bool = False) -> None:
+        self.curve = curve
         self.records = [(np.asarray(u, dtype=np.float64), np.asarray(y, dtype=np.float64)) for u, y in records]
         self.structure = structure
         self.fixed_l1 = fixed_l1
@@ -101,7 +106,8 @@ class _Projection:
         self.y = np.concatenate([y for _, y in self.records])
 
     def solve(self, theta: np.ndarray):
-        l1, l2 = _unpack(self.structure, theta)
+        rho = float(theta[-1])  # the plays' memory at rest, searched with the linear parts
+        l1, l2 = _unpack(self.structure, theta[:-1])
         if self.fixed_l1 is not None:  # a Hammerstein model: L̂1 held, θ holds L̂2 only
             l1 = self.fixed_l1
         if not (_stable(l1.a) and _stable(l2.a)):
@@ -111,9 +117,18 @@ class _Projection:
         if not np.isfinite(span) or span <= 0.0:
             return None
         thresholds = np.arange(1, self.n_operators + 1) * (span / (self.n_operators + 1))
+        rest = rho * thresholds
         blocks = []
         for w in w1s:
-            features = np.vstack([w[None, :], play(w, thresholds).T])  # rows: filtered along the last axis
+            features = np.vstack([w[None, :], (play(w, thresholds, rest) - rest).T])  # rows: filtered along the last axis
+            if self.curve:
+                # Free-sign columns for a static output curve (S z², S z³, z = ŵ1/S): without them
+                # the linear parts found bend to stand in for Ĥ's output polynomial, and the
+                # refinement does not get them back (zoo-pi-asym, cubic output: the projection
+                # from the plant's own linear parts drifted to 6.5× their RMS error; with them, 2.3×).
+                z = w / span
+                curve = np.vstack([span * z ** 2, span * z ** 3])
+                features = np.vstack([features, curve, -curve])
             blocks.append(lfilter(l2.b, l2.a, features, axis=-1))
         a = np.hstack(blocks)
         ones = np.ones((1, a.shape[1]))
@@ -123,7 +138,7 @@ class _Projection:
         if coef is None or not np.all(np.isfinite(coef)):
             return None
         residual = design @ coef - self.y
-        return residual, l1, l2, thresholds, coef
+        return residual, l1, l2, thresholds, coef, rho
 
     def residual(self, theta: np.ndarray) -> np.ndarray:
         solved = self.solve(theta)
@@ -135,32 +150,35 @@ class _Projection:
 @_single_blas
 def separable_sandwich(records: Sequence[tuple[np.ndarray, np.ndarray]], structure: LinearStructure,
                        start: tuple[LTIModel, LTIModel], *, n_operators: int = SEPARABLE_OPERATORS,
-                       max_nfev: int = 60, degree: int = 3, fixed_l1: LTIModel | None = None) -> SandwichModel:
+                       max_nfev: int = 60, degree: int = 3, fixed_l1: LTIModel | None = None,
+                       curve: bool = False) -> SandwichModel:
     """Linear parts of the given ``structure`` from ``start`` by variable projection; returns the
     sandwich with its generalised-PI Ĥ (weights from the projection, output polynomial of
     ``degree`` started at the identity) and offset, ready for the joint refinement. ``fixed_l1``:
     L̂1 held at this model (a Hammerstein model, ``structure`` with ``n1a = 0, n1b = 1``): only L̂2
-    is searched."""
+    is searched. ``curve``: two free-sign columns of a static curve of ŵ1 stand in for Ĥ's
+    output polynomial during the search (the Ĥ returned is the PI part alone)."""
     if fixed_l1 is not None and (structure.n1a, structure.n1b) != (0, 1):
         raise ValueError("structure: with a fixed L1 the structure has n1a = 0 and n1b = 1 (L1 is not searched)")
-    projection = _Projection(records, structure, n_operators, fixed_l1)
-    theta0 = _pack(structure, *start)
+    projection = _Projection(records, structure, n_operators, fixed_l1, curve)
+    theta0 = np.r_[_pack(structure, *start), 0.0]
     if projection.solve(theta0) is None:  # an unstable or degenerate start: the neutral one
         from piezolab.identify.structure import neutral_parts
 
-        theta0 = _pack(structure, *neutral_parts(structure))
+        theta0 = np.r_[_pack(structure, *neutral_parts(structure)), 0.0]
+    bound = np.r_[np.full(len(theta0) - 1, np.inf), REST_MEMORY_BOUND]
     solution = least_squares(projection.residual, theta0, method="trf", x_scale="jac", diff_step=1e-6,
-                             max_nfev=max_nfev)
+                             max_nfev=max_nfev, bounds=(-bound, bound))
     solved = projection.solve(solution.x)
     if solved is None:
         raise ValueError("separable: no stable linear parts found from the start")
-    residual, l1, l2, thresholds, coef = solved
+    residual, l1, l2, thresholds, coef, rest_memory = solved
     linear, weights, offset = float(coef[0]), coef[1: n_operators + 1], float(coef[-2] - coef[-1])
     if linear <= 0.0:  # the PI part must stay invertible: a small positive linear term
         linear = 1e-3 * max(float(np.sum(weights)), 1e-6)
     w2_scale = max(float(np.max(np.abs(linear * l1.simulate(records[0][0])))), 1e-6)
     h = GeneralizedPIHysteresis(tuple(map(float, thresholds)), tuple(map(float, weights)), linear,
-                                (0.0,) * (degree - 1), w2_scale)
+                                (0.0,) * (degree - 1), w2_scale, None, rest_memory)
     info = {"start": "separable", "separable_rms": float(np.sqrt(np.mean(residual ** 2))),
             "separable_nfev": int(solution.nfev)}
     return SandwichModel(l1, h, l2, fitted_on=info, offset=offset)

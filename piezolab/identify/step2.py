@@ -130,7 +130,7 @@ def reconstruct(l1: LTIModel, l2: LTIModel, u, y) -> tuple[np.ndarray, np.ndarra
 
 # The records the procedure proposes, as (signal type, parameters) for piezolab.signals.design:
 # the one definition (the backend's identification runs play these by default, backend/runs/plan.py).
-PULSE_SWEEP_PULSES = 10
+PULSE_SWEEP_PULSES = 20
 _SWEEP = {"A": 3.0, "f": 800.0, "alpha": 0.0003, "beta": 0.0006, "offset": 1.1, "n_samples": 4000}
 PROPOSED_SIGNALS: dict[str, tuple[str, dict[str, Any]]] = {
     "degenerated": ("degenerated", {}),
@@ -149,10 +149,12 @@ def identification_signals(fs: float = 30000.0) -> dict[str, np.ndarray]:
     - ``swept_sine``: the paper's sweep u2 (eq. 21: 3 V, 800 Hz, 4000 samples);
     - ``pulse_sweep``: the same sweep plus :data:`PULSE_SWEEP_PULSES` pulses of ±10 V, 3 samples
       (seed 1) — the extra identification record: it moves ŵ1 in steps and to levels the
-      validation pulses reach and the plain sweep does not. (60 pulses lowered the zoo's errors
-      with pulses in a probe — zoo-pi-asym 2.50 → 0.65 µm, zoo-kp 1.22 → 0.40 — but moved
-      ``xt-stage``'s identified L̂2 impulse response 1.2 % off the plant's and, at 30 pulses,
-      its delay estimate by a sample; kept at 10 until that is understood);
+      validation pulses reach and the plain sweep does not, and shows L̂1's fast response.
+      (Probes, 2026-12-18, with the plays' memory at rest fitted: more pulses lower the
+      zoo's errors with pulses — zoo-pi-asym 0.78 µm at 10, 0.29 at 40 — but at 40 the
+      refined L̂1 of ``xt-stage`` moved off the plant's, ŵ1 1.4 % off on its validation
+      record against 0.06 % at 10 and 0.11 % at 20; 20 is the most that keeps it within
+      the 0.2 % a unit test pins. At 20, with the curved start below: zoo-pi-asym 0.18);
     - ``heldout``: for choosing the family, a different chirp (2.8 V, 500 Hz, decays 4e−4,
       offset 1.3 V, 3000 samples) with 6 pulses at seed 2 — not the validation signal.
     """
@@ -383,11 +385,11 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     slope = _static_slope(records, offset)
 
     def projected(candidate: LinearStructure, l1: LTIModel, l2: LTIModel, max_nfev: int,
-                  n_operators: int = SEPARABLE_OPERATORS):
+                  n_operators: int = SEPARABLE_OPERATORS, curve: bool = False):
         """The generalised PI by variable projection (weights exact for each linear part tried)."""
         t = time.perf_counter()
         model = separable_sandwich(records, candidate, (l1, l2), max_nfev=max_nfev, fixed_l1=fixed_l1,
-                                   n_operators=n_operators)
+                                   n_operators=n_operators, curve=curve)
         rms = float(model.fitted_on["separable_rms"])
         return (rms, None, model, model, {"step2": time.perf_counter() - t, "refine": 0.0})
 
@@ -554,12 +556,21 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             # threshold falls between two of a coarse grid's is approximated with an error of the
             # order of its weight times half the spacing (measured on PI-type zoo members: 16 plays
             # 0.088 µm, 64 plays 0.019 µm). Both are refined; the lower held-out error wins (below).
-            try:
-                l1p, l2p = projected_model[3].l1, projected_model[3].l2
-                projections[f"structure (gpi, {FINE_OPERATORS} plays)"] = projected(
-                    structure, l1p, l2p, SEPARABLE_NFEV, n_operators=FINE_OPERATORS)
-            except Exception as error:  # noqa: BLE001 - the coarse projection still starts the family
-                failed[f"gpi@structure (gpi, {FINE_OPERATORS} plays)"] = _failure(error)
+            # A third start searches the linear parts with a static output curve beside the plays
+            # (separable_sandwich's ``curve``): on a stage with a curved output the plain
+            # projection's parts bend to stand in for it, on others the plain one does better. In
+            # a probe (2026-12-18, 40 pulses), the curve in place of the plain projection:
+            # zoo-pi-asym 0.29 → 0.26 µm, zoo-offset 0.84 → 1.69. So both start the family and
+            # the held-out record chooses.
+            l1p, l2p = projected_model[3].l1, projected_model[3].l2
+            for label, n_operators, curve in ((f"structure (gpi, {FINE_OPERATORS} plays)", FINE_OPERATORS, False),
+                                              (f"structure (gpi, {FINE_OPERATORS} plays, curve)", FINE_OPERATORS,
+                                               True)):
+                try:
+                    projections[label] = projected(structure, l1p, l2p, SEPARABLE_NFEV, n_operators=n_operators,
+                                                   curve=curve)
+                except Exception as error:  # noqa: BLE001 - the coarse projection still starts the family
+                    failed[f"gpi@{label}"] = _failure(error)
         for start_name, projection in projections.items():
             # the projection's generalised PI, refined on (its weights and linear parts are the start)
             try:

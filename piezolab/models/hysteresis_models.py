@@ -41,8 +41,8 @@ import numpy as np
 from numba import njit
 from scipy.signal import lfilter
 
-from piezolab.hysteresis import (backlash_inverse, bouc_wen_h, kp_hysterons, kp_inverse, kp_operator, pi_inverse,
-                                 play, poly_inverse)
+from piezolab.hysteresis import (backlash_inverse, bouc_wen_h, kp_hysterons, kp_inverse, kp_operator,
+                                 pi_inverse_parameters, pi_inverse_rest, pi_operator, play, poly_inverse)
 from piezolab.hysteresis import poly_reach as _poly_reach
 from piezolab.hysteresis import bouc_wen_increment as bouc_wen_step
 from piezolab.models.base import envelope, register_model
@@ -75,6 +75,12 @@ def _check_finite(owner: str, **values) -> None:
     for name, value in values.items():
         if not np.all(np.isfinite(np.asarray(value, dtype=np.float64))):
             raise ValueError(f"{owner}.{name}: must be finite, got {value!r}")
+
+
+def _check_rest_memory(owner: str, value: float) -> None:
+    if not -1.0 <= value <= 1.0:
+        raise ValueError(f"{owner}.rest_memory: must be within -1…1 (a play's memory at rest lies within "
+                         f"its threshold), got {value!r}")
 
 
 def lag(x: np.ndarray, i: int) -> np.ndarray:
@@ -267,11 +273,17 @@ class GeneralizedPIHysteresis:
         v(k) = p_0\\, w_1(k) + \\sum_i w_i F_{r_i}[w_1](k),\\qquad
         w_2(k) = g(v(k)) = v + V \\sum_{j\\ge1} c_j (v/V)^{j+1}
 
-    with plays F_r from rest (:func:`piezolab.hysteresis.play`), ``thresholds`` rᵢ > 0,
-    ``weights`` wᵢ ≥ 0 and ``linear`` p0 > 0 (so the PI part is invertible) and a scale
-    V (``v_scale``) that keeps the coefficients cⱼ of order one. g'(0) = 1, so the slope at
-    the origin is p0. g must be increasing over the outputs it is used on
-    (:meth:`check_monotone`).
+    with plays F_r (:func:`piezolab.hysteresis.play`), ``thresholds`` rᵢ > 0, ``weights``
+    wᵢ ≥ 0 and ``linear`` p0 > 0 (so the PI part is invertible) and a scale V (``v_scale``)
+    that keeps the coefficients cⱼ of order one. g'(0) = 1, so the slope at the origin is
+    p0. g must be increasing over the outputs it is used on (:meth:`check_monotone`).
+
+    ``rest_memory`` ρ (−1…1) is the plays' memory at rest: Fᵢ starts at ρ·rᵢ and the
+    model uses Fᵢ − ρ·rᵢ, so w2 = 0 at rest whatever ρ. ρ = 0 is the demagnetised state,
+    ρ = 1 a stage that came down to rest, ρ = −1 one that came up to it; a play whose
+    loading and unloading thresholds differ, z ∈ [w1 − r(1+ρ), w1 + r(1−ρ)] from z = 0
+    (an asymmetric PI), is exactly the play of half-width r from ρ·r, shifted by ρ·r. The
+    records start from rest, so ρ is seen in every record's first rise.
     """
 
     thresholds: tuple[float, ...]
@@ -280,14 +292,22 @@ class GeneralizedPIHysteresis:
     coefs: tuple[float, ...]
     v_scale: float
     fitted_on: dict[str, Any] | None = field(default=None, compare=False)
+    rest_memory: float = 0.0
 
     def __post_init__(self) -> None:
         _check_finite("GeneralizedPIHysteresis", thresholds=self.thresholds, weights=self.weights,
-                      linear=self.linear, coefs=self.coefs, v_scale=self.v_scale)
+                      linear=self.linear, coefs=self.coefs, v_scale=self.v_scale, rest_memory=self.rest_memory)
         if len(self.thresholds) != len(self.weights):
             raise ValueError("GeneralizedPIHysteresis.weights: one weight per threshold is required")
         if self.v_scale <= 0.0:
             raise ValueError(f"GeneralizedPIHysteresis.v_scale: must be > 0, got {self.v_scale!r}")
+        _check_rest_memory("GeneralizedPIHysteresis", self.rest_memory)
+
+    def plays(self, w1) -> np.ndarray:
+        """(n, m) play outputs along ``w1`` from the memory at rest, less that memory: Fᵢ − ρ·rᵢ."""
+        r = np.asarray(self.thresholds, dtype=np.float64)
+        rest = self.rest_memory * r
+        return play(_path(w1, "w1"), r, rest) - rest
 
     @property
     def initial_slope(self) -> float:
@@ -295,7 +315,7 @@ class GeneralizedPIHysteresis:
 
     def pi_output(self, w1) -> np.ndarray:
         w1 = _path(w1, "w1")
-        return self.linear * w1 + play(w1, np.asarray(self.thresholds)) @ np.asarray(self.weights)
+        return self.linear * w1 + self.plays(w1) @ np.asarray(self.weights)
 
     def simulate(self, w1) -> np.ndarray:
         return _poly_out(self.pi_output(w1), self.coefs, self.v_scale)
@@ -308,11 +328,11 @@ class GeneralizedPIHysteresis:
         """H[·/s]: F_r[x/s] = F_{r·s}[x]/s."""
         return GeneralizedPIHysteresis(_floats(np.asarray(self.thresholds) * s),
                                        _floats(np.asarray(self.weights) / s), self.linear / s,
-                                       self.coefs, self.v_scale, self.fitted_on)
+                                       self.coefs, self.v_scale, self.fitted_on, self.rest_memory)
 
     def inverse(self) -> "GeneralizedPIInverse":
         return GeneralizedPIInverse(self.thresholds, self.weights, self.linear, self.coefs, self.v_scale,
-                                    {"inverse_of": self.to_json()["params"]})
+                                    {"inverse_of": self.to_json()["params"]}, self.rest_memory)
 
     # refinement hooks: p0 = 1 (slope 1 at the origin); weights wᵢ = qᵢ² ≥ 0 without bounds
     # (a weight NNLS set to 0 stays 0: its play is not excited by the data)
@@ -323,7 +343,7 @@ class GeneralizedPIHysteresis:
         m = len(self.weights)
         q = np.asarray(v[:m])
         return GeneralizedPIHysteresis(self.thresholds, _floats(q * q), 1.0, _floats(v[m:]), self.v_scale,
-                                       self.fitted_on)
+                                       self.fitted_on, self.rest_memory)
 
     def _refine_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         k = len(self.weights) + len(self.coefs)
@@ -333,7 +353,7 @@ class GeneralizedPIHysteresis:
         """(w2, ∂w2/∂v) for v = :meth:`_refine_vector`; with ``then`` = (b, a) the Jacobian
         is returned through that filter (the sandwich's L̂2)."""
         w1 = _path(w1, "w1")
-        plays = play(w1, np.asarray(self.thresholds))
+        plays = self.plays(w1)
         v = self.linear * w1 + plays @ np.asarray(self.weights)
         slope = _poly_slope(v, self.coefs, self.v_scale)
         z = v / self.v_scale
@@ -346,13 +366,15 @@ class GeneralizedPIHysteresis:
 
     def to_json(self) -> dict[str, Any]:
         params = {"thresholds": list(self.thresholds), "weights": list(self.weights),
-                  "linear": float(self.linear), "coefs": list(self.coefs), "v_scale": float(self.v_scale)}
+                  "linear": float(self.linear), "coefs": list(self.coefs), "v_scale": float(self.v_scale),
+                  "rest_memory": float(self.rest_memory)}
         return envelope("gpi_h", params, self.fitted_on)
 
     @classmethod
     def _from_params(cls, params: dict[str, Any], fitted_on: dict[str, Any] | None) -> "GeneralizedPIHysteresis":
+        # models saved before rest_memory existed were fitted from the demagnetised state
         return cls(tuple(params["thresholds"]), tuple(params["weights"]), params["linear"],
-                   tuple(params["coefs"]), params["v_scale"], fitted_on)
+                   tuple(params["coefs"]), params["v_scale"], fitted_on, float(params.get("rest_memory", 0.0)))
 
 
 def _poly_inverse(z: np.ndarray, coefs, scale: float) -> np.ndarray:
@@ -371,9 +393,11 @@ def poly_reach(coefs, scale: float) -> tuple[float, float]:
 class GeneralizedPIInverse:
     """Inverse of :class:`GeneralizedPIHysteresis`: w1 = PI⁻¹[g⁻¹(w2)] from rest.
 
-    The PI part is inverted analytically (:func:`piezolab.hysteresis.pi_inverse`: the
-    inverse of a PI operator with positive loading slopes is a PI operator), g by Newton's
-    method. Exact to rounding where g is increasing.
+    The PI part is inverted analytically (:func:`piezolab.hysteresis.pi_inverse_parameters`:
+    the inverse of a PI operator with positive loading slopes is a PI operator, its plays
+    started from the memory that matches the forward model's at rest,
+    :func:`piezolab.hysteresis.pi_inverse_rest`), g by Newton's method. Exact to rounding
+    where g is increasing. ``rest_memory`` is the forward model's ρ.
     """
 
     thresholds: tuple[float, ...]
@@ -382,20 +406,33 @@ class GeneralizedPIInverse:
     coefs: tuple[float, ...]
     v_scale: float
     fitted_on: dict[str, Any] | None = field(default=None, compare=False)
+    rest_memory: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_rest_memory("GeneralizedPIInverse", self.rest_memory)
+
+    def inverse_plays(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, float]:
+        """(r′, w′, p′₀, the inverse plays' memory at rest, the PI part's shift Σ wᵢ ρ rᵢ)."""
+        r_inv, w_inv, p_inv = pi_inverse_parameters(self.thresholds, self.weights, self.linear)
+        rest, shift = pi_inverse_rest(self.thresholds, self.weights, self.linear,
+                                      self.rest_memory * np.asarray(self.thresholds, dtype=np.float64))
+        return r_inv, w_inv, p_inv, rest, shift
 
     def simulate(self, w2) -> np.ndarray:
-        v = _poly_inverse(_path(w2, "w2"), self.coefs, self.v_scale)
-        return pi_inverse(v, np.asarray(self.thresholds), np.asarray(self.weights), self.linear)
+        r_inv, w_inv, p_inv, rest, shift = self.inverse_plays()
+        v = _poly_inverse(_path(w2, "w2"), self.coefs, self.v_scale) + shift
+        return pi_operator(v, r_inv, w_inv, p_inv, rest)
 
     def to_json(self) -> dict[str, Any]:
         params = {"thresholds": list(self.thresholds), "weights": list(self.weights),
-                  "linear": float(self.linear), "coefs": list(self.coefs), "v_scale": float(self.v_scale)}
+                  "linear": float(self.linear), "coefs": list(self.coefs), "v_scale": float(self.v_scale),
+                  "rest_memory": float(self.rest_memory)}
         return envelope("gpi_h_inverse", params, self.fitted_on)
 
     @classmethod
     def _from_params(cls, params: dict[str, Any], fitted_on: dict[str, Any] | None) -> "GeneralizedPIInverse":
         return cls(tuple(params["thresholds"]), tuple(params["weights"]), params["linear"],
-                   tuple(params["coefs"]), params["v_scale"], fitted_on)
+                   tuple(params["coefs"]), params["v_scale"], fitted_on, float(params.get("rest_memory", 0.0)))
 
 
 # --------------------------------------------------------------------------- expanded-input NN

@@ -6,6 +6,7 @@ Figures are printed (``pytest -s``) and asserted at what is achieved, with a mar
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 
@@ -24,7 +25,7 @@ from piezolab.identify.hysteresis_fit import (
     fit_inverse,
     levenberg_marquardt,
 )
-from piezolab.identify.refine import refine_sandwich, sandwich_rms
+from piezolab.identify.refine import normalise_sandwich, refine_sandwich, sandwich_rms
 from piezolab.identify.registry import FAMILY_NAMES
 from piezolab.identify.step2 import (
     FINE_OPERATORS,
@@ -187,7 +188,9 @@ def test_network_training_series_parallel_then_free_run(data, truth):
     assert np.all(np.diff(trace) < 0)  # LM accepts only decreasing steps
     assert len(trace) == est.n_epochs_ + 1
     assert est.model_.m == 1 and est.model_.n == 2 and est.model_.n_hidden == 12  # 2 + 2 + 2 = 6 inputs
-    assert trace[-1] < 2e-4
+    # two orders of magnitude below the start (the records' pulses, through L̂2⁻¹, keep ŵ2's
+    # one-step error above the sensor's: 2.6e-4 µm² with the pulse sweep's 40 pulses)
+    assert trace[-1] < 1e-2 * trace[0]
     assert est.free_run_mse_ <= est.sp_free_run_mse_
     assert est.model_.stable
 
@@ -323,21 +326,40 @@ def test_refinement_pins_wrong_linear_parts(data, truth, true_h):
     assert refined.l2.b[1] == 1.0 and refined.h.initial_slope == pytest.approx(1.0)
 
 
+def test_refinement_of_h_alone_holds_both_linear_parts(data, truth, true_h):
+    """hold_l1 + hold_l2: Ĥ (and the offset) refined at given linear parts, which stay as given."""
+    start = normalise_sandwich(SandwichModel(truth.l1, dataclasses.replace(true_h, d=0.9 * true_h.d), truth.l2))
+    records = ident_records(data)
+    refined = refine_sandwich(start, records, max_epochs=20, hold_l1=True, hold_l2=True, hold_l1_gain=True)
+    assert refined.l1 == start.l1 and refined.l2 == start.l2
+    assert refined.fitted_on["rms_after"] < 0.5 * refined.fitted_on["rms_before"]
+
+
 def test_full_procedure_pins_l1_and_l2_from_step1_output(full_fit, data, truth):
     fit, _ = full_fit
     r = data["validation"]
-    step1_w1 = fit.l1_step1.simulate(r["applied"])
-    refined_w1 = fit.model.l1.simulate(r["applied"])
-    true_w1 = truth.gain * r["w1"]
+    # A delay commutes with a rate-independent Ĥ, so the records fix the sum of L̂1's and L̂2's
+    # delays, not how it is split: compare ŵ1 and L̂2 with the plant's once aligned by the split.
+    shift = truth.l1.delay - fit.model.l1.delay  # samples the model's L̂1 has fewer than the plant's
+    assert fit.model.l1.delay + fit.model.l2.delay == truth.l1.delay + truth.l2.delay
+    n = len(r["applied"]) - abs(shift)
+    refined_w1 = fit.model.l1.simulate(r["applied"])[max(-shift, 0):][:n]
+    true_w1 = (truth.gain * r["w1"])[max(shift, 0):][:n]
     rel = lambda w: float(np.max(np.abs(w - true_w1)) / np.max(true_w1))  # noqa: E731
-    print(f"\nŵ1 on validation vs gain·w1: step 1 {100 * rel(step1_w1):.2f} %, refined {100 * rel(refined_w1):.4f} %; "
-          f"step-1 L1 a {np.round(fit.l1_step1.a, 3)}, L2 a {np.round(fit.l2_step1.a, 3)}")
+    if fit.l1_step1 is not None and not shift:  # step 1 runs when the structure leaves L̂1 a sample of delay
+        print(f"\nŵ1 on validation vs gain·w1: step 1 {100 * rel(fit.l1_step1.simulate(r['applied'])):.2f} %, "
+              f"refined {100 * rel(refined_w1):.4f} %; step-1 L1 a {np.round(fit.l1_step1.a, 3)}, "
+              f"L2 a {np.round(fit.l2_step1.a, 3)}")
+    else:
+        print(f"\nstep 1: {fit.failed.get('step1')}; refined ŵ1 vs gain·w1 (delay split {shift:+d}) "
+              f"{100 * rel(refined_w1):.4f} %")
     assert rel(refined_w1) < 2e-3
     # The orders are chosen from the data (a larger L̂2 may carry a pole cancelled by a zero), so
     # the property is L̂2's response, not its coefficients: its impulse response is the plant's.
     impulse = np.zeros(60)
     impulse[0] = 1.0
-    np.testing.assert_allclose(fit.model.l2.simulate(impulse), truth.l2.simulate(impulse), atol=5e-3)
+    model_l2, true_l2 = fit.model.l2.simulate(impulse), truth.l2.simulate(impulse)
+    np.testing.assert_allclose(model_l2[max(shift, 0):][:50], true_l2[max(-shift, 0):][:50], atol=5e-3)
 
 
 def test_selection_picks_the_lowest_held_out_error(full_fit):
