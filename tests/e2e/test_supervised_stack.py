@@ -70,14 +70,16 @@ def stack(tmp_path):
 
 def test_a_killed_control_service_is_restarted_and_its_run_ends_with_the_true_reason(stack):
     up, base, settings = stack
+    # Its spare, started once the stack was up, stands by (imports done, kernels loaded). Waited
+    # for before the run: on a loaded machine the spare can take longer than the whole run,
+    # and the kill must land while the run is going.
+    spare = until(lambda: (c := up_state(settings).get("control", {})).get("spare_ready") and c["spare_pid"],
+                  "the control service's spare never stood by")
     status, run, _ = request(base, "POST", "/api/runs", pid_run(3_000_000))
     assert status == 201, run
     until(lambda: get_run(base, run["id"])["samples"] > 0, "the run never recorded")
     control = child_pid(settings, "control")
     assert control is not None
-    # Its spare, started once the stack was up, stands by (imports done, kernels loaded).
-    spare = until(lambda: (c := up_state(settings).get("control", {})).get("spare_ready") and c["spare_pid"],
-                  "the control service's spare never stood by")
     assert up_state(settings)["control"]["pid"] == control and spare != control
     os.kill(control, signal.SIGKILL)
     ended = until(lambda: (r := get_run(base, run["id"]))["status"] in TERMINAL and r, "the run never ended")
