@@ -42,6 +42,7 @@ __all__ = [
     "kp_step",
     "pi_inverse",
     "pi_inverse_rest",
+    "play_from_rest",
     "pi_inverse_parameters",
     "pi_operator",
     "bouc_wen_h",
@@ -319,6 +320,17 @@ def _thresholds(r) -> tuple[np.ndarray, bool]:
         bad = r[~(np.isfinite(r) & (r >= 0.0))][0]
         raise ValueError(f"r: thresholds must be finite and >= 0, got {bad!r}")
     return r, scalar
+
+
+def play_from_rest(x, r, rest_memory: float) -> np.ndarray:
+    """Plays started from the memory ρ·rᵢ, less that memory: Fᵢ[x; ρ·rᵢ] − ρ·rᵢ (0 at rest).
+
+    The generalised PI's plays (:class:`~piezolab.models.hysteresis_models.GeneralizedPIHysteresis`,
+    ``rest_memory`` ρ); ρ = 0 is :func:`play` from rest.
+    """
+    r = np.asarray(r, dtype=np.float64)
+    rest = rest_memory * r
+    return play(x, r, rest) - rest
 
 
 def _per_threshold(value, m: int, name: str) -> np.ndarray:

@@ -32,7 +32,7 @@ import numpy as np
 from scipy.optimize import least_squares, nnls
 from scipy.signal import lfilter
 
-from piezolab.hysteresis import kp_hysterons, play
+from piezolab.hysteresis import kp_hysterons, play_from_rest
 from piezolab.identify._settings import Limit, NotFittedError, SettingsError, validate_settings
 from piezolab.models.hysteresis_models import (
     BoucWenHysteresis,
@@ -501,8 +501,7 @@ class GeneralizedPI(_Estimator):
 
         @functools.lru_cache(maxsize=8)
         def plays_at(rho: float) -> np.ndarray:
-            rest = rho * thresholds
-            return np.vstack([play(r[0], thresholds, rest) - rest for r in records])
+            return np.vstack([play_from_rest(r[0], thresholds, rho) for r in records])
 
         def split(params):
             rho = float(params[n_c]) if self.fit_rest_memory else 0.0

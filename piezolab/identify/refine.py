@@ -85,7 +85,7 @@ class _Layout:
     """θ ↔ (L̂1, Ĥ, L̂2)."""
 
     def __init__(self, model: SandwichModel, hold_l1_gain: bool, fit_offset: bool = True,
-                 hold_l1: bool = False, hold_l2: bool = False) -> None:
+                 hold_l1: bool = False) -> None:
         self.model = model
         self.fit_offset = fit_offset
         b1, a1 = np.asarray(model.l1.b), np.asarray(model.l1.a)
@@ -99,12 +99,9 @@ class _Layout:
         if hold_l1:  # L̂1 fixed (a family whose output does not move with L̂1 smoothly)
             self.b1_idx = np.arange(0)
             self.n_a1 = 0
-        if hold_l2:  # L̂2 fixed (Ĥ fitted at given linear parts)
-            self.b2_idx = np.arange(0)
-            self.n_a2 = 0
         offset = [float(model.offset)] if fit_offset else []
-        parts = [a1[1:1 + self.n_a1], b1[self.b1_idx], h0, a2[1:1 + self.n_a2], b2[self.b2_idx], offset]
-        self.a1_fixed, self.a2_fixed = a1, a2
+        parts = [a1[1:1 + self.n_a1], b1[self.b1_idx], h0, a2[1:], b2[self.b2_idx], offset]
+        self.a1_fixed = a1
         self.sizes = [len(p) for p in parts]
         self.theta0 = np.concatenate(parts)
         lo, hi = model.h._refine_bounds()
@@ -123,8 +120,6 @@ class _Layout:
         a1, b1v, hv, a2, b2v, c = (theta[edges[i]: edges[i + 1]] for i in range(6))
         if self.n_a1 == 0 and len(self.a1_fixed) > 1:
             a1 = np.asarray(self.a1_fixed[1:], dtype=np.float64)
-        if self.n_a2 == 0 and len(self.a2_fixed) > 1:
-            a2 = np.asarray(self.a2_fixed[1:], dtype=np.float64)
         b1 = self.b1.astype(np.float64).copy()
         b1[self.b1_idx] = b1v
         b2 = self.b2.astype(np.float64).copy()
@@ -143,15 +138,14 @@ def _stable(a) -> bool:
 def refine_sandwich(model: SandwichModel, records: Sequence[tuple[np.ndarray, np.ndarray]], *,
                     max_epochs: int = 50, tol: float = 1e-4, patience: int = 3,
                     hold_l1_gain: bool | None = None, solver: str = "lm", fit_offset: bool = True,
-                    hold_l1: bool = False, hold_l2: bool = False) -> SandwichModel:
+                    hold_l1: bool = False) -> SandwichModel:
     """Refine (L̂1, Ĥ, L̂2) jointly on the free-run error of ``records`` = [(u, y), …].
 
     Each record starts at rest; u is the applied command (V), y the measured output (µm).
     ``hold_l1_gain`` (default: only when Ĥ cannot rescale its input) holds L̂1's leading
     numerator coefficient instead of Ĥ's slope. ``fit_offset``: the sensor offset c is a
     parameter too (∂ŷ/∂c = 1), started at the model's. ``hold_l1``: L̂1 is not refined
-    (for a family whose output is piecewise constant in L̂1's coefficients); ``hold_l2``: L̂2 is not
-    refined (with ``hold_l1``: Ĥ alone at given linear parts). Returns the refined model; its
+    (for a family whose output is piecewise constant in L̂1's coefficients). Returns the refined model; its
     ``fitted_on`` records the RMS error before and after, the evaluations and the time.
     """
     if solver not in ("lm", "least_squares"):
@@ -163,7 +157,7 @@ def refine_sandwich(model: SandwichModel, records: Sequence[tuple[np.ndarray, np
     if hold_l1_gain is None:
         hold_l1_gain = not hasattr(model.h, "rescaled_input")
     model = normalise_sandwich(model)
-    layout = _Layout(model, hold_l1_gain, fit_offset, hold_l1, hold_l2)
+    layout = _Layout(model, hold_l1_gain, fit_offset, hold_l1)
     y_all = np.concatenate([y for _, y in records])
     cache: dict[bytes, tuple] = {}
 

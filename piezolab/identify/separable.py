@@ -31,7 +31,7 @@ import numpy as np
 from scipy.optimize import least_squares, nnls
 from scipy.signal import lfilter
 
-from piezolab.hysteresis import play
+from piezolab.hysteresis import play_from_rest
 from piezolab.identify.hysteresis_fit import REST_MEMORY_BOUND, _single_blas
 from piezolab.identify.structure import LinearStructure
 from piezolab.models.hysteresis_models import GeneralizedPIHysteresis
@@ -117,15 +117,14 @@ class _Projection:
         if not np.isfinite(span) or span <= 0.0:
             return None
         thresholds = np.arange(1, self.n_operators + 1) * (span / (self.n_operators + 1))
-        rest = rho * thresholds
         blocks = []
         for w in w1s:
-            features = np.vstack([w[None, :], (play(w, thresholds, rest) - rest).T])  # rows: filtered along the last axis
+            features = np.vstack([w[None, :], play_from_rest(w, thresholds, rho).T])  # rows: filtered along the last axis
             if self.curve:
                 # Free-sign columns for a static output curve (S z², S z³, z = ŵ1/S): without them
                 # the linear parts found bend to stand in for Ĥ's output polynomial, and the
                 # refinement does not get them back (zoo-pi-asym, cubic output: the projection
-                # from the plant's own linear parts drifted to 6.5× their RMS error; with them, 2.3×).
+                # from the plant's own linear parts drifted to 6.6× their RMS error; with them, 2.3×).
                 z = w / span
                 curve = np.vstack([span * z ** 2, span * z ** 3])
                 features = np.vstack([features, curve, -curve])

@@ -563,11 +563,10 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
             # zoo-pi-asym 0.29 → 0.26 µm, zoo-offset 0.84 → 1.69. So both start the family and
             # the held-out record chooses.
             l1p, l2p = projected_model[3].l1, projected_model[3].l2
-            for label, n_operators, curve in ((f"structure (gpi, {FINE_OPERATORS} plays)", FINE_OPERATORS, False),
-                                              (f"structure (gpi, {FINE_OPERATORS} plays, curve)", FINE_OPERATORS,
-                                               True)):
+            for curve in (False, True):
+                label = f"structure (gpi, {FINE_OPERATORS} plays{', curve' if curve else ''})"
                 try:
-                    projections[label] = projected(structure, l1p, l2p, SEPARABLE_NFEV, n_operators=n_operators,
+                    projections[label] = projected(structure, l1p, l2p, SEPARABLE_NFEV, n_operators=FINE_OPERATORS,
                                                    curve=curve)
                 except Exception as error:  # noqa: BLE001 - the coarse projection still starts the family
                     failed[f"gpi@{label}"] = _failure(error)

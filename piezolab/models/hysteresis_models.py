@@ -42,7 +42,8 @@ from numba import njit
 from scipy.signal import lfilter
 
 from piezolab.hysteresis import (backlash_inverse, bouc_wen_h, kp_hysterons, kp_inverse, kp_operator,
-                                 pi_inverse_parameters, pi_inverse_rest, pi_operator, play, poly_inverse)
+                                 pi_inverse_parameters, pi_inverse_rest, pi_operator, play, play_from_rest,
+                                 poly_inverse)
 from piezolab.hysteresis import poly_reach as _poly_reach
 from piezolab.hysteresis import bouc_wen_increment as bouc_wen_step
 from piezolab.models.base import envelope, register_model
@@ -305,9 +306,7 @@ class GeneralizedPIHysteresis:
 
     def plays(self, w1) -> np.ndarray:
         """(n, m) play outputs along ``w1`` from the memory at rest, less that memory: Fᵢ − ρ·rᵢ."""
-        r = np.asarray(self.thresholds, dtype=np.float64)
-        rest = self.rest_memory * r
-        return play(_path(w1, "w1"), r, rest) - rest
+        return play_from_rest(_path(w1, "w1"), self.thresholds, self.rest_memory)
 
     @property
     def initial_slope(self) -> float:

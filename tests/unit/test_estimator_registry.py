@@ -117,6 +117,6 @@ def test_method_round_trips_and_refuses_unknown_options(method, zoo_records):
         assert any(entry["chosen"] for entry in selection["structures"])
         # the sensor offset (5.5 µm on this member) is estimated, not assumed 0: within 15 % of the
         # rest reading (the Bouc–Wen family misfits this asymmetric-PI stage, and its offset
-        # takes a share of that: 0.6–0.8 µm off with the 40-pulse sweep)
+        # takes a share of that: 0.56–0.58 µm off with the 20-pulse sweep)
         rest = float(np.mean(r["heldout"].y[:1]))
         assert abs(result.model.offset - rest) < 0.15 * abs(rest)

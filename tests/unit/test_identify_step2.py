@@ -6,7 +6,6 @@ Figures are printed (``pytest -s``) and asserted at what is achieved, with a mar
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 
@@ -25,7 +24,7 @@ from piezolab.identify.hysteresis_fit import (
     fit_inverse,
     levenberg_marquardt,
 )
-from piezolab.identify.refine import normalise_sandwich, refine_sandwich, sandwich_rms
+from piezolab.identify.refine import refine_sandwich, sandwich_rms
 from piezolab.identify.registry import FAMILY_NAMES
 from piezolab.identify.step2 import (
     FINE_OPERATORS,
@@ -188,9 +187,7 @@ def test_network_training_series_parallel_then_free_run(data, truth):
     assert np.all(np.diff(trace) < 0)  # LM accepts only decreasing steps
     assert len(trace) == est.n_epochs_ + 1
     assert est.model_.m == 1 and est.model_.n == 2 and est.model_.n_hidden == 12  # 2 + 2 + 2 = 6 inputs
-    # two orders of magnitude below the start (the records' pulses, through L̂2⁻¹, keep ŵ2's
-    # one-step error above the sensor's: 2.6e-4 µm² with the pulse sweep's 40 pulses)
-    assert trace[-1] < 1e-2 * trace[0]
+    assert trace[-1] < 2e-4
     assert est.free_run_mse_ <= est.sp_free_run_mse_
     assert est.model_.stable
 
@@ -324,15 +321,6 @@ def test_refinement_pins_wrong_linear_parts(data, truth, true_h):
     np.testing.assert_allclose(refined.l2.a, truth.l2.a, atol=2e-3)
     np.testing.assert_allclose(refined.l1.b, truth.l1.b, rtol=2e-3, atol=1e-12)
     assert refined.l2.b[1] == 1.0 and refined.h.initial_slope == pytest.approx(1.0)
-
-
-def test_refinement_of_h_alone_holds_both_linear_parts(data, truth, true_h):
-    """hold_l1 + hold_l2: Ĥ (and the offset) refined at given linear parts, which stay as given."""
-    start = normalise_sandwich(SandwichModel(truth.l1, dataclasses.replace(true_h, d=0.9 * true_h.d), truth.l2))
-    records = ident_records(data)
-    refined = refine_sandwich(start, records, max_epochs=20, hold_l1=True, hold_l2=True, hold_l1_gain=True)
-    assert refined.l1 == start.l1 and refined.l2 == start.l2
-    assert refined.fitted_on["rms_after"] < 0.5 * refined.fitted_on["rms_before"]
 
 
 def test_full_procedure_pins_l1_and_l2_from_step1_output(full_fit, data, truth):
