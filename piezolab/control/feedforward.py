@@ -9,7 +9,8 @@ G_c = L̂2⁻¹ Ĥ⁻¹ L̂1⁻¹ is the same inverse chain as the IMC's
 (:class:`~piezolab.control.imc.InverseChain`), run open loop on the reference: with the
 whole ``reference`` it aims at r(k + ``preview_samples``) (default: the model's delay,
 so the feedforward alone does not lag); without one, or in :meth:`hold` mode, on the r
-passed to :meth:`step`. The PID acts on the current error, gains per sample as
+passed to :meth:`step`; ``dropped_zeros`` as the IMC's (the stored reference shaped by
+the adjoint of the zeros the inverses drop, ZPETC). The PID acts on the current error, gains per sample as
 :class:`~piezolab.control.pid.PID`. The sum is clamped to [``u_min``, ``u_max``]; the
 integral only moves while unclamped or towards unclamping (conditional integration).
 """
@@ -23,11 +24,11 @@ import numpy as np
 
 from piezolab.control import _stepping as S
 from piezolab.control.base import PreviewReference, from_json_checked, register_controller
-from piezolab.control.imc import InverseChain, as_sandwich_model
+from piezolab.control.imc import InverseChain, as_sandwich_model, check_dropped_zeros
 
 __all__ = ["FeedforwardPID"]
 
-_FIELDS = ("model", "kp", "ki", "kd", "preview", "reference", "u_min", "u_max")
+_FIELDS = ("model", "kp", "ki", "kd", "preview", "reference", "dropped_zeros", "u_min", "u_max")
 
 
 @register_controller("ff_pid")
@@ -43,8 +44,9 @@ class FeedforwardPID(PreviewReference):
     NAN_MESSAGE = "ff_pid: the inverse model returned NaN"
 
     def __init__(self, model, *, kp: float, ki: float = 0.0, kd: float = 0.0, preview="delay", reference=None,
-                 u_min: float = 0.0, u_max: float = 10.0) -> None:
+                 dropped_zeros: str = "zpetc", u_min: float = 0.0, u_max: float = 10.0) -> None:
         self.model = as_sandwich_model(model)
+        self.dropped_zeros = check_dropped_zeros("ff_pid", dropped_zeros)
         for name, value in (("kp", kp), ("ki", ki), ("kd", kd), ("u_min", u_min), ("u_max", u_max)):
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
                 raise ValueError(f"ff_pid.{name}: must be a finite number, got {value!r}")
@@ -56,7 +58,8 @@ class FeedforwardPID(PreviewReference):
         gc = InverseChain(self.model)
         h_inv_kind = gc.slots(floats, ints)
         self._set_preview(preview, gc.delay, reference)
-        floats[S.REF] = self.reference if self.reference is not None else np.zeros(1)
+        floats[S.REF] = (gc.shaped_reference(self.reference, self.dropped_zeros) if self.reference is not None
+                         else np.zeros(1))
         floats[S.CFG] = np.array([self.kp, self.ki, self.kd, self.u_min, self.u_max])
         floats[S.ST] = np.zeros(5)  # [I, e_prev, u_ff, s2, s1]
         ints[S.I_CFG] = np.array([self.preview_samples, 0, 0, h_inv_kind], dtype=np.int64)
@@ -90,7 +93,7 @@ class FeedforwardPID(PreviewReference):
         return {"type": "ff_pid", "model": self.model.to_json(), "kp": self.kp, "ki": self.ki, "kd": self.kd,
                 "preview": self.preview, "preview_samples": self.preview_samples, "delay": self.delay,
                 "reference": None if self.reference is None else self.reference.tolist(),
-                "u_min": self.u_min, "u_max": self.u_max}
+                "dropped_zeros": self.dropped_zeros, "u_min": self.u_min, "u_max": self.u_max}
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> "FeedforwardPID":

@@ -21,6 +21,12 @@ paper's eq. 28 as printed; beyond the end the last sample is held). Without a re
 — or in :meth:`hold` mode, which the tracking runner uses while pre-positioning on a
 constant target — the r passed to :meth:`step` is taken as held constant.
 
+**Dropped zeros.** What eq. 28 drops still costs phase: L̂·L̂⁻¹ is B′_out(z⁻¹)/B′_out(1),
+a lag. With a stored reference and ``dropped_zeros="zpetc"`` (default) the reference the
+preview reads is multiplied by the adjoint B′_out(z)/B′_out(1) (Tomizuka's zero-phase error
+tracking, :func:`zero_phase_reference`; one more sample of look-ahead per zero); the
+disturbance path keeps eq. 28. ``"gain"`` is eq. 28 as printed.
+
 **Forms** (PAPER-NOTES note 12). ``form="one_dof"`` is Fig. 4: the target is
 F(r(k+p) − d_m(k)), so F filters the reference too and lags a ramp of s µm/sample by
 s·a_F/(1 − a_F) for n = 1. ``form="two_dof"`` (default): r(k+p) − F(d_m)(k) — F only acts
@@ -55,11 +61,18 @@ from piezolab.models import model_from_json
 from piezolab.models.lti import LTIModel
 from piezolab.models.sandwich import SandwichModel
 
-__all__ = ["ApproximateInverse", "IMCController", "InverseChain", "ModelChain", "approximate_inverse",
-           "as_sandwich_model", "h_inverse_of", "resolve_preview", "without_one_delay"]
+__all__ = ["ApproximateInverse", "DROPPED_ZEROS", "IMCController", "InverseChain", "ModelChain", "approximate_inverse",
+           "as_sandwich_model", "h_inverse_of", "resolve_preview", "without_one_delay", "zero_phase_reference"]
 
 FORMS = ("one_dof", "two_dof")
-_FIELDS = ("model", "a_f", "n", "form", "preview", "reference", "filter_start", "u_min", "u_max")
+DROPPED_ZEROS = ("zpetc", "gain")  # how a stored reference meets the zeros the inverses drop
+_FIELDS = ("model", "a_f", "n", "form", "preview", "reference", "filter_start", "dropped_zeros", "u_min", "u_max")
+
+
+def check_dropped_zeros(name: str, value) -> str:
+    if value not in DROPPED_ZEROS:
+        raise ValueError(f"{name}.dropped_zeros: must be one of {list(DROPPED_ZEROS)}, got {value!r}")
+    return value
 
 
 def as_sandwich_model(model) -> SandwichModel:
@@ -136,6 +149,33 @@ def approximate_inverse(model: LTIModel) -> ApproximateInverse:
                               tuple(complex(z) for z in zeros[outside]), kept)
 
 
+def zero_phase_reference(reference: np.ndarray, zeros) -> np.ndarray:
+    """The reference shaped by B′_out(z)/B′_out(1): Tomizuka's zero-phase error tracking (ZPETC).
+
+    An inverse that drops the zeros z_i of B′_out (B′_out(z⁻¹) = Π(1 − z_i z⁻¹)) and keeps
+    their static gain (:func:`approximate_inverse`, XT eq. 28) leaves L·L⁻¹ = B′_out(z⁻¹)/B′_out(1):
+    unit gain at DC but a phase lag, which on a moving reference is a tracking error that
+    no feedback sees in time (0.11 µm on a zoo plant whose model validates at 0.02). Since
+    the reference is known in advance, it is multiplied by the adjoint factor
+    B′_out(z)/B′_out(1) = Π(1 − z_i z)/(1 − z_i), which looks one sample further ahead per
+    zero: r̃(j) = Σ_m p_m r(j + m) / p(1) with p(x) = Π(1 − z_i x); the product with the
+    dropped part is then zero phase (Tomizuka 1987). Past the end the last sample is held,
+    so a constant reference is left unchanged.
+    """
+    r = np.asarray(reference, dtype=np.float64)
+    zeros = tuple(zeros)
+    if not zeros:
+        return r.copy()
+    p = np.ones(1, dtype=complex)
+    for z in zeros:
+        p = np.convolve(p, np.array([1.0, -complex(z)]))  # increasing powers of the advance
+    p = np.real(p)  # the zeros come in conjugate pairs
+    n = len(p) - 1
+    padded = np.concatenate([r, np.full(n, r[-1])])
+    out = sum(p[m] * padded[m:m + len(r)] for m in range(n + 1))
+    return out / float(np.sum(p))
+
+
 def without_one_delay(l1: LTIModel, l2: LTIModel) -> tuple[LTIModel, LTIModel]:
     """(L1′, L2′) with one sample of the chain's delay removed (from L1 when it has one).
 
@@ -203,6 +243,24 @@ class InverseChain:
     def step(self, target: float) -> float:
         return self.l1_inv.step(self.h_inv.step(self.l2_inv.step(target)))
 
+    @property
+    def dropped_zeros(self) -> tuple[complex, ...]:
+        """The zeros of L̂2 and L̂1 that the inverses drop (L̂2's first)."""
+        return self.inverses["l2"].dropped_zeros + self.inverses["l1"].dropped_zeros
+
+    def shaped_reference(self, reference, mode: str) -> np.ndarray:
+        """The stored reference as the preview reads it: ``mode`` "zpetc" multiplies it by the
+        adjoint of every dropped zero (:func:`zero_phase_reference`), "gain" leaves it as XT's
+        eq. 28 does.
+
+        For L̂2's zeros this is exact: L̂2⁻¹ comes first in G_c and is linear. L̂1's sit behind
+        Ĥ⁻¹, and the factor is applied to the reference before it, which is exact where Ĥ is
+        locally linear and a first-order correction elsewhere (measured on the plant zoo:
+        the 100 Hz raster of the lightly damped member 0.063 → 0.015 µm with them, beside L̂2's).
+        """
+        reference = np.asarray(reference, dtype=np.float64)
+        return zero_phase_reference(reference, self.dropped_zeros) if mode == "zpetc" else reference.copy()
+
     def slots(self, floats: list[np.ndarray], ints: list[np.ndarray]) -> int:
         """G_c's coefficients and state (and room for their saved copies) into a controller's slots; returns Ĥ⁻¹'s kind."""
         S.lti_slots(self.l2_inv, floats, S.C2_B, S.C2_A, S.C2_Z, S.C2_ZS)
@@ -220,14 +278,19 @@ class IMCController(PreviewReference):
     ``form``: "two_dof" (default) or "one_dof" (Fig. 4). ``preview``: "delay" or samples.
     ``reference``: the whole reference (µm) for the preview; sample k of it is used at
     the k-th :meth:`step` after :meth:`reset` or :meth:`start_reference`.
+    ``dropped_zeros``: "zpetc" (default) shapes the stored reference so that the zeros the
+    inverses drop cost no phase (:meth:`InverseChain.shaped_reference`); "gain" is XT's
+    eq. 28 as printed (their static gain only).
     """
 
     _preview_name = "imc"
     NAN_MESSAGE = "imc: the inverse model returned NaN"
 
     def __init__(self, model, *, a_f: float = 0.355, n: int = 1, form: str = "two_dof", preview="delay",
-                 reference=None, filter_start: str = "steady", u_min: float = 0.0, u_max: float = 10.0) -> None:
+                 reference=None, filter_start: str = "steady", dropped_zeros: str = "zpetc",
+                 u_min: float = 0.0, u_max: float = 10.0) -> None:
         self.model = as_sandwich_model(model)
+        self.dropped_zeros = check_dropped_zeros("imc", dropped_zeros)
         if form not in FORMS:
             raise ValueError(f"imc.form: must be one of {list(FORMS)}, got {form!r}")
         if filter_start not in ("steady", "rest"):
@@ -248,7 +311,8 @@ class IMCController(PreviewReference):
         h_inv_kind = gc.slots(floats, ints)
         self._set_preview(preview, gc.delay, reference)
         self._two_dof = form == "two_dof"
-        floats[S.REF] = self.reference if self.reference is not None else np.zeros(1)
+        floats[S.REF] = (gc.shaped_reference(self.reference, self.dropped_zeros) if self.reference is not None
+                         else np.zeros(1))
         floats[S.CFG] = np.array([self.u_min, self.u_max, f.static_gain])
         floats[S.ST] = np.zeros(4)  # [y_p, d_m, s2, s1]
         ints[S.I_CFG] = np.array([self.preview_samples, int(self._two_dof), h_kind, h_inv_kind], dtype=np.int64)
@@ -292,7 +356,8 @@ class IMCController(PreviewReference):
         return {"type": "imc", "model": self.model.to_json(), "a_f": self.a_f, "n": self.n, "form": self.form,
                 "preview": self.preview, "preview_samples": self.preview_samples, "delay": self.delay,
                 "reference": None if self.reference is None else self.reference.tolist(),
-                "filter_start": self.filter_start, "u_min": self.u_min, "u_max": self.u_max}
+                "filter_start": self.filter_start, "dropped_zeros": self.dropped_zeros,
+                "u_min": self.u_min, "u_max": self.u_max}
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> "IMCController":
