@@ -10,16 +10,27 @@ P the solution of AᵀP + PA − PBR⁻¹BᵀP + Q = 0 (erratum 1) and the weigh
 dŵ/dt = +r·XᵀPB·φ (erratum 3, derived in :mod:`piezolab.control.certificate`).
 
 **Units.** Signals are kept in µm and s; the theorem's quantities (X, A, B, Q, R, P, r,
-V) are in µm and the time unit ``time_unit_s`` (default 1 ms): X = [µm·ms, µm, µm/ms],
-u in V. The certificate's radius depends on these units (PAPER-NOTES note 9): the same
+V) are in µm and the time unit ``time_unit_s``: X = [µm·tu, µm, µm/tu], u in V. Its
+default is the model's own time scale (:func:`natural_scales`, below): 0.89 ms on
+cc-actuator's identified model, CC's 1 ms on its nominal one. The certificate's radius depends on these units (PAPER-NOTES note 9): the same
 gains expressed in SI give a vacuous radius (:func:`piezolab.control.certificate.change_units`).
 
-**LQR weights.** Default Q = diag(10, 1, 0.01), R = 0.1 (µm, ms units), i.e. gains
-K = [10 V/(µm·ms), 4.33 V/µm, 0.51 V/(µm/ms)] (1e10 V/(m·s), 4.3e6 V/m, 510 V·s/m):
-continuous closed-loop poles at 528 Hz and 1.95 kHz (ζ = 0.93), well inside what the
-30 kHz loop with its observer tolerates (discrete spectral radius 0.90, also with the
-bristles' pre-sliding stiffness added to k). Much larger derivative gains are not
-realisable at 30 kHz (K_d·T/m·Ts must stay well below 1).
+**LQR weights.** Default Q = diag(10, 1, 0.01), R = 0.1 in the units of X. With CC's
+actuator and a 1 ms unit these are the gains K = [10 V/(µm·ms), 4.33 V/µm, 0.51 V/(µm/ms)]
+(1e10 V/(m·s), 4.3e6 V/m, 510 V·s/m): continuous closed-loop poles at 528 Hz and 1.95 kHz
+(ζ = 0.93), well inside what the 30 kHz loop with its observer tolerates (discrete
+spectral radius 0.90, also with the bristles' pre-sliding stiffness added to k). Much
+larger derivative gains are not realisable at 30 kHz (K_d·T/m·Ts must stay well below 1).
+
+**Scales from the model** (a change from the paper, :func:`natural_scales`). Kept in
+absolute units, CC's weights and its 3 kHz observer set the same gains on every stage; on
+one with 6× the input authority and 3× the natural frequency (cc zoo's "fast" member)
+K_d·T/m·Ts is 5 and the loop saturated rail to rail (15 µm), on the "stiff" one the RBF
+term made it worse (ratio 3.5). So the defaults take CC's design as the dimensionless one it
+is: the time unit is ``TIME_UNIT_RADIANS``/ω̂n (CC: 1 ms × √(k/m) = 3162 rad/s of its
+actuator) and the observer ``OBSERVER_OVER_NATURAL``·ω̂n (CC: 3 kHz on 503 Hz), capped at
+``OBSERVER_MAX_FRACTION`` of fs, with ω̂n = √(k̂/m̂) of the model. The closed loop then sits
+at the same multiples of the stage's natural frequency whatever the stage.
 
 **Reference.** Given ``reference`` (one pass, µm) the controller knows the trajectory
 in advance and replays it periodically, sample k using pass sample k mod N: u1 uses
@@ -32,7 +43,7 @@ r stream (u1 then lags by about a sample).
 
 **ė** comes from a 3-state observer (x, v and a constant input disturbance d in V, which
 absorbs the friction so that v̂ is unbiased) on the linear model, driven by the applied
-(clamped) command, poles at ``observer_hz`` (3 kHz) in a Butterworth pattern:
+(clamped) command, poles at ``observer_hz`` (default 5.96 ω̂n, CC's 3 kHz) in a Butterworth pattern:
 ė = ẋ_d − v̂. e = r − y uses the measurement itself.
 
 **Network inputs** (``inputs``): ``"paper"`` (default) is CC's x_v = [x, f(x)], f the
@@ -71,13 +82,17 @@ from piezolab.control.base import check_inputs, register_controller
 from piezolab.control.pid import clamp_with_conditional_integration
 from piezolab.hysteresis import dahl_increment
 
-__all__ = ["CompoundController", "DahlOperator", "ElementaryOperator", "lqr_matrices"]
+__all__ = ["CompoundController", "DahlOperator", "ElementaryOperator", "lqr_matrices", "natural_scales"]
 
 FS = 30000.0
 UM = 1e6
 # Gaussians per network input: 3 along x (the friction hardly depends on the position), 7 along
 # the hysteresis operator (and ẋ) where the friction changes.
 DEFAULT_CENTERS = {"paper": (3, 7), "dahl": (3, 7, 7)}
+# CC's design in its actuator's own time scale (PLANT.md: √(k/m) = √(1e6/0.1) = 3162 rad/s):
+TIME_UNIT_RADIANS = 1e-3 * math.sqrt(1.0e6 / 0.1)  # its 1 ms unit, in radians of the natural oscillation
+OBSERVER_OVER_NATURAL = 2 * math.pi * 3000.0 / math.sqrt(1.0e6 / 0.1)  # its 3 kHz observer over ω_n
+OBSERVER_MAX_FRACTION = 0.3  # of fs: the discrete observer poles stay clear of the sample rate
 _FIELDS = ("k_over_T", "c_over_T", "m_over_T", "q", "r_weight", "time_unit_s", "reference", "ff_shift",
            "observer_hz", "rbf", "inputs", "centers", "width", "adapt_gain", "adapt_sign", "dahl_length_um",
            "input_ranges", "lead", "initial_weights", "feedback", "u_min", "u_max", "fs")
@@ -91,6 +106,13 @@ def lqr_matrices(k_over_T: float, c_over_T: float, m_over_T: float,
                   [0.0, -k_over_T / m_over_T * tu * tu, -c_over_T / m_over_T * tu]])
     B = np.array([[0.0], [0.0], [-UM / m_over_T * tu * tu]])
     return A, B
+
+
+def natural_scales(k_over_T: float, m_over_T: float, fs: float = FS) -> dict[str, float]:
+    """The default ``time_unit_s`` and ``observer_hz`` of a model with ω̂n = √(k̂/m̂) (module docstring)."""
+    wn = math.sqrt(k_over_T / m_over_T)
+    return {"time_unit_s": TIME_UNIT_RADIANS / wn,
+            "observer_hz": min(OBSERVER_OVER_NATURAL * wn / (2 * math.pi), OBSERVER_MAX_FRACTION * fs)}
 
 
 class ElementaryOperator:
@@ -162,8 +184,8 @@ class CompoundController:
     """
 
     def __init__(self, *, k_over_T: float, c_over_T: float, m_over_T: float,
-                 q=(10.0, 1.0, 0.01), r_weight: float = 0.1, time_unit_s: float = 1e-3, reference=None,
-                 ff_shift: float = 0.5, observer_hz: float = 3000.0, rbf: bool = True, inputs: str = "paper",
+                 q=(10.0, 1.0, 0.01), r_weight: float = 0.1, time_unit_s: float | None = None, reference=None,
+                 ff_shift: float = 0.5, observer_hz: float | None = None, rbf: bool = True, inputs: str = "paper",
                  centers=None, width: float = 1.0, adapt_gain: float = 20.0, adapt_sign: int = 1,
                  dahl_length_um: float | None = None, input_ranges=None, lead: int = 3, initial_weights=None,
                  feedback: bool = True, u_min: float = 0.0, u_max: float = 10.0, fs: float = FS) -> None:
@@ -173,9 +195,15 @@ class CompoundController:
             raise ValueError("compound.dahl_length_um: the 'dahl' input needs the Dahl length (µm) of the stage's "
                              "friction: give it, or a second_order model whose identification found one "
                              "(friction_length_um, from a record with slow travel and reversals)")
-        positive = [("k_over_T", k_over_T), ("c_over_T", c_over_T), ("m_over_T", m_over_T),
-                    ("r_weight", r_weight), ("time_unit_s", time_unit_s), ("observer_hz", observer_hz),
-                    ("width", width), ("fs", fs)]
+        model = [("k_over_T", k_over_T), ("c_over_T", c_over_T), ("m_over_T", m_over_T), ("fs", fs)]
+        for name, value in model:
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"compound.{name}: must be a finite number > 0, got {value!r}")
+        scales = natural_scales(k_over_T, m_over_T, fs)  # the defaults: the model's own time scale
+        time_unit_s = scales["time_unit_s"] if time_unit_s is None else time_unit_s
+        observer_hz = scales["observer_hz"] if observer_hz is None else observer_hz
+        positive = [("r_weight", r_weight), ("time_unit_s", time_unit_s), ("observer_hz", observer_hz),
+                    ("width", width)]
         if inputs == "dahl":
             positive.append(("dahl_length_um", dahl_length_um))
         for name, value in positive:

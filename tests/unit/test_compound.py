@@ -363,3 +363,24 @@ def test_a_model_with_a_friction_length_gives_the_dahl_input_its_length():
     with pytest.raises(ValueError, match="compound.dahl_length_um"):
         compound_linear_part({"type": "compound", "model": without, "inputs": "dahl"})
     assert "dahl_length_um" not in compound_linear_part({"type": "compound", "model": without})
+
+
+def test_the_default_scales_are_ccs_design_on_ccs_actuator_and_follow_the_models_time_scale():
+    """CC's 1 ms and 3 kHz on its own actuator; on a stage s× faster (same ζ and static gain)
+    the continuous closed loop A − BK (in 1/s) is s× faster, the observer too (below its cap)."""
+    nominal = CompoundController(**TRUTH)
+    assert nominal.time_unit_s == pytest.approx(1e-3, rel=1e-12)
+    assert nominal.observer_hz == pytest.approx(3000.0, rel=1e-12)
+    s = 2.5
+    faster = CompoundController(k_over_T=TRUTH["k_over_T"], c_over_T=TRUTH["c_over_T"] / s,
+                                m_over_T=TRUTH["m_over_T"] / s ** 2)
+    poles = lambda c: np.sort_complex(np.linalg.eigvals(c.A - np.outer(c.B, c.K)) / c.time_unit_s)  # noqa: E731
+    assert np.allclose(poles(faster), s * poles(nominal), rtol=1e-9)
+    assert faster.observer_hz == pytest.approx(s * 3000.0, rel=1e-12)
+    # in each model's own units the gains are the same numbers (in SI: K_p the same, K_d / s, K_i · s)
+    assert np.allclose(faster.K, nominal.K, rtol=1e-9)
+    capped = CompoundController(k_over_T=TRUTH["k_over_T"], c_over_T=TRUTH["c_over_T"] / 10,
+                                m_over_T=TRUTH["m_over_T"] / 100)
+    assert capped.observer_hz == pytest.approx(0.3 * 30000.0)
+    # explicit values win
+    assert CompoundController(**TRUTH, time_unit_s=2e-3, observer_hz=1000.0).time_unit_s == 2e-3
