@@ -131,8 +131,23 @@ async def _api_error(_: Request, error: ApiError) -> JSONResponse:
     return _response(error.status_code, error.code, error.message, error.fields)
 
 
+# A check over several fields (a model validator) names its field at the start of its message.
+_NAMED = re.compile(r"^Value error, ([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z0-9_]+)*): (.+)$", re.S)
+
+
+def _field_and_message(e: dict[str, Any]) -> tuple[str, str]:
+    location, message = _location(e["loc"]), e["msg"]
+    at_model = location == "body" or re.fullmatch(r"runs\.\d+", location) is not None  # not a field's own check
+    named = _NAMED.match(message) if at_model and e.get("type") == "value_error" else None
+    if named is None:
+        return location, message
+    prefix = "" if location == "body" else f"{location}."
+    return prefix + named.group(1), named.group(2)
+
+
 async def _request_validation(_: Request, error: RequestValidationError) -> JSONResponse:
-    fields = [FieldErrorBody(field=_location(e["loc"]), message=e["msg"]) for e in error.errors()]
+    fields = [FieldErrorBody(field=field, message=message)
+              for field, message in (_field_and_message(e) for e in error.errors())]
     message = "; ".join(f"{f.field}: {f.message}" for f in fields)
     return _response(422, "validation_error", message, fields)
 

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, GetJsonSchemaHandler, WithJsonSchema
+from pydantic import BaseModel, ConfigDict, Field, GetJsonSchemaHandler, WithJsonSchema, model_validator
 
 from piezolab.control import CONTROLLER_TYPES
+from piezolab.identify.procedure import check_options
 from piezolab.identify.registry import DEFAULT_METHODS
+from piezolab.identify.registry import METHODS as METHOD_TABLE
 from piezolab.signals import SIGNAL_TYPES
 from services.bus.messages import LoopOpenRequest, Message
 from services.control.messages import AxisTracking, Placement, ReferenceSpec
@@ -95,6 +97,14 @@ class IdentificationRunCreate(RunCommon):
     axes: dict[str, AxisIdentification] = Field(min_length=1)
     methods: list[Method] = Field(default_factory=lambda: list(METHODS), min_length=1)
     options: dict[str, Any] = Field(default_factory=dict, description="Estimator settings, e.g. {'family': 'auto'}.")
+
+    @model_validator(mode="after")
+    def _options_are_the_methods(self) -> "IdentificationRunCreate":
+        # Before the run is queued (and the stage plays its records), not when its jobs start.
+        for method in self.methods:
+            if METHOD_TABLE[method]["options"]:  # the methods the run passes its options to
+                check_options(method, self.options)
+        return self
 
 
 # The controller JSON stays a dict (services/control/checks.py checks it, the control service builds it);

@@ -82,16 +82,68 @@ def _fit_pi(degenerate, sweep, heldout, extra, options, progress):
             {"selected": chosen, "candidates": rows})
 
 
+# The options of the sandwich procedure (and of the Hammerstein fits, which are it with L1 held).
+SANDWICH_OPTIONS = ("family", "family_settings", "select_by", "refine_epochs", "inverse", "structure", "fit_offset")
+_OPTION_ESTIMATORS = {"pi": "PIEstimator", "arx": "ARXEstimator"}  # of piezolab.identify.baselines
+
+
+def check_options(method: str, options: dict[str, Any]) -> None:
+    """Refuse now what a fit of ``method`` would refuse in ``options`` (a ValueError naming the
+    option, ``options.<name>``), without fitting: a run checks its request with it before the
+    request is queued and the stage plays a record. Settings whose values only the estimator's
+    ``fit`` checks (its settings table) are checked by name here."""
+    if method not in METHODS:
+        raise ValueError(f"method: unknown identification method {method!r}; known: {sorted(METHODS)}")
+    if not isinstance(options, dict):
+        raise ValueError(f"options: a JSON object is required, got {type(options).__name__}")
+    if method in ("sandwich", "hammerstein", "hammerstein_delay"):
+        from piezolab.identify.registry import FAMILIES
+        from piezolab.identify.step2 import checked_choices
+
+        unknown = sorted(set(options) - set(SANDWICH_OPTIONS))
+        if unknown:
+            raise ValueError(f"options.{unknown[0]}: unknown option; known: {', '.join(SANDWICH_OPTIONS)}")
+        try:
+            checked_choices(options.get("family", "auto"), options.get("select_by", "max"),
+                            options.get("inverse", "selected"), options.get("structure", "auto"))
+        except ValueError as error:
+            raise ValueError(f"options.{error}") from None
+        for name in ("family_settings", "refine_epochs"):
+            value = options.get(name) or {}
+            if not isinstance(value, dict) or not set(value) <= set(FAMILIES):
+                raise ValueError(f"options.{name}: an object keyed by family ({', '.join(FAMILIES)}) is required, "
+                                 f"got {value!r}")
+        for family, settings in (options.get("family_settings") or {}).items():
+            if not isinstance(settings, dict):
+                raise ValueError(f"options.family_settings.{family}: an object of settings is required")
+            try:
+                FAMILIES[family](**settings)
+            except TypeError as error:
+                raise ValueError(f"options.family_settings.{family}: {error}") from None
+        for family, epochs in (options.get("refine_epochs") or {}).items():
+            if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 0:
+                raise ValueError(f"options.refine_epochs.{family}: an integer >= 0 is required, got {epochs!r}")
+        if not isinstance(options.get("fit_offset", True), bool):
+            raise ValueError(f"options.fit_offset: true or false, got {options['fit_offset']!r}")
+        return
+    if method == "second_order":
+        from piezolab.identify.continuous import SecondOrderActuator
+
+        _estimator(SecondOrderActuator, options)
+        return
+    if options:
+        from piezolab.identify import baselines
+
+        _estimator(getattr(baselines, _OPTION_ESTIMATORS[method]), options)
+
+
 def _fit_sandwich_like(degenerate, sweep, heldout, extra, options, progress, *, fixed_l1=None,
                        method: str = "sandwich"):
     from piezolab.identify.step2 import fit_sandwich
 
+    check_options(method, options)
     options = dict(options)
     family = options.pop("family", "auto")
-    known = {"family_settings", "select_by", "refine_epochs", "inverse", "structure", "fit_offset"}
-    unknown = sorted(set(options) - known)
-    if unknown:
-        raise ValueError(f"options: unknown option {unknown[0]!r}; known: family, {', '.join(sorted(known))}")
     if degenerate is None:
         raise ValueError("datasets.degenerate: the sandwich procedure needs the degenerated (step-1) record")
     progress(0.1, "structure from the data, step 1 (RGIA), step 2 per family, joint refinement")

@@ -61,7 +61,7 @@ from piezolab.identify.structure import PARSIMONY, LinearStructure
 from piezolab.models.lti import LTIModel
 from piezolab.models.sandwich import SandwichModel
 
-__all__ = ["FAMILIES", "REFINE_EPOCHS", "FamilyResult", "SandwichFit", "fit_sandwich", "identification_signals",
+__all__ = ["FAMILIES", "REFINE_EPOCHS", "FamilyResult", "SandwichFit", "checked_choices", "fit_sandwich", "identification_signals",
            "inverse_noise_gain", "reconstruct", "reconstruct_w1", "reconstruct_w2", "sandwich_rms"]
 
 _PARAMETRIC = ("bw", "gpi")  # cheap enough for several linear starts
@@ -320,6 +320,25 @@ MAX_STRUCTURES = 10  # candidates the greedy search may score (its time is most 
 
 
 @_single_blas
+def checked_choices(family: str, select_by: str, inverse: str, structure):
+    """:func:`fit_sandwich`'s choices checked (a ValueError naming the setting); returns the structure
+    (a dict made a :class:`~piezolab.identify.structure.LinearStructure`)."""
+    if family != "auto" and family not in FAMILIES:
+        raise ValueError(f"family: must be 'auto' or one of {sorted(FAMILIES)}, got {family!r}")
+    if select_by not in ("max", "rms"):
+        raise ValueError(f"select_by: must be 'max' or 'rms', got {select_by!r}")
+    if inverse not in ("all", "selected", "none"):
+        raise ValueError(f"inverse: must be 'all', 'selected' or 'none', got {inverse!r}")
+    if isinstance(structure, dict):
+        try:
+            structure = LinearStructure(**structure)
+        except TypeError as error:
+            raise ValueError(f"structure: {error}") from None
+    if not (structure == "auto" or isinstance(structure, LinearStructure)):
+        raise ValueError(f"structure: must be 'auto' or a LinearStructure, got {structure!r}")
+    return structure
+
+
 def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple | None = None,
                  extra: Sequence[tuple] = (), family: str = "auto", step1=None,
                  family_settings: dict[str, dict] | None = None, select_by: str = "max",
@@ -348,19 +367,7 @@ def fit_sandwich(u_degenerate, y_degenerate, u_sweep, y_sweep, *, heldout: tuple
     from piezolab.identify.structure import (LinearStructure, estimate_delay, grown, neutral_parts,
                                              rest_offset, smallest_structures)
 
-    if family != "auto" and family not in FAMILIES:
-        raise ValueError(f"family: must be 'auto' or one of {sorted(FAMILIES)}, got {family!r}")
-    if select_by not in ("max", "rms"):
-        raise ValueError(f"select_by: must be 'max' or 'rms', got {select_by!r}")
-    if inverse not in ("all", "selected", "none"):
-        raise ValueError(f"inverse: must be 'all', 'selected' or 'none', got {inverse!r}")
-    if isinstance(structure, dict):
-        try:
-            structure = LinearStructure(**structure)
-        except TypeError as error:
-            raise ValueError(f"structure: {error}") from None
-    if not (structure == "auto" or isinstance(structure, LinearStructure)):
-        raise ValueError(f"structure: must be 'auto' or a LinearStructure, got {structure!r}")
+    structure = checked_choices(family, select_by, inverse, structure)
     settings = family_settings or {}
     epochs = {**REFINE_EPOCHS, **(refine_epochs or {})}
     t0 = time.perf_counter()

@@ -6,6 +6,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from piezolab.identify.procedure import check_options
 from piezolab.identify.registry import FAMILY_CHOICES, METHOD_NAMES
 
 
@@ -42,11 +43,9 @@ class JobRequest(Strict):
     name: str = ""
 
     @model_validator(mode="after")
-    def _family_is_known(self) -> "JobRequest":
+    def _options_are_the_methods(self) -> "JobRequest":
         # Checked here, not only by the backend: a job may come straight from the bus.
-        family = self.options.get("family")
-        if family is not None and family not in FAMILIES:
-            raise ValueError(f"options.family: unknown family {family!r}; known: {', '.join(FAMILIES)}")
+        check_options(self.method, self.options)
         return self
 
     @model_validator(mode="after")

@@ -103,6 +103,25 @@ def test_non_finite_numbers_are_refused(base, raw, field):
     _refused(status, error, "axes.x.initial_offset_um")
 
 
+@pytest.mark.parametrize(("options", "field"), [
+    ({"family": "lugre"}, "options.family"),
+    ({"famly": "gpi"}, "options.famly"),
+    ({"select_by": "median"}, "options.select_by"),
+    ({"family_settings": {"gpi": {"n_plays": 3}}}, "options.family_settings.gpi"),
+    ({"refine_epochs": {"bw": -1}}, "options.refine_epochs.bw"),
+    ({"structure": {"orders": 3}}, "options.structure"),
+])
+def test_identification_options_are_checked_before_the_stage_plays_a_record(base, options, field):
+    """A bad option used to be queued, the records played on the stage, and the run fail at its jobs."""
+    before = _runs(base)
+    run = {"kind": "identification", "stage": "xt1", "axes": {"x": {}}, "options": options}
+    status, body, _ = request(base, "POST", "/api/runs", run)
+    _refused(status, body, field)
+    status, body, _ = request(base, "POST", "/api/batches", {"name": "b", "runs": [_run(), run]})
+    _refused(status, body, f"runs.1.{field}")
+    assert _runs(base) == before
+
+
 def test_a_batch_with_one_bad_run_queues_none_of_them(base):
     before = _runs(base)
     status, body, _ = request(base, "POST", "/api/batches", {"name": "b", "runs": [_run(), _run({"type": "bogus"})]})
