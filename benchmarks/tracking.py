@@ -32,11 +32,14 @@ C, "best_inputs": C}}`` for cc-actuator and every cc zoo member
 "radius_min", "radius_over_error", …}``. ``informative`` is defined from the radius over
 the observed error (≤ 10, :func:`piezolab.control.certificate.radius_verdict`).
 ``zoo`` is ``{plant: {reference: {controller: M}}}`` over every zoo member and
-``robustness`` ``{plant: {"gain_minus_10pct": M, "gain_plus_10pct": M, "other_seed_model": M}}``
-(:mod:`benchmarks.tracking_zoo`: identification as a run would call it, six controllers,
-the XT reference, two rasters and three steps on each member's rated stroke), with
-``zoo_models`` (what each member's identification gave) and ``zoo_checks`` (the targets
-over the members whose model meets the identification target).
+``robustness`` ``{plant: {"gain_minus_10pct": M, "gain_plus_10pct": M, "other_seed_model": M,
+"gain_minus_10pct_tuned": M, "gain_plus_10pct_tuned": M}}``
+(:mod:`benchmarks.tracking_zoo`: identification as a run would call it, six controllers
+and the two IMCs with F tuned on their model, the XT reference, two rasters and three
+steps on each member's rated stroke), with ``zoo_models`` (what each member's
+identification gave), ``zoo_filters`` (the tuned F per member, reference and controller,
+every candidate's score) and ``zoo_checks`` (the targets over the members whose model meets
+the identification target, for XT's F and the tuned one).
 """
 
 from __future__ import annotations
@@ -227,7 +230,8 @@ def _fmt(value, spec: str) -> str:
 
 
 ZOO_COLUMNS = (("pid", "pid"), ("ff_pid", "ff_ham"), ("ff_pid_sandwich_inverse", "ff_sw"),
-               ("hammerstein_imc", "ham_imc"), ("hammerstein_delay_imc", "hamd_imc"), ("sandwich_imc", "sw_imc"))
+               ("hammerstein_imc", "ham_imc"), ("hammerstein_delay_imc", "hamd_imc"), ("sandwich_imc", "sw_imc"),
+               ("hammerstein_delay_imc_tuned", "hamd_F"), ("sandwich_imc_tuned", "sw_F"))
 
 
 def zoo_table(result: dict) -> list[str]:
@@ -246,11 +250,14 @@ def zoo_table(result: dict) -> list[str]:
                 lines.append(f"{'':<22} {ref:<13} ({rows['skipped']})")
                 continue
             key = "settle_ms" if ref.startswith("step") else "max_err_um"
-            lines.append(f"{'':<22} {ref:<13} " + " ".join(_fmt(rows[name].get(key), '8.4f') for name, _ in ZOO_COLUMNS))
+            lines.append(f"{'':<22} {ref:<13} " + " ".join(_fmt(rows.get(name, {}).get(key), '8.4f')
+                                                             for name, _ in ZOO_COLUMNS))
         rob = result["robustness"][plant]
         lines.append(f"{'':<22} {'robust':<13} gain -10% {_fmt(rob['gain_minus_10pct']['max_err_um'], '7.4f')}, "
                      f"+10% {_fmt(rob['gain_plus_10pct']['max_err_um'], '7.4f')}, other seed "
-                     f"{_fmt(rob['other_seed_model']['max_err_um'], '7.4f')}")
+                     f"{_fmt(rob['other_seed_model']['max_err_um'], '7.4f')}; F tuned: gain -10% "
+                     f"{_fmt(rob.get('gain_minus_10pct_tuned', {}).get('max_err_um'), '7.4f')}, +10% "
+                     f"{_fmt(rob.get('gain_plus_10pct_tuned', {}).get('max_err_um'), '7.4f')}")
     checks = result["zoo_checks"]
     lines.append(f"zoo checks over {len(checks['plants'])} members whose model meets "
                  f"{result['zoo_settings']['identification_target_um']} µm: " + ", ".join(

@@ -17,6 +17,11 @@ For each member of the plant zoo (:func:`piezolab.plants.zoo_members`), on its X
    delay-Hammerstein inverse and ``ff_pid_sandwich_inverse`` (the same PID), ``pid``
    (Ziegler–Nichols, classic rule, on the identified sandwich's linearisation; the
    ff-PIDs use the same gains). Previewing controllers look ahead by their model's delay.
+   Beside them, ``sandwich_imc_tuned`` and ``hammerstein_delay_imc_tuned``: the same IMCs
+   with F chosen on their own model for the reference
+   (:func:`piezolab.control.imc_tuning.tune_imc_filter`: the model as the plant, the
+   measurement noise estimated from the degenerated record, the L̂2 gain off by the
+   model's relative RMS error on the held-out record); the choices are in ``"zoo_filters"``.
 3. **References** (:func:`references`), placed in the plant's rated stroke (the range a
    stage reports for its references):
 
@@ -48,6 +53,7 @@ import numpy as np
 from benchmarks.zoo import make_records, score
 from piezolab.control.feedforward import FeedforwardPID
 from piezolab.control.imc import IMCController
+from piezolab.control.imc_tuning import measurement_noise_um, tune_imc_filter
 from piezolab.control.tracking import run_tracking
 from piezolab.control.tuning import ziegler_nichols
 from piezolab.metrics import settle_time_ms, tracking_metrics
@@ -66,8 +72,10 @@ ROUND_FRACTION = 0.05  # of the period, per turnaround
 STEPS_UM = {"step_1um": 1.0, "step_10um": 10.0, "step_30um": 30.0}
 STEP_HOLD_S, STEP_AFTER_S, STEP_BAND_UM = 0.005, 0.045, 0.01
 ROBUSTNESS_SEED_OFFSET = 100
-CONTROLLERS = ("pid", "ff_pid", "ff_pid_sandwich_inverse", "hammerstein_imc", "hammerstein_delay_imc", "sandwich_imc")
-BASELINES = tuple(name for name in CONTROLLERS if name != "sandwich_imc")
+CONTROLLERS = ("pid", "ff_pid", "ff_pid_sandwich_inverse", "hammerstein_imc", "hammerstein_delay_imc", "sandwich_imc",
+               "hammerstein_delay_imc_tuned", "sandwich_imc_tuned")
+TUNED = {"sandwich_imc_tuned": "sandwich", "hammerstein_delay_imc_tuned": "hammerstein_delay"}  # → its model
+BASELINES = tuple(name for name in CONTROLLERS if not name.startswith("sandwich_imc"))
 IDENT_TARGET_UM = 0.1  # bench zoo's sandwich target: plants whose model meets it count for the tracking targets
 TARGETS = {"xt_reference.sandwich_imc.max_err_um": 0.05, "xt_reference.sandwich_imc.settle_ms": 3.0,
            "raster_10hz.sandwich_imc.max_err_um": 0.1, "raster_100hz.sandwich_imc.max_err_um": 0.3,
@@ -169,17 +177,34 @@ def identify_member(plant: str, seed: int) -> dict[str, Any]:
     out["seconds"]["sandwich"] = time.perf_counter() - start
     out["sandwich"], out["sandwich_family"] = sandwich.model, sandwich.report["family"]
     out["sandwich_validation"] = score(sandwich.model, records)
+    out["noise_um"] = measurement_noise_um(records["degenerated"].y)  # what the tuned IMCs assume
     for method in ("hammerstein", "hammerstein_delay"):
         start = time.perf_counter()
         result = identify(method, **common, options={"inverse": "all"})
         out["seconds"][method] = time.perf_counter() - start
         out[method], out[f"{method}_family"] = analytic_hammerstein(result)
         out[f"{method}_validation"] = score(out[method], records)
+    held = records["heldout"]
+    for method in ("sandwich", "hammerstein_delay"):  # the model's relative error, as its gain uncertainty
+        residual = held.y - out[method].simulate(held.u)
+        out[f"{method}_gain_margin"] = float(np.sqrt(np.mean(residual ** 2)) / np.std(held.y))
     return out
 
 
-def controllers(models: dict[str, Any], reference: np.ndarray, gains: dict[str, float]) -> dict[str, Any]:
-    """The six controllers of the comparison, built for ``reference`` (their preview needs it)."""
+def tuned_filter(models: dict[str, Any], method: str, reference: np.ndarray):
+    """F of the IMC on ``models[method]`` chosen for ``reference`` (module docstring, step 2)."""
+    return tune_imc_filter(models[method], reference, models["noise_um"],
+                           gain_margin=models[f"{method}_gain_margin"])
+
+
+def controllers(models: dict[str, Any], reference: np.ndarray, gains: dict[str, float],
+                filters: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The controllers of the comparison, built for ``reference`` (their preview needs it);
+    ``filters`` (controller → :class:`~piezolab.control.imc_tuning.FilterChoice`) for the tuned IMCs."""
+    filters = filters if filters is not None else {name: tuned_filter(models, method, reference)
+                                                   for name, method in TUNED.items()}
+    tuned = {name: IMCController(models[method], a_f=filters[name].a_f, n=filters[name].n, reference=reference)
+             for name, method in TUNED.items()}
     return {
         "pid": ziegler_nichols(models["sandwich"]).pid(),
         "ff_pid": FeedforwardPID(models["hammerstein_delay"], **gains, reference=reference),
@@ -188,6 +213,7 @@ def controllers(models: dict[str, Any], reference: np.ndarray, gains: dict[str, 
         "hammerstein_delay_imc": IMCController(models["hammerstein_delay"], a_f=A_F["hammerstein"],
                                                reference=reference),
         "sandwich_imc": IMCController(models["sandwich"], a_f=A_F["sandwich"], reference=reference),
+        **tuned,
     }
 
 
@@ -221,13 +247,17 @@ def bench_member(plant: str, seed: int = 0) -> dict[str, Any]:
     stroke = make_plant(plant, seed=seed).output_range
     refs = references(stroke)
     tracking: dict[str, dict[str, Any]] = {}
+    filters: dict[str, dict[str, Any]] = {}
     for name, spec in refs.items():
         if spec["r"] is None:
             tracking[name] = {"skipped": spec["skipped"]}
             continue
+        chosen = {label: tuned_filter(models, method, spec["r"]) for label, method in TUNED.items()}
+        filters[name] = {label: choice.to_dict() for label, choice in chosen.items()}
         tracking[name] = {label: _safe(lambda c=c: track(plant, seed, c, spec))
-                          for label, c in controllers(models, spec["r"], gains).items()}
+                          for label, c in controllers(models, spec["r"], gains, chosen).items()}
     xt = refs["xt_reference"]
+    xt_filter = filters["xt_reference"]["sandwich_imc_tuned"]
     other = identify_member(plant, seed + ROBUSTNESS_SEED_OFFSET)
     robustness = {
         "gain_minus_10pct": _safe(lambda: track(plant, seed, IMCController(
@@ -236,6 +266,10 @@ def bench_member(plant: str, seed: int = 0) -> dict[str, Any]:
             with_gain(models["sandwich"], 1.1), a_f=A_F["sandwich"], reference=xt["r"]), xt)),
         "other_seed_model": _safe(lambda: track(plant, seed, IMCController(
             other["sandwich"], a_f=A_F["sandwich"], reference=xt["r"]), xt)),
+        "gain_minus_10pct_tuned": _safe(lambda: track(plant, seed, IMCController(
+            with_gain(models["sandwich"], 0.9), a_f=xt_filter["a_f"], n=xt_filter["n"], reference=xt["r"]), xt)),
+        "gain_plus_10pct_tuned": _safe(lambda: track(plant, seed, IMCController(
+            with_gain(models["sandwich"], 1.1), a_f=xt_filter["a_f"], n=xt_filter["n"], reference=xt["r"]), xt)),
         "other_seed": seed + ROBUSTNESS_SEED_OFFSET,
         "other_seed_family": other["sandwich_family"],
     }
@@ -247,8 +281,9 @@ def bench_member(plant: str, seed: int = 0) -> dict[str, Any]:
                  "hammerstein_delay_family": models["hammerstein_delay_family"],
                  "hammerstein_delay_validation": models["hammerstein_delay_validation"],
                  "fit_seconds": models["seconds"], "tuning": zn.to_dict(),
-                 "stroke_um": list(stroke)}
-    return {"models": described, "tracking": tracking, "robustness": robustness,
+                 "stroke_um": list(stroke), "noise_um": models["noise_um"],
+                 "gain_margin": {m: models[f"{m}_gain_margin"] for m in TUNED.values()}}
+    return {"models": described, "tracking": tracking, "robustness": robustness, "filters": filters,
             "seconds": time.perf_counter() - start}
 
 
@@ -270,45 +305,50 @@ def checks(zoo: dict[str, dict[str, Any]], robustness: dict[str, dict[str, Any]]
         failing = [p for p in counted if not test(p)]
         return {"ok": bool(counted) and not failing, "failing": failing}
 
-    def below(plant, reference, key, bound):
-        value = zoo[plant].get(reference, {}).get("sandwich_imc", {}).get(key)
+    def below(plant, reference, key, bound, name):
+        value = zoo[plant].get(reference, {}).get(name, {}).get(key)
         return value is not None and value <= bound
 
-    def margin(plant):
+    def margin(plant, name):
         rows = zoo[plant]["xt_reference"]
-        own = _max(rows["sandwich_imc"])
+        own = _max(rows[name])
         best = min((v for v in (_max(rows[b]) for b in BASELINES) if v is not None), default=None)
         return own is not None and best is not None and best >= TARGETS["best_baseline_over_sandwich_imc"] * own
 
-    def gain(plant):
+    def gain(plant, suffix):
         rows = robustness[plant]
-        return all(_max(rows[k]) is not None and _max(rows[k]) <= TARGETS["robustness.gain.max_err_um"]
+        return all(_max(rows[k + suffix]) is not None and _max(rows[k + suffix]) <= TARGETS["robustness.gain.max_err_um"]
                    for k in ("gain_minus_10pct", "gain_plus_10pct"))
 
-    return {
-        "plants": counted,
-        "xt_reference.sandwich_imc.max_err_um": every(lambda p: below(p, "xt_reference", "max_err_um", 0.05)),
-        "xt_reference.sandwich_imc.settle_ms": every(lambda p: below(p, "xt_reference", "settle_ms", 3.0)),
-        "raster_10hz.sandwich_imc.max_err_um": every(lambda p: below(p, "raster_10hz", "max_err_um", 0.1)),
-        "raster_100hz.sandwich_imc.max_err_um": every(lambda p: below(p, "raster_100hz", "max_err_um", 0.3)),
-        "best_baseline_over_sandwich_imc": every(margin),
-        "robustness.gain.max_err_um": every(gain),
-    }
+    out: dict[str, Any] = {"plants": counted}
+    for name, suffix in (("sandwich_imc", ""), ("sandwich_imc_tuned", "_tuned")):  # XT's F, then F tuned on the model
+        out.update({
+            f"xt_reference.{name}.max_err_um": every(lambda p: below(p, "xt_reference", "max_err_um", 0.05, name)),
+            f"xt_reference.{name}.settle_ms": every(lambda p: below(p, "xt_reference", "settle_ms", 3.0, name)),
+            f"raster_10hz.{name}.max_err_um": every(lambda p: below(p, "raster_10hz", "max_err_um", 0.1, name)),
+            f"raster_100hz.{name}.max_err_um": every(lambda p: below(p, "raster_100hz", "max_err_um", 0.3, name)),
+            f"best_baseline_over_{name}": every(lambda p: margin(p, name)),
+            f"robustness{suffix.replace('_', '.')}.gain.max_err_um": every(lambda p: gain(p, suffix)),
+        })
+    return out
 
 
 def run_zoo(seed: int = 0, plants: list[str] | None = None) -> dict[str, Any]:
     """``{"zoo": {plant: {reference: {controller: M}}}, "robustness": {plant: …}, "zoo_models": …, "zoo_checks": …}``."""
-    zoo, robustness, models, seconds = {}, {}, {}, {}
+    zoo, robustness, models, seconds, filters = {}, {}, {}, {}, {}
     for plant in plants or zoo_members():
         row = bench_member(plant, seed)
         zoo[plant], robustness[plant], models[plant] = row["tracking"], row["robustness"], row["models"]
+        filters[plant] = row["filters"]
         seconds[plant] = row["seconds"]
         xt = row["tracking"]["xt_reference"]
         print(f"  {plant}: model {models[plant]['sandwich_validation']['max_err_um']} µm "
-              f"({models[plant]['sandwich_family']}); XT ref sandwich IMC {_max(xt['sandwich_imc'])} µm, "
+              f"({models[plant]['sandwich_family']}); XT ref sandwich IMC {_max(xt['sandwich_imc'])} µm "
+              f"(F tuned on the model: {_max(xt['sandwich_imc_tuned'])}), "
               f"best baseline {min((v for v in (_max(xt[b]) for b in BASELINES) if v is not None), default=None)} µm "
               f"({row['seconds']:.0f} s)", flush=True)
     return {"zoo": zoo, "robustness": robustness, "zoo_models": models, "zoo_checks": checks(zoo, robustness, models),
+            "zoo_filters": filters,
             "zoo_settings": {"axis": AXIS, "a_f": A_F, "stroke_fraction": STROKE_FRACTION, "raster": RASTER,
                              "round_fraction": ROUND_FRACTION, "steps_um": STEPS_UM, "step_band_um": STEP_BAND_UM,
                              "controllers": list(CONTROLLERS), "robustness_seed_offset": ROBUSTNESS_SEED_OFFSET,
