@@ -13,15 +13,15 @@ from typing import Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, Request, Response
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from backend.deps import SessionDep, SettingsDep
 from backend.errors import ApiError, ErrorBody, FieldErrorBody, NotFound
 from backend.routes.datasets import ident_call
 from backend.runs.provenance import origin
-from piezolab.identify.procedure import simulate_json
+from piezolab.identify.procedure import check_options, simulate_json
 from piezolab.identify.registry import FAMILY_CHOICES
-from services.ident.messages import FAMILIES, DatasetId, DatasetRefs, IdRef, JobRequest, Method
+from services.ident.messages import DatasetId, DatasetRefs, IdRef, JobRequest, Method
 from services.job_service import JobRef
 
 router = APIRouter(prefix="/models", tags=["models"])
@@ -42,6 +42,11 @@ class ModelCreate(BaseModel):
                                     description="Estimator settings; the sandwich's family: "
                                                 f"{', '.join(FAMILY_CHOICES)}.")
     name: str = Field("", max_length=200)
+
+    @model_validator(mode="after")
+    def _options_are_the_methods(self) -> "ModelCreate":
+        check_options(self.method, self.options)  # a 422 naming options.<name>, not a 500 from JobRequest
+        return self
 
 
 class ModelAccepted(BaseModel):
@@ -161,9 +166,6 @@ def create_model(body: ModelCreate, request: Request, response: Response, sessio
     """Queue an identification job; poll ``GET /api/models/{id}`` until it is ready or failed."""
     if body.method == "sandwich" and not body.datasets.degenerate:
         raise _invalid("datasets.degenerate", "a sandwich needs the degenerated (step-1) record as well as the sweep")
-    family = body.options.get("family")
-    if family is not None and family not in FAMILIES:
-        raise _invalid("options.family", f"unknown family {family!r}; known: {', '.join(FAMILIES)}")
     job_request = JobRequest.model_validate(body.model_dump())
     recorded = _recorded_on(session, settings, body.datasets.sweep)
     try:

@@ -29,11 +29,17 @@ class IdentificationResult:
     fit_seconds: float = 0.0
 
 
+def _printable(text: str) -> str:
+    """``text`` with lone surrogates (a JSON key can hold them; UTF-8 cannot) as backslash escapes:
+    a message that echoes a request's key must still encode in the error reply."""
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def _estimator(cls: type, options: dict[str, Any]) -> Any:
     try:
         return cls(**options)
     except TypeError as error:
-        raise ValueError(f"options: {error}") from None
+        raise ValueError(f"options: {_printable(str(error))}") from None
 
 
 def _concatenated(records: list[Dataset]) -> tuple[np.ndarray, np.ndarray]:
@@ -102,29 +108,31 @@ def check_options(method: str, options: dict[str, Any]) -> None:
 
         unknown = sorted(set(options) - set(SANDWICH_OPTIONS))
         if unknown:
-            raise ValueError(f"options.{unknown[0]}: unknown option; known: {', '.join(SANDWICH_OPTIONS)}")
+            raise ValueError(f"options: unknown option {_printable(repr(unknown[0]))}; known: "
+                             f"{', '.join(SANDWICH_OPTIONS)}")
         try:
             checked_choices(options.get("family", "auto"), options.get("select_by", "max"),
                             options.get("inverse", "selected"), options.get("structure", "auto"))
-        except ValueError as error:
-            raise ValueError(f"options.{error}") from None
+        except (ValueError, TypeError) as error:
+            raise ValueError(f"options.{_printable(str(error))}") from None
         for name in ("family_settings", "refine_epochs"):
             value = options.get(name) or {}
             if not isinstance(value, dict) or not set(value) <= set(FAMILIES):
                 raise ValueError(f"options.{name}: an object keyed by family ({', '.join(FAMILIES)}) is required, "
-                                 f"got {value!r}")
+                                 f"got {_printable(repr(value))[:200]}")
         for family, settings in (options.get("family_settings") or {}).items():
             if not isinstance(settings, dict):
                 raise ValueError(f"options.family_settings.{family}: an object of settings is required")
             try:
                 FAMILIES[family](**settings)
-            except TypeError as error:
-                raise ValueError(f"options.family_settings.{family}: {error}") from None
+            except (TypeError, ValueError) as error:
+                raise ValueError(f"options.family_settings.{family}: {_printable(str(error))}") from None
         for family, epochs in (options.get("refine_epochs") or {}).items():
             if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 0:
-                raise ValueError(f"options.refine_epochs.{family}: an integer >= 0 is required, got {epochs!r}")
+                raise ValueError(f"options.refine_epochs.{family}: an integer >= 0 is required, "
+                                 f"got {_printable(repr(epochs))[:200]}")
         if not isinstance(options.get("fit_offset", True), bool):
-            raise ValueError(f"options.fit_offset: true or false, got {options['fit_offset']!r}")
+            raise ValueError(f"options.fit_offset: true or false, got {_printable(repr(options['fit_offset']))[:200]}")
         return
     if method == "second_order":
         from piezolab.identify.continuous import SecondOrderActuator

@@ -105,7 +105,7 @@ def test_non_finite_numbers_are_refused(base, raw, field):
 
 @pytest.mark.parametrize(("options", "field"), [
     ({"family": "lugre"}, "options.family"),
-    ({"famly": "gpi"}, "options.famly"),
+    ({"famly": "gpi"}, "options"),
     ({"select_by": "median"}, "options.select_by"),
     ({"family_settings": {"gpi": {"n_plays": 3}}}, "options.family_settings.gpi"),
     ({"refine_epochs": {"bw": -1}}, "options.refine_epochs.bw"),

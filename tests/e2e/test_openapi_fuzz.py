@@ -64,11 +64,17 @@ _SIGNAL = r"axes\.[^.]+\.(reference|signals\.(degenerate|sweep|validation|heldou
 
 # Per operation: (field, message) patterns of the 422s that valid data may get, each for a
 # reason the schema cannot express. A refusal passes when every field it names matches one.
+# An identification's options are the settings of the methods it names (a rule between method(s)
+# and options): the sandwich procedure's, or an estimator's constructor's, checked by
+# piezolab.identify.procedure.check_options before anything is queued.
+_OPTIONS = (r"options(\.[\w.]+)?", r".*")
+
 STATE_DEPENDENT: dict[str, list[tuple[str, str]]] = {
     # The stage must be on the bus (the schema says what a stage id looks like, not which exist).
-    "POST /api/runs": [("stage", _NOT_ON_THE_BUS)],
+    "POST /api/runs": [("stage", _NOT_ON_THE_BUS), _OPTIONS],
     "POST /api/batches": [
         (r"runs\.\d+\.stage", _NOT_ON_THE_BUS),
+        (r"runs\.\d+\." + _OPTIONS[0], _OPTIONS[1]),
         # A ref is unique within its batch: JSON Schema cannot say a field is unique across items.
         (r"runs\.\d+\.ref", r"names an earlier run of this batch already"),
     ],
@@ -95,8 +101,10 @@ STATE_DEPENDENT: dict[str, list[tuple[str, str]]] = {
         # building it on the run's reference (rules between them, e.g. u_min < u_max, and a model
         # of the kind it needs, which must exist on the ident service).
         (r"axes\.[^.]+\.controller(\.(?!type$)[\w.]+)?", r".*"),
+        _OPTIONS,
     ],
     "POST /api/models": [
+        _OPTIONS,
         # The datasets must exist (the ident service's store); a sandwich needs its step-1 record
         # (a rule between method and datasets).
         (r"datasets\.(degenerate|sweep|heldout|extra\.\d+)|validation", r"dataset '.*' not found"),

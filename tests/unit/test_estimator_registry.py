@@ -120,3 +120,16 @@ def test_method_round_trips_and_refuses_unknown_options(method, zoo_records):
         # takes a share of that: 0.56–0.58 µm off with the 20-pulse sweep)
         rest = float(np.mean(r["heldout"].y[:1]))
         assert abs(result.model.offset - rest) < 0.15 * abs(rest)
+
+
+@pytest.mark.parametrize("options", [{"\ud8cc\ude9c": 1}, {"family_settings": {"gpi": {"\ud8cc": 1}}},
+                                     {"refine_epochs": {"bw": "\udc00"}}, {"structure": {"\ud800": 1}}])
+def test_option_errors_echo_a_requests_keys_in_text_that_encodes(options):
+    """A JSON key may hold a lone surrogate; the 422 that names it must still encode as UTF-8
+    (the API fuzzer found a 500 there)."""
+    from piezolab.identify.procedure import check_options
+
+    with pytest.raises(ValueError) as error:
+        check_options("sandwich", options)
+    str(error.value).encode("utf-8")
+    assert str(error.value).startswith("options")
