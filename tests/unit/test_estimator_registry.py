@@ -47,7 +47,7 @@ def signals():
 
 
 def test_registry_is_the_one_list():
-    from backend.routes.models import FAMILIES as rest_families
+    from services.ident.messages import FAMILIES as rest_families
     from backend.runs.schemas import METHODS as run_methods
     from piezolab.identify.procedure import METHODS as procedure_methods
     from piezolab.identify.step2 import FAMILIES as step2_families
