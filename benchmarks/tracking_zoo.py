@@ -53,12 +53,11 @@ import numpy as np
 from benchmarks.zoo import make_records, score
 from piezolab.control.feedforward import FeedforwardPID
 from piezolab.control.imc import IMCController
-from piezolab.control.imc_tuning import measurement_noise_um, tune_imc_filter
+from piezolab.control.imc_tuning import measurement_noise_um, relative_error, tune_imc_filter, with_l2_gain
 from piezolab.control.tracking import run_tracking
 from piezolab.control.tuning import ziegler_nichols
 from piezolab.metrics import settle_time_ms, tracking_metrics
 from piezolab.models import model_from_json
-from piezolab.models.lti import LTIModel
 from piezolab.plants import make_plant, zoo_members
 from piezolab.signals import design
 
@@ -185,9 +184,8 @@ def identify_member(plant: str, seed: int) -> dict[str, Any]:
         out[method], out[f"{method}_family"] = analytic_hammerstein(result)
         out[f"{method}_validation"] = score(out[method], records)
     held = records["heldout"]
-    for method in ("sandwich", "hammerstein_delay"):  # the model's relative error, as its gain uncertainty
-        residual = held.y - out[method].simulate(held.u)
-        out[f"{method}_gain_margin"] = float(np.sqrt(np.mean(residual ** 2)) / np.std(held.y))
+    for method in TUNED.values():  # the model's relative error, as its gain uncertainty
+        out[f"{method}_gain_margin"] = relative_error(out[method], held.u, held.y)
     return out
 
 
@@ -198,11 +196,9 @@ def tuned_filter(models: dict[str, Any], method: str, reference: np.ndarray):
 
 
 def controllers(models: dict[str, Any], reference: np.ndarray, gains: dict[str, float],
-                filters: dict[str, Any] | None = None) -> dict[str, Any]:
+                filters: dict[str, Any]) -> dict[str, Any]:
     """The controllers of the comparison, built for ``reference`` (their preview needs it);
     ``filters`` (controller → :class:`~piezolab.control.imc_tuning.FilterChoice`) for the tuned IMCs."""
-    filters = filters if filters is not None else {name: tuned_filter(models, method, reference)
-                                                   for name, method in TUNED.items()}
     tuned = {name: IMCController(models[method], a_f=filters[name].a_f, n=filters[name].n, reference=reference)
              for name, method in TUNED.items()}
     return {
@@ -223,12 +219,6 @@ def track(plant: str, seed: int, controller, spec: dict[str, Any]) -> dict[str, 
                           initial_offset_um=spec["offset"])
     return reference_metrics(spec, record.scored(AXIS, "reference"), record.scored(AXIS, "measured"),
                              record.scored(AXIS, "true"))
-
-
-def with_gain(model, factor: float):
-    """``model`` with L̂2's gain scaled by ``factor`` (the model's gain off, its dynamics kept)."""
-    l2 = model.l2
-    return model.with_parts(l2=LTIModel(tuple(factor * b for b in l2.b), l2.a))
 
 
 def _safe(run: Callable[[], dict]) -> dict[str, Any]:
@@ -261,15 +251,15 @@ def bench_member(plant: str, seed: int = 0) -> dict[str, Any]:
     other = identify_member(plant, seed + ROBUSTNESS_SEED_OFFSET)
     robustness = {
         "gain_minus_10pct": _safe(lambda: track(plant, seed, IMCController(
-            with_gain(models["sandwich"], 0.9), a_f=A_F["sandwich"], reference=xt["r"]), xt)),
+            with_l2_gain(models["sandwich"], 0.9), a_f=A_F["sandwich"], reference=xt["r"]), xt)),
         "gain_plus_10pct": _safe(lambda: track(plant, seed, IMCController(
-            with_gain(models["sandwich"], 1.1), a_f=A_F["sandwich"], reference=xt["r"]), xt)),
+            with_l2_gain(models["sandwich"], 1.1), a_f=A_F["sandwich"], reference=xt["r"]), xt)),
         "other_seed_model": _safe(lambda: track(plant, seed, IMCController(
             other["sandwich"], a_f=A_F["sandwich"], reference=xt["r"]), xt)),
         "gain_minus_10pct_tuned": _safe(lambda: track(plant, seed, IMCController(
-            with_gain(models["sandwich"], 0.9), a_f=xt_filter["a_f"], n=xt_filter["n"], reference=xt["r"]), xt)),
+            with_l2_gain(models["sandwich"], 0.9), a_f=xt_filter["a_f"], n=xt_filter["n"], reference=xt["r"]), xt)),
         "gain_plus_10pct_tuned": _safe(lambda: track(plant, seed, IMCController(
-            with_gain(models["sandwich"], 1.1), a_f=xt_filter["a_f"], n=xt_filter["n"], reference=xt["r"]), xt)),
+            with_l2_gain(models["sandwich"], 1.1), a_f=xt_filter["a_f"], n=xt_filter["n"], reference=xt["r"]), xt)),
         "other_seed": seed + ROBUSTNESS_SEED_OFFSET,
         "other_seed_family": other["sandwich_family"],
     }

@@ -5,16 +5,17 @@ model, n = 1), tuned on its stage. On other stages that filter can be far too fa
 sensor's noise in d_m goes through F into G_c, and where the inverse drops zeros of L̂1
 (:func:`~piezolab.control.imc.approximate_inverse`) Ĥ⁻¹ then follows a jittery path that
 Ĥ — the model's and the stage's, behind L̂1 — never sees. The two hysteresis memories part
-and the output drifts, with no feedback to see it (the drift is in G_c, not in d_m): on a
-zoo plant with a dropped L̂1 zero, 3 nm of noise in the target alone moved the model's output
-0.69 µm. A slower, higher-order F removes it (the Duhem-type zoo member: XT reference 1.85 →
-0.33 µm with a_F 0.6, n = 2) and costs a little where nothing drifts.
+and the output drifts, with no feedback to see it (the drift is in G_c, not in d_m; in a
+probe on a zoo model with a dropped L̂1 zero, 3 nm of noise in the target alone moved its
+output 0.69 µm, open loop). A slower, higher-order F removes it (bench tracking
+2026-12-18T15:48Z, the Duhem-type zoo member's XT reference: 1.855 µm with XT's F, 0.141 with
+the one chosen here) and costs a little where nothing drifts.
 
 :func:`tune_imc_filter` chooses (a_F, n) from :data:`GRID` by simulating the IMC on the
 identified model itself as the plant — the model's own chain, plus white measurement noise
 of the level :func:`measurement_noise_um` estimates from a record — on the reference to be
 tracked, with the model's L̂2 gain as identified and off by ±``gain_margin`` (the stage's
-true gain is only known to that); the worst max |r − y| after ``skip`` samples decides,
+true gain is only known to that; :func:`relative_error` of the model on a held-out record); the worst max |r − y| after ``skip`` samples decides,
 ties to the faster filter. Nothing of the stage is read but its record.
 """
 
@@ -28,7 +29,7 @@ import numpy as np
 from piezolab.control.imc import IMCController, ModelChain
 from piezolab.models.lti import LTIModel
 
-__all__ = ["GRID", "FilterChoice", "measurement_noise_um", "tune_imc_filter"]
+__all__ = ["GRID", "FilterChoice", "measurement_noise_um", "relative_error", "tune_imc_filter", "with_l2_gain"]
 
 # (a_F, n): XT's two poles first, then slower and second-order filters.
 GRID: tuple[tuple[float, int], ...] = ((0.355, 1), (0.517, 1), (0.355, 2), (0.6, 1), (0.6, 2), (0.75, 2), (0.85, 2))
@@ -64,7 +65,16 @@ class FilterChoice:
                 "by": f"worst max error on the model with noise, L̂2 gain ×(1 ± {GAIN_MARGIN:g})"}
 
 
-def _with_gain(model, factor: float):
+def relative_error(model, u: np.ndarray, y: np.ndarray) -> float:
+    """RMS of y − ŷ(u) over the standard deviation of y: a model's error on a record (held out)
+    as a share of what the record moves, the gain uncertainty :func:`tune_imc_filter` assumes."""
+    y = np.asarray(y, dtype=np.float64)
+    residual = y - model.simulate(np.asarray(u, dtype=np.float64))
+    return float(np.sqrt(np.mean(residual ** 2)) / np.std(y))
+
+
+def with_l2_gain(model, factor: float):
+    """``model`` with L̂2's gain scaled by ``factor`` (the model's gain off, its dynamics kept)."""
     l2 = model.l2
     return model.with_parts(l2=LTIModel(tuple(factor * b for b in l2.b), l2.a))
 
@@ -99,7 +109,7 @@ def tune_imc_filter(model, reference, noise_um: float, *, grid=GRID, gain_margin
     if not (np.isfinite(noise_um) and noise_um >= 0):
         raise ValueError(f"noise_um: must be a finite number >= 0, got {noise_um!r}")
     noise = noise_um * np.random.default_rng(seed).standard_normal(HOLD_SAMPLES + len(reference))
-    plants = [model] + [_with_gain(model, 1.0 + s * gain_margin) for s in (-1.0, 1.0) if gain_margin > 0]
+    plants = [model] + [with_l2_gain(model, 1.0 + s * gain_margin) for s in (-1.0, 1.0) if gain_margin > 0]
     rows, best = [], None
     for a_f, n in grid:
         worst = 0.0

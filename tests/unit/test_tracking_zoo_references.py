@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmarks.tracking_zoo import (STEP_BAND_UM, references, reference_metrics, track, triangular_raster,
-                                     with_gain)
+from benchmarks.tracking_zoo import STEP_BAND_UM, references, reference_metrics, track, triangular_raster
+from piezolab.control.imc_tuning import with_l2_gain
 from piezolab.control.pid import PID
 from piezolab.control.tracking import run_tracking
 from piezolab.models.hysteresis_models import BoucWenHysteresis
@@ -80,7 +80,7 @@ def test_a_models_gain_is_scaled_at_l2_and_nothing_else_changes():
     model = SandwichModel(LTIModel((0.0, 1.0)), BoucWenHysteresis(alpha=0.3, beta=0.01, gamma=0.01, d=1.5),
                           LTIModel((0.2, 0.1), (1.0, -0.5)), offset=2.0)
     u = 5 + 4 * np.sin(np.linspace(0, 20, 800))
-    scaled = with_gain(model, 1.1)
+    scaled = with_l2_gain(model, 1.1)
     assert np.allclose(scaled.simulate(u) - 2.0, 1.1 * (model.simulate(u) - 2.0))
     assert scaled.l1 == model.l1 and scaled.l2.a == model.l2.a
 
