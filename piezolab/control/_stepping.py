@@ -29,8 +29,8 @@ controller types on the axes. The slots an IMC uses:
 
 A PID uses only ``CFG`` = [kp, ki, kd, bias, u_min, u_max], ``ST`` = [I, e_prev] and
 ``I_ST``; a feedforward-PID the G_c slots, ``REF``, ``CFG`` = [kp, ki, kd, u_min, u_max]
-and ``ST`` = [I, e_prev, u_ff, s2, s1]; an IMC ``CFG`` = [u_min, u_max, F(1)], ``ST`` =
-[y_p, d_m, s2, s1].
+and ``ST`` = [I, e_prev, u_ff, s2, s1]; an IMC ``CFG`` = [u_min, u_max, F(1), λ], ``ST`` =
+[y_p, d_m, s2, s1, D(k−1), D(k−2), the last target G_c took] (D: the governor's deficit).
 
 **Hysteresis blocks** in a controller's slots are (kind, P, S, L): constants, state,
 sizes, one flat array each (:func:`flat_hysteresis`; layouts: :func:`_hysteresis_step`).
@@ -408,7 +408,7 @@ def _inverse_chain_step(F, I, o, q, target, st, j):
 
 @njit(cache=True)
 def _back_calculate(F, I, o, q, u, st, j):
-    """Redo the last :func:`_inverse_chain_step` so that it returns the clamped u (the IMC's anti-windup).
+    """Redo the last :func:`_inverse_chain_step` so that it returns the clamped u (the IMC's anti-windup); the target that reaches it.
 
     Its states then describe the path the plant was really sent, so after a saturated start
     G_c stays the inverse of G_p (otherwise Ĥ⁻¹'s memory would follow the unreachable demand
@@ -426,6 +426,7 @@ def _back_calculate(F, I, o, q, u, st, j):
     _copy(z2, _s(F, o + C2_ZS))
     target = (s2 - z2[0]) / _s(F, o + C2_B)[0]
     _lti_step(_s(F, o + C2_B), _s(F, o + C2_A), z2, target)
+    return target
 
 
 @njit(cache=True)
@@ -479,9 +480,13 @@ def _pid_step(cfg, st, ist, y, r):
 def _imc_step(F, I, o, q, y, r):
     """One step of :class:`~piezolab.control.imc.IMCController` (XT Fig. 4, eq. 26–36; forms, preview: imc.py).
 
-    d_m(k) = y(k) − y_p(k); the target is r(k+p) − F(d_m) (two_dof) or F(r(k+p) − d_m)
-    (one_dof), F starting in steady state at its first input when IST_FLAG is set; u = G_c
-    of it, clamped to [u_min, u_max] with G_c back-calculated to the clamped value; Ĝ_p
+    d_m(k) = y(k) − y_p(k); the wanted target is r(k+p) − F(d_m) (two_dof) or F(r(k+p) − d_m)
+    (one_dof), F starting in steady state at its first input when IST_FLAG is set. G_c is
+    given the wanted target less the deficit D(k) that the last saturation left, which decays
+    critically damped at λ = cfg[3]: D(k) = 2λ D(k−1) − λ² D(k−2) (the governor, imc.py). u =
+    G_c(target), clamped to [u_min, u_max]; when clamped, G_c is back-calculated to the clamped
+    value and D restarts at rest from the wanted target less the one the clamped u reaches
+(bounded by the wanted target's distance from the last target G_c took). Ĝ_p
     then steps with the applied u. (u, False) with IST_FAULT = FAULT_NAN when G_c gives NaN.
     """
     cfg, st, icfg, ist = _s(F, o + CFG), _s(F, o + ST), _s(I, q + I_CFG), _s(I, q + I_ST)
@@ -491,22 +496,35 @@ def _imc_step(F, I, o, q, y, r):
     if icfg[ICFG_TWO_DOF] == 1:
         if ist[IST_FLAG] == 1:
             _set_steady(fb, fa, fz, cfg[2], d_m)
-        target = ahead - _lti_step(fb, fa, fz, d_m)
+        wanted = ahead - _lti_step(fb, fa, fz, d_m)
     else:
         x = ahead - d_m
         if ist[IST_FLAG] == 1:
             _set_steady(fb, fa, fz, cfg[2], x)
-        target = _lti_step(fb, fa, fz, x)
+        wanted = _lti_step(fb, fa, fz, x)
     ist[IST_FLAG] = 0
+    lam = cfg[3]
+    deficit = 2.0 * lam * st[4] - lam * lam * st[5]
+    target = wanted - deficit
     u = _inverse_chain_step(F, I, o, q, target, st, _int(2))
     u_min, u_max = cfg[0], cfg[1]
     if u > u_max or u < u_min:
         u = u_max if u > u_max else u_min
-        _back_calculate(F, I, o, q, u, st, _int(2))
+        reached = _back_calculate(F, I, o, q, u, st, _int(2))
+        # Between 0 and the wanted target's distance from the last target G_c took: the next target lies
+        # between the two, even when Ĥ⁻¹ cannot reach s1 and the back-calculated target is absurd.
+        gap = wanted - st[6]
+        deficit = min(max(wanted - reached, min(0.0, gap)), max(0.0, gap))
+        st[5] = deficit  # the decay restarts at rest
+        st[6] = reached
         ist[IST_SATURATED] += 1
     elif u != u:
         ist[IST_FAULT] = FAULT_NAN
         return u, False
+    else:
+        st[5] = st[4]
+        st[6] = target
+    st[4] = deficit
     st[0] = _model_chain_step(F, I, o, q, u)
     st[1] = d_m
     return u, True

@@ -39,6 +39,20 @@ is back-calculated to it (:func:`piezolab.control._stepping._back_calculate`), s
 saturated start winds up neither d_m nor the inverse's hysteresis memory. F is left alone
 (it has no integrator), so the two forms agree for a constant r with or without saturation.
 
+**Governor.** Back-calculation alone is greedy: at the next sample G_c is asked for the
+whole wanted target again, and its deadbeat inverse of a lightly damped L̂2 demands that
+the ringing the clamped command excited be cancelled at once. That saturates again; on a
+flexure at ζ ≈ 0.02 it locked into a rail-to-rail limit cycle (4.6 kHz, 42 µm, bench
+tracking of 2026-12-18 on zoo-resonant), and a 10 µm step limit-cycled on a Duhem-type
+plant. So the deficit a saturation leaves — the wanted target less the target the clamped
+command reaches, D — is handed back to G_c gradually: G_c is given target − D(k) with
+D(k) = 2λ D(k−1) − λ² D(k−2), restarted at rest from each new deficit (critically
+damped: the governed target has no jump in slope). λ = a_F, the filter's pole: a deficit
+is recovered at the speed the loop rejects a disturbance; a_F = 0 is the greedy scheme.
+Without saturation D stays 0 and nothing changes. This is the conditioning technique with
+a filter on the realisable reference (Walgama, Rönnbäck & Sternby 1992), here on the target
+of the nonlinear inverse.
+
 **One implementation.** The controller's state — F, Ĝ_p, G_c, the preview — lives in the
 slot arrays of a :class:`~piezolab.control._stepping.KernelState`, and :meth:`~IMCController.step`
 is the kernel the compiled loops run on their copies of those arrays
@@ -313,8 +327,9 @@ class IMCController(PreviewReference):
         self._two_dof = form == "two_dof"
         floats[S.REF] = (gc.shaped_reference(self.reference, self.dropped_zeros) if self.reference is not None
                          else np.zeros(1))
-        floats[S.CFG] = np.array([self.u_min, self.u_max, f.static_gain])
-        floats[S.ST] = np.zeros(4)  # [y_p, d_m, s2, s1]
+        # λ: the saturation deficit recovers at F's own pole (the governor, module docstring).
+        floats[S.CFG] = np.array([self.u_min, self.u_max, f.static_gain, self.a_f])
+        floats[S.ST] = np.zeros(7)  # [y_p, d_m, s2, s1, D(k−1), D(k−2), last target]
         ints[S.I_CFG] = np.array([self.preview_samples, int(self._two_dof), h_kind, h_inv_kind], dtype=np.int64)
         tracking, k, has_reference = self._preview_state()
         first = int(self.filter_start == "steady")  # IST_FLAG: F starts in steady state at its first input

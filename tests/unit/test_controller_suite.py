@@ -116,7 +116,8 @@ CASES = {
                        lambda m: IMCController(m["bw"], a_f=0.3, n=2, form="one_dof", reference=REF)),
     "imc-gpi-rest-no_preview": ("imc", "xt-stage",
                                 lambda m: IMCController(m["gpi"], filter_start="rest", preview=0, reference=REF)),
-    "imc-nn-no_reference": ("imc", "xt-stage", lambda m: IMCController(m["nn"], n=2, u_max=9.0)),
+    # u_max below what the network's inverse tops out at (≈ 1.36 V): the stretch beyond the stroke saturates
+    "imc-nn-no_reference": ("imc", "xt-stage", lambda m: IMCController(m["nn"], n=2, u_max=1.2)),
     "imc-preisach": ("imc", "xt-stage", lambda m: IMCController(m["preisach"], reference=REF)),
     "ff_pid-hammerstein": ("ff_pid", "xt-stage",
                            lambda m: FeedforwardPID(m["hammerstein"], kp=m["zn"].kp, ki=m["zn"].ki, kd=m["zn"].kd,

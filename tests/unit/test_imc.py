@@ -184,7 +184,9 @@ def test_a_perfect_model_gives_zero_model_error_and_exact_tracking_with_preview(
         y = model_loop(ctrl, model, REF)
         assert ctrl.delay == model.l1.delay + model.l2.delay and ctrl.preview_samples == ctrl.delay
         assert ctrl.last_d_m == 0.0
-        assert np.max(np.abs(y - REF)[10:]) < 1e-9  # from rest the first samples saturate
+        # From rest the first samples saturate; the governor hands the deficit back at F's pole (0.355):
+        # its decay, (1 + 0.645 k)·0.355^k, is below 1e-9 of the µm-sized deficit within 40 samples.
+        assert np.max(np.abs(y - REF)[60:]) < 1e-9
 
 
 def test_saturation_does_not_wind_up_the_inverse():
@@ -194,6 +196,43 @@ def test_saturation_does_not_wind_up_the_inverse():
     y = model_loop(ctrl, model, np.full(300, 40.0))
     assert ctrl.saturated >= 1
     assert np.abs(y[-100:] - 40.0).max() < 1e-9
+
+
+def _lightly_damped(model: SandwichModel, hz: float = 2000.0, zeta: float = 0.02) -> SandwichModel:
+    """``model`` with L̂2 a flexure at ``hz``, damping ``zeta`` (poles exp(−ζω ± jω√(1−ζ²))·Ts), L̂2's static gain kept."""
+    w = 2 * np.pi * hz / FS
+    radius, angle = np.exp(-zeta * w), w * np.sqrt(1 - zeta ** 2)
+    c1, c2 = 2 * radius * np.cos(angle), -radius ** 2
+    e = model.l2.dc_gain * (1 - c1 - c2) / 2
+    return model.with_parts(l2=LTIModel((0.0, e, e), (1.0, -c1, -c2)))
+
+
+def test_a_saturating_step_on_a_lightly_damped_flexure_settles_through_the_governor():
+    """The deficit a saturation leaves is handed back at F's pole: the loop settles on its own model.
+
+    With a_F = 0 (back-calculation alone, greedy) the deadbeat inverse asks again at once for the
+    ringing's cancellation, saturates again and locks into a rail-to-rail limit cycle.
+    """
+    model = _lightly_damped(true_model())
+    r = np.concatenate([np.full(600, 12.0), np.full(1400, 24.0)])  # from rest to 12 µm, then a 12 µm step
+    for a_f in (0.355, 0.6):
+        ctrl = IMCController(model, a_f=a_f, reference=r)
+        y = model_loop(ctrl, model, r)
+        assert 1 <= ctrl.saturated < 40
+        assert np.abs(y - r)[100:590].max() < 1e-6 and np.abs(y - r)[700:].max() < 1e-6
+    greedy = IMCController(model, a_f=0.0, reference=r)
+    y = model_loop(greedy, model, r)
+    assert greedy.saturated > 1000 and np.abs(y - r)[-400:].max() > 10.0
+
+
+def test_without_saturation_the_governor_leaves_the_loop_alone():
+    model = true_model()
+    ctrl = IMCController(model, reference=REF, u_min=-1e3, u_max=1e3)
+    plant, y = ModelChain(model), 0.0
+    for r in REF:
+        y = plant.step(ctrl.step(y, float(r)))
+        assert ctrl._st[4] == 0.0  # the deficit D(k)
+    assert ctrl.saturated == 0
 
 
 def test_hold_mode_previews_nothing_and_start_reference_restarts_the_reference():

@@ -45,12 +45,12 @@ def test_the_choice_is_a_grid_member_with_every_candidate_scored_and_determinist
 
 
 def test_noise_through_a_dropped_l1_zero_asks_for_a_slower_filter_than_without_noise():
-    """The ratchet the module describes: with noise, F slows down; without, the fastest wins."""
+    """The ratchet the module describes: without noise the filters score alike; noise asks for a slower one."""
     model = _model(l1_zero=-0.9)  # a ringing zero: the inverse drops it
-    quiet = tune_imc_filter(model, REF, 0.0, gain_margin=0.0)
+    quiet = [c["worst_max_err_um"] for c in tune_imc_filter(model, REF, 0.0, gain_margin=0.0).candidates]
+    assert max(quiet) < 1.2 * min(quiet)
     noisy = tune_imc_filter(model, REF, 0.005, gain_margin=0.0)
-    pole = {(a, n): i for i, (a, n) in enumerate(GRID)}
-    assert pole[(noisy.a_f, noisy.n)] > pole[(quiet.a_f, quiet.n)]
+    assert (noisy.a_f, noisy.n) != GRID[0]
     scores = {(c["a_f"], c["n"]): c["worst_max_err_um"] for c in noisy.candidates}
     assert scores[(noisy.a_f, noisy.n)] < 0.5 * scores[GRID[0]]
 
