@@ -19,11 +19,11 @@ from piezolab.identify.registry import DEFAULT_METHODS, FAMILY_CHOICES, METHODS
 CONTROLLER_FORMS: dict[str, dict[str, Any]] = {
     "imc": {"models": ("sandwich", "hammerstein", "hammerstein_delay"), "model_required": True,
             "defaults": {"a_f": 0.355, "n": 1, "form": "two_dof", "preview": "delay", "reference": "auto",
-                         "dropped_zeros": "zpetc"},
+                         "dropped_zeros": "zpetc", "h_inverse": "auto"},
             "description": "internal model control with the model's inverse (XT 5.2; a_f 0.355 sandwich, 0.517 Hammerstein)"},
     "ff_pid": {"models": ("sandwich", "hammerstein", "hammerstein_delay"), "model_required": True,
                "defaults": {"tuning": "ziegler_nichols", "preview": "delay", "reference": "auto",
-                            "dropped_zeros": "zpetc"},
+                            "dropped_zeros": "zpetc", "h_inverse": "auto"},
                "description": "the model's inverse as feedforward plus a PID tuned on the model (tuning_model)"},
     "pid": {"models": ("sandwich", "hammerstein", "hammerstein_delay"), "model_required": False,
             "defaults": {"tuning": "ziegler_nichols"},

@@ -87,6 +87,9 @@ PID, IMC, FF_PID = 1, 2, 3
 # hysteresis block kinds (the codes are I_CFG entries of built controllers: new kinds take new numbers)
 BW_FORWARD, BW_INVERSE, GPI_FORWARD, GPI_INVERSE, NN = 1, 2, 3, 4, 5
 PREISACH_FORWARD, PREISACH_INVERSE = 6, 7
+# Ĥ⁻¹ as the input that gives the wanted output of the forward block of kind k, found per
+# sample (:func:`_solved_step`): kind SOLVED + k, the forward block's P, S, L in the slots.
+SOLVED = 100
 # float slots of one controller
 (F_B, F_A, F_Z,
  P1_B, P1_A, P1_Z, PH_P, PH_S, P2_B, P2_A, P2_Z,
@@ -366,6 +369,83 @@ def _solve_input(kind, p, s, saved, lay, target, x0, y0):
     return mid
 
 
+@njit(cache=True)
+def _widen(kind, p, s, saved, lay, target, x0, f0, direction, edge, step):
+    """From x0 (residual f0) outwards in ``direction`` by doubling steps, up to ``edge``: the first
+    crossing of the target, (True, a, f(a), b, f(b)); or (False, best x, its residual, ·, ·)."""
+    a, fa = x0, f0
+    best, f_best = x0, f0
+    while True:
+        b = x0 + direction * step
+        if direction * (b - edge) >= 0.0:
+            b = edge
+        fb = _trial(kind, p, s, saved, lay, b, target)
+        if fb * fa <= 0.0:
+            return True, a, fa, b, fb
+        if abs(fb) < abs(f_best):
+            best, f_best = b, fb
+        if b == edge:
+            return False, best, f_best, b, fb
+        a, fa = b, fb
+        step *= 2.0
+
+
+@njit(cache=True)
+def _solved_step(kind, p, s, saved, lay, target, x0):
+    """Ĥ⁻¹ of a forward block of ``kind`` at ``target``: the input x in [p[−2], p[−1]] with
+    Ĥ(x) = target from the block's current state (saved into ``saved`` first), the block left
+    stepped with x. G_c is then Ĝ_p⁻¹ exactly, where a separately fitted inverse (the paper's
+    inverse network) is only near it.
+
+    The search starts at ``x0`` (the last answer) and widens geometrically (from 1e−4 of the
+    bounds' span) up to a bound, first towards the side an increasing Ĥ would have its answer
+    on, then towards the other, so that it finds a crossing near x0; the Illinois method closes
+    it (1e−13, relative). A forward network need not be monotone, nor reach every target in one
+    sample (from rest it cannot jump to mid-stroke): with no crossing within the bounds the
+    answer is the input tried that came closest — never an unbounded one.
+    """
+    lo_bound, hi_bound = p[p.shape[0] - 2], p[p.shape[0] - 1]
+    _copy(saved, s)
+    x0 = min(max(x0, lo_bound), hi_bound)
+    f0 = _trial(kind, p, s, saved, lay, x0, target)
+    if f0 == 0.0:
+        return x0
+    direction = -1.0 if f0 > 0.0 else 1.0
+    step = 1e-4 * (hi_bound - lo_bound)
+    found, a, fa, b, fb = _widen(kind, p, s, saved, lay, target, x0, f0, direction,
+                                 hi_bound if direction > 0.0 else lo_bound, step)
+    if not found:
+        best, f_best = a, fa
+        found, a, fa, b, fb = _widen(kind, p, s, saved, lay, target, x0, f0, -direction,
+                                     lo_bound if direction > 0.0 else hi_bound, step)
+        if not found:
+            if abs(fa) < abs(f_best):
+                best = a
+            _trial(kind, p, s, saved, lay, best, target)
+            return best
+    side, mid = 0, b
+    for _ in range(200):
+        if fb == 0.0:
+            mid = b
+            break
+        mid = (a * fb - b * fa) / (fb - fa)
+        f_mid = _trial(kind, p, s, saved, lay, mid, target)
+        if f_mid == 0.0 or abs(b - a) <= 1e-13 * (1.0 + abs(mid)):
+            break
+        if f_mid * fb > 0.0:
+            b, fb = mid, f_mid
+            if side == -1:
+                fa *= 0.5
+            side = -1
+        else:
+            a, fa = mid, f_mid
+            if side == 1:
+                fb *= 0.5
+            side = 1
+    _trial(kind, p, s, saved, lay, mid, target)
+    return mid
+
+
 @njit(cache=True, inline="always")
 def _set_steady(b, a, z, gain, x):
     """The state z of a block b/a that has seen the constant input x forever (output ``gain``·x, gain = G(1))."""
@@ -401,7 +481,12 @@ def _inverse_chain_step(F, I, o, q, target, st, j):
     _copy(_s(F, o + CH_SS), _s(F, o + CH_S))
     _copy(_s(F, o + C1_ZS), _s(F, o + C1_Z))
     s2 = _lti_step(_s(F, o + C2_B), _s(F, o + C2_A), _s(F, o + C2_Z), target)
-    s1 = _hysteresis_step(_s(I, q + I_CFG)[ICFG_H_INV_KIND], _s(F, o + CH_P), _s(F, o + CH_S), _s(I, q + CH_L), s2)
+    kind = _s(I, q + I_CFG)[ICFG_H_INV_KIND]
+    if kind > SOLVED:
+        s1 = _solved_step(kind - SOLVED, _s(F, o + CH_P), _s(F, o + CH_S), _s(F, o + CH_SS), _s(I, q + CH_L), s2,
+                          st[j + 1])
+    else:
+        s1 = _hysteresis_step(kind, _s(F, o + CH_P), _s(F, o + CH_S), _s(I, q + CH_L), s2)
     st[j], st[j + 1] = s2, s1
     return _lti_step(_s(F, o + C1_B), _s(F, o + C1_A), _s(F, o + C1_Z), s1)
 
@@ -420,8 +505,12 @@ def _back_calculate(F, I, o, q, u, st, j):
     _copy(z1, _s(F, o + C1_ZS))
     s1 = (u - z1[0]) / _s(F, o + C1_B)[0]
     _lti_step(_s(F, o + C1_B), _s(F, o + C1_A), z1, s1)
-    s2 = _solve_input(_s(I, q + I_CFG)[ICFG_H_INV_KIND], _s(F, o + CH_P), _s(F, o + CH_S), _s(F, o + CH_SS), _s(I, q + CH_L),
-                      s1, st[j], st[j + 1])
+    kind = _s(I, q + I_CFG)[ICFG_H_INV_KIND]
+    if kind > SOLVED:  # Ĥ⁻¹ solves the forward block: the clamped path is its forward step
+        _copy(_s(F, o + CH_S), _s(F, o + CH_SS))
+        s2 = _hysteresis_step(kind - SOLVED, _s(F, o + CH_P), _s(F, o + CH_S), _s(I, q + CH_L), s1)
+    else:
+        s2 = _solve_input(kind, _s(F, o + CH_P), _s(F, o + CH_S), _s(F, o + CH_SS), _s(I, q + CH_L), s1, st[j], st[j + 1])
     z2 = _s(F, o + C2_Z)
     _copy(z2, _s(F, o + C2_ZS))
     target = (s2 - z2[0]) / _s(F, o + C2_B)[0]
@@ -754,6 +843,29 @@ class _NNBlock(_Block):
 
 
 
+class _SolvedBlock(_Block):
+    """Ĥ⁻¹ as the per-sample solution of a forward hysteresis block (kind ``SOLVED`` + its kind, :func:`_solved_step`)."""
+
+    __slots__ = ("kind", "p", "s", "saved", "lay", "x")
+
+    def __init__(self, forward: _Block, bounds: tuple[float, float]) -> None:
+        kind, p, self.s, self.lay = flat_hysteresis(forward)
+        self.p = np.concatenate([p, _f(bounds)])  # the forward block's constants, then the search's bounds
+        self.kind, self.saved, self.x = SOLVED + kind, np.zeros_like(self.s), np.zeros(1)
+        self.x[0] = 0.5 * (bounds[0] + bounds[1])
+        self._init_states(self.s, self.x)
+
+    def step(self, target: float) -> float:
+        self.x[0] = _solved_step(self.kind - SOLVED, self.p, self.s, self.saved, self.lay, target, self.x[0])
+        return float(self.x[0])
+
+
+def solved_inverse(model, bounds: tuple[float, float]) -> _SolvedBlock:
+    """The per-sample block of Ĥ⁻¹ found by solving the forward model ``model`` (any hysteresis
+    family) for an input within ``bounds`` (:func:`_solved_step`)."""
+    if not (math.isfinite(bounds[0]) and math.isfinite(bounds[1]) and bounds[0] < bounds[1]):
+        raise ValueError(f"h_inverse: the search's bounds must be finite and increasing, got {bounds!r}")
+    return _SolvedBlock(block_for(model), bounds)
 
 # --------------------------------------------------------------------------- controllers' state
 
@@ -800,6 +912,8 @@ def flat_hysteresis(block) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     if isinstance(block, _PreisachBlock):
         p = np.concatenate([_f([block.linear, block.width]), _f(block.levels), _f(block.weights)])
         return (PREISACH_INVERSE if block.inverse else PREISACH_FORWARD), p, _f(block.s), _i([len(block.levels)])
+    if isinstance(block, _SolvedBlock):
+        return block.kind, block.p.copy(), block.s.copy(), block.lay.copy()
     if isinstance(block, _NNBlock):
         (r, op_w, op_y, prev, xh, ph, x_mean, x_scale, w_hidden, b_hidden, w_out, c, oh) = block.args
         p = np.concatenate([_f([block.bias]), r, op_w, x_mean, x_scale, w_hidden, b_hidden, w_out, c])

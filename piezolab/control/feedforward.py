@@ -24,16 +24,19 @@ import numpy as np
 
 from piezolab.control import _stepping as S
 from piezolab.control.base import PreviewReference, from_json_checked, register_controller
-from piezolab.control.imc import InverseChain, as_sandwich_model, check_dropped_zeros
+from piezolab.control.imc import InverseChain, as_sandwich_model, check_dropped_zeros, check_h_inverse
 
 __all__ = ["FeedforwardPID"]
 
-_FIELDS = ("model", "kp", "ki", "kd", "preview", "reference", "dropped_zeros", "u_min", "u_max")
+_FIELDS = ("model", "kp", "ki", "kd", "preview", "reference", "dropped_zeros", "h_inverse", "u_min", "u_max")
 
 
 @register_controller("ff_pid")
 class FeedforwardPID(PreviewReference):
     """u = G_c(r) + PID(r − y); ``model`` a :class:`SandwichModel` (or JSON) with Ĥ⁻¹.
+
+    ``dropped_zeros`` and ``h_inverse`` (where G_c's Ĥ⁻¹ comes from) as for the IMC
+    (:class:`~piezolab.control.imc.IMCController`, :func:`~piezolab.control.imc.h_inverse_block`).
 
     Stepped by the kernel :func:`piezolab.control._stepping._ff_pid_step` on the controller's
     own state arrays (G_c's blocks, the PID's memories, the preview), which the compiled
@@ -44,9 +47,11 @@ class FeedforwardPID(PreviewReference):
     NAN_MESSAGE = "ff_pid: the inverse model returned NaN"
 
     def __init__(self, model, *, kp: float, ki: float = 0.0, kd: float = 0.0, preview="delay", reference=None,
-                 dropped_zeros: str = "zpetc", u_min: float = 0.0, u_max: float = 10.0) -> None:
+                 dropped_zeros: str = "zpetc", h_inverse: str = "auto", u_min: float = 0.0,
+                 u_max: float = 10.0) -> None:
         self.model = as_sandwich_model(model)
         self.dropped_zeros = check_dropped_zeros("ff_pid", dropped_zeros)
+        self.h_inverse = check_h_inverse("ff_pid", h_inverse)
         for name, value in (("kp", kp), ("ki", ki), ("kd", kd), ("u_min", u_min), ("u_max", u_max)):
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
                 raise ValueError(f"ff_pid.{name}: must be a finite number, got {value!r}")
@@ -55,7 +60,7 @@ class FeedforwardPID(PreviewReference):
         self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
         self.u_min, self.u_max = float(u_min), float(u_max)
         floats, ints = S.empty_slots()
-        gc = InverseChain(self.model)
+        gc = InverseChain(self.model, self.h_inverse, (self.u_min, self.u_max))
         h_inv_kind = gc.slots(floats, ints)
         self._set_preview(preview, gc.delay, reference)
         floats[S.REF] = (gc.shaped_reference(self.reference, self.dropped_zeros) if self.reference is not None
@@ -93,7 +98,7 @@ class FeedforwardPID(PreviewReference):
         return {"type": "ff_pid", "model": self.model.to_json(), "kp": self.kp, "ki": self.ki, "kd": self.kd,
                 "preview": self.preview, "preview_samples": self.preview_samples, "delay": self.delay,
                 "reference": None if self.reference is None else self.reference.tolist(),
-                "dropped_zeros": self.dropped_zeros, "u_min": self.u_min, "u_max": self.u_max}
+                "dropped_zeros": self.dropped_zeros, "h_inverse": self.h_inverse, "u_min": self.u_min, "u_max": self.u_max}
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> "FeedforwardPID":

@@ -72,20 +72,29 @@ from piezolab.control._stepping import LTIBlock, block_for
 from piezolab.control.base import PreviewReference, from_json_checked, register_controller, resolve_preview
 from piezolab.control.imc_filter import imc_filter
 from piezolab.models import model_from_json
+from piezolab.models.hysteresis_models import ExpandedInputNNHysteresis
 from piezolab.models.lti import LTIModel
 from piezolab.models.sandwich import SandwichModel
 
-__all__ = ["ApproximateInverse", "DROPPED_ZEROS", "IMCController", "InverseChain", "ModelChain", "approximate_inverse",
-           "as_sandwich_model", "h_inverse_of", "resolve_preview", "without_one_delay", "zero_phase_reference"]
+__all__ = ["ApproximateInverse", "DROPPED_ZEROS", "H_INVERSES", "IMCController", "InverseChain", "ModelChain", "approximate_inverse",
+           "as_sandwich_model", "h_inverse_block", "h_inverse_of", "resolve_preview", "without_one_delay", "zero_phase_reference"]
 
 FORMS = ("one_dof", "two_dof")
 DROPPED_ZEROS = ("zpetc", "gain")  # how a stored reference meets the zeros the inverses drop
-_FIELDS = ("model", "a_f", "n", "form", "preview", "reference", "filter_start", "dropped_zeros", "u_min", "u_max")
+H_INVERSES = ("auto", "model", "solve")  # where G_c's Ĥ⁻¹ comes from (:func:`h_inverse_block`)
+_FIELDS = ("model", "a_f", "n", "form", "preview", "reference", "filter_start", "dropped_zeros", "h_inverse",
+           "u_min", "u_max")
 
 
 def check_dropped_zeros(name: str, value) -> str:
     if value not in DROPPED_ZEROS:
         raise ValueError(f"{name}.dropped_zeros: must be one of {list(DROPPED_ZEROS)}, got {value!r}")
+    return value
+
+
+def check_h_inverse(name: str, value) -> str:
+    if value not in H_INVERSES:
+        raise ValueError(f"{name}.h_inverse: must be one of {list(H_INVERSES)}, got {value!r}")
     return value
 
 
@@ -105,6 +114,30 @@ def h_inverse_of(model: SandwichModel):
         return model.h.inverse()
     raise ValueError(f"model.h_inverse: the model carries no Ĥ⁻¹ and {type(model.h).__name__} has no "
                      "analytic inverse; identify it with inverse='selected'")
+
+
+def h_inverse_block(model: SandwichModel, mode: str = "auto", u_range: tuple[float, float] = (0.0, 10.0)):
+    """G_c's per-sample Ĥ⁻¹: ``"model"`` the model's own (:func:`h_inverse_of`); ``"solve"`` the
+    input that gives the wanted output of the model's forward Ĥ, found per sample from Ĥ's own
+    state (:func:`piezolab.control._stepping._solved_step`), so that G_c is Ĝ_p⁻¹ exactly;
+    ``"auto"`` (default) solves where Ĥ is the expanded-input network — its inverse is a second,
+    separately fitted network, not Ĥ's inverse — and takes the model's exact inverse elsewhere.
+
+    The solution is searched within L̂1's static image of the rated commands ``u_range``,
+    widened by half its span on either side (L̂1's transients): no command in range reaches
+    an Ĥ input far beyond it, so an answer there could not be applied anyway.
+
+    Why: on the plant zoo's members whose selected family is the network, the inverse network
+    took the sandwich IMC to 8.7 µm on the XT reference where solving Ĥ gave 0.54 (zoo-rate,
+    a probe of 2026-12-18); the exact inverses of the other families are Ĥ's inverse already.
+    """
+    if mode == "auto":
+        mode = "solve" if isinstance(model.h, ExpandedInputNNHysteresis) else "model"
+    if mode != "solve":
+        return block_for(h_inverse_of(model))
+    ends = sorted(model.l1.dc_gain * float(u) for u in u_range)
+    span = ends[1] - ends[0]
+    return S.solved_inverse(model.h, (ends[0] - 0.5 * span, ends[1] + 0.5 * span))
 
 
 # --------------------------------------------------------------------------- inverses (XT eq. 26–28)
@@ -243,12 +276,12 @@ class InverseChain:
 
     __slots__ = ("l2_inv", "h_inv", "l1_inv", "delay", "inverses")
 
-    def __init__(self, model: SandwichModel) -> None:
+    def __init__(self, model: SandwichModel, h_inverse: str = "auto", u_range: tuple[float, float] = (0.0, 10.0)) -> None:
         i1, i2 = approximate_inverse(model.l1), approximate_inverse(model.l2)
         self.inverses = {"l1": i1, "l2": i2}
         self.delay = i1.delay + i2.delay
         self.l2_inv, self.l1_inv = LTIBlock(i2.b, i2.a), LTIBlock(i1.b, i1.a)
-        self.h_inv = block_for(h_inverse_of(model))
+        self.h_inv = h_inverse_block(model, h_inverse, u_range)
 
     def reset(self) -> None:
         for block in (self.l2_inv, self.h_inv, self.l1_inv):
@@ -294,7 +327,8 @@ class IMCController(PreviewReference):
     the k-th :meth:`step` after :meth:`reset` or :meth:`start_reference`.
     ``dropped_zeros``: "zpetc" (default) shapes the stored reference so that the zeros the
     inverses drop cost no phase (:meth:`InverseChain.shaped_reference`); "gain" is XT's
-    eq. 28 as printed (their static gain only).
+    eq. 28 as printed (their static gain only). ``h_inverse``: G_c's Ĥ⁻¹, "auto" (default),
+    "model" or "solve" (:func:`h_inverse_block`).
     """
 
     _preview_name = "imc"
@@ -302,9 +336,10 @@ class IMCController(PreviewReference):
 
     def __init__(self, model, *, a_f: float = 0.355, n: int = 1, form: str = "two_dof", preview="delay",
                  reference=None, filter_start: str = "steady", dropped_zeros: str = "zpetc",
-                 u_min: float = 0.0, u_max: float = 10.0) -> None:
+                 h_inverse: str = "auto", u_min: float = 0.0, u_max: float = 10.0) -> None:
         self.model = as_sandwich_model(model)
         self.dropped_zeros = check_dropped_zeros("imc", dropped_zeros)
+        self.h_inverse = check_h_inverse("imc", h_inverse)
         if form not in FORMS:
             raise ValueError(f"imc.form: must be one of {list(FORMS)}, got {form!r}")
         if filter_start not in ("steady", "rest"):
@@ -321,7 +356,7 @@ class IMCController(PreviewReference):
         floats, ints = S.empty_slots()
         S.lti_slots(f, floats, S.F_B, S.F_A, S.F_Z)
         h_kind = ModelChain(self.model).slots(floats, ints)
-        gc = InverseChain(self.model)
+        gc = InverseChain(self.model, self.h_inverse, (self.u_min, self.u_max))
         h_inv_kind = gc.slots(floats, ints)
         self._set_preview(preview, gc.delay, reference)
         self._two_dof = form == "two_dof"
@@ -372,7 +407,7 @@ class IMCController(PreviewReference):
                 "preview": self.preview, "preview_samples": self.preview_samples, "delay": self.delay,
                 "reference": None if self.reference is None else self.reference.tolist(),
                 "filter_start": self.filter_start, "dropped_zeros": self.dropped_zeros,
-                "u_min": self.u_min, "u_max": self.u_max}
+                "h_inverse": self.h_inverse, "u_min": self.u_min, "u_max": self.u_max}
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> "IMCController":

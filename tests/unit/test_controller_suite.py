@@ -116,8 +116,11 @@ CASES = {
                        lambda m: IMCController(m["bw"], a_f=0.3, n=2, form="one_dof", reference=REF)),
     "imc-gpi-rest-no_preview": ("imc", "xt-stage",
                                 lambda m: IMCController(m["gpi"], filter_start="rest", preview=0, reference=REF)),
-    # u_max below what the network's inverse tops out at (≈ 1.36 V): the stretch beyond the stroke saturates
-    "imc-nn-no_reference": ("imc", "xt-stage", lambda m: IMCController(m["nn"], n=2, u_max=1.2)),
+    # The paper's inverse network (not Ĥ solved); u_max below what it tops out at (≈ 1.36 V), so the
+    # stretch beyond the stroke saturates
+    "imc-nn-no_reference": ("imc", "xt-stage",
+                            lambda m: IMCController(m["nn"], n=2, u_max=1.2, h_inverse="model")),
+    "imc-bw-solved": ("imc", "xt-stage", lambda m: IMCController(m["bw"], h_inverse="solve", reference=REF)),
     "imc-preisach": ("imc", "xt-stage", lambda m: IMCController(m["preisach"], reference=REF)),
     "ff_pid-hammerstein": ("ff_pid", "xt-stage",
                            lambda m: FeedforwardPID(m["hammerstein"], kp=m["zn"].kp, ki=m["zn"].ki, kd=m["zn"].kd,
@@ -126,6 +129,9 @@ CASES = {
                                 lambda m: FeedforwardPID(m["gpi"], kp=0.05, ki=0.01, u_min=-1.0, u_max=9.5)),
     "ff_pid-preisach": ("ff_pid", "xt-stage",
                         lambda m: FeedforwardPID(m["preisach"], kp=0.05, ki=0.01, reference=REF)),
+    "ff_pid-preisach-solved": ("ff_pid", "xt-stage",
+                               lambda m: FeedforwardPID(m["preisach"], kp=0.05, ki=0.01, reference=REF,
+                                                        h_inverse="solve")),
     "compound": ("compound", "cc-actuator",
                  lambda m: CompoundController(**m["second_order"].controller_settings(), reference=PASS)),
     "compound-no_reference": ("compound", "cc-actuator",
@@ -329,7 +335,8 @@ def test_saturation_does_not_wind_up(case):
         assert clamped[900:1100].sum() > 100 and controller.saturated == clamped.sum()
         assert np.all((us >= controller.u_min) & (us <= controller.u_max)) and free.saturated == 0
         assert np.all(d_m == 0.0)
-        if not isinstance(controller.model.h, ExpandedInputNNHysteresis):  # Ĥ⁻¹ is Ĥ's exact inverse
+        if controller.h_inverse != "model" or not isinstance(controller.model.h, ExpandedInputNNHysteresis):
+            # Ĥ⁻¹ is Ĥ's exact inverse (analytic, or Ĥ solved)
             assert np.max(np.abs(out - out_free)[1200:]) < 1e-6
         return
     ys, integrals, us, weights = [], [], [], []

@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
+from piezolab.control import _stepping as S
 from piezolab.control._stepping import LTIBlock, block_for
 from piezolab.control.base import Controller, controller_from_json
 from piezolab.control.feedforward import FeedforwardPID
-from piezolab.control.imc import IMCController, ModelChain, approximate_inverse, without_one_delay
+from piezolab.control.imc import IMCController, InverseChain, ModelChain, approximate_inverse, without_one_delay
 from piezolab.control.imc_filter import imc_filter
 from piezolab.control.tuning import RULES, closed_loop_poles, linearise, ziegler_nichols
 from piezolab.models import LTIModel, SandwichModel, model_from_json
@@ -233,6 +234,54 @@ def test_without_saturation_the_governor_leaves_the_loop_alone():
         y = plant.step(ctrl.step(y, float(r)))
         assert ctrl._st[4] == 0.0  # the deficit D(k)
     assert ctrl.saturated == 0
+
+
+def _network(operator: str = "play", seed: int = 1) -> ExpandedInputNNHysteresis:
+    rng = np.random.default_rng(seed)
+    return ExpandedInputNNHysteresis(
+        operator, (0.0, 0.4, 0.8), (0.7, 0.2, 0.1), 2, 2, tuple([2.0] * 6), tuple([1.5] * 6),
+        tuple(tuple(rng.standard_normal(6) * 0.5) for _ in range(5)), tuple(rng.standard_normal(5) * 0.1),
+        tuple(rng.standard_normal(5)), (0.3, -0.1), 0.05)
+
+
+def test_solving_h_is_its_exact_inverse_where_an_analytic_one_exists():
+    """h_inverse="solve": Ĥ⁻¹ found per sample from Ĥ's own state gives what the analytic inverse gives."""
+    model = true_model()
+    solved, exact = InverseChain(model, "solve"), InverseChain(model, "model")
+    targets = REF[:6000]
+    got, want = np.array([solved.step(t) for t in targets]), np.array([exact.step(t) for t in targets])
+    assert np.max(np.abs(got - want)) < 1e-9
+    ctrl = IMCController(model, reference=REF, h_inverse="solve")
+    assert np.max(np.abs(model_loop(ctrl, model, REF) - REF)[60:]) < 1e-9  # its own model followed exactly
+
+
+def test_auto_solves_only_a_network_and_a_bad_choice_is_refused_by_name():
+    kind = lambda c: int(c._kernel.int_slot(S.I_CFG)[S.ICFG_H_INV_KIND])  # noqa: E731
+    network = true_model().with_parts(h=_network(), h_inverse=_network("backlash_inverse", 2))
+    assert kind(IMCController(network)) == S.SOLVED + S.NN
+    assert kind(IMCController(network, h_inverse="model")) == S.NN  # the paper's inverse network
+    assert kind(IMCController(true_model())) == S.BW_INVERSE  # the exact inverse
+    assert kind(FeedforwardPID(network, kp=0.1)) == S.SOLVED + S.NN
+    for make in (lambda: IMCController(network, h_inverse="newton"), lambda: FeedforwardPID(network, kp=0.1, h_inverse=1)):
+        with pytest.raises(ValueError, match=r"\.h_inverse: must be one of \['auto', 'model', 'solve'\]"):
+            make()
+    ctrl = IMCController(network, h_inverse="solve")
+    assert controller_from_json(json.loads(json.dumps(ctrl.to_json()))).to_json() == ctrl.to_json()
+
+
+def test_a_solved_inverse_answers_within_its_bounds_what_comes_closest():
+    """A target no input reaches in one sample (from rest, a network moves only part way) gets the
+    bound's input, the closest — never an unbounded one."""
+    for h in (_network(), BoucWenHysteresis(*[getattr(XT_AXES["x"], n) for n in ("d", "alpha", "beta", "gamma")])):
+        block = S.solved_inverse(h, (-1.0, 4.0))
+        for target in (1e6, -1e6):
+            x = block.step(target)
+            assert -1.0 <= x <= 4.0
+            probe = [abs(S.block_for(h).step(v) - target) for v in np.linspace(-1.0, 4.0, 51)]
+            assert abs(S.block_for(h).step(x) - target) <= min(probe) + 1e-12
+            block.reset()
+    with pytest.raises(ValueError, match="bounds"):
+        S.solved_inverse(_network(), (1.0, 1.0))
 
 
 def test_hold_mode_previews_nothing_and_start_reference_restarts_the_reference():
