@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from piezolab.control.imc import IMCController, ModelChain
+from piezolab.identify.uncertainty import measurement_noise_um, relative_error  # the identification run's figures
 from piezolab.models.lti import LTIModel
 
 __all__ = ["GRID", "FilterChoice", "measurement_noise_um", "relative_error", "tune_imc_filter", "with_l2_gain"]
@@ -36,19 +37,6 @@ GRID: tuple[tuple[float, int], ...] = ((0.355, 1), (0.517, 1), (0.355, 2), (0.6,
 GAIN_MARGIN = 0.1
 HOLD_SAMPLES = 600  # at r(0) before the reference starts (the model settles there)
 SKIP_SAMPLES = 300  # 10 ms at 30 kHz: scored after, as the tracking benchmarks score
-
-
-def measurement_noise_um(y: np.ndarray) -> float:
-    """σ of a record's white measurement noise, from its second differences (robust: MAD).
-
-    The second difference of white noise of σ has variance 6σ²; a record sampled at 30 kHz
-    changes smoothly between its few jumps (an M-sequence's switches), which the median
-    ignores. Meant for the degenerated record (a slow ramp and an M-sequence).
-    """
-    d2 = np.diff(np.asarray(y, dtype=np.float64), 2)
-    if len(d2) < 16:
-        raise ValueError(f"y: at least 18 samples are needed to estimate the noise, got {len(d2) + 2}")
-    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
 
 
 @dataclass(frozen=True)
@@ -63,14 +51,6 @@ class FilterChoice:
     def to_dict(self) -> dict[str, Any]:
         return {"a_f": self.a_f, "n": self.n, "noise_um": self.noise_um, "candidates": self.candidates,
                 "by": f"worst max error on the model with noise, L̂2 gain ×(1 ± {GAIN_MARGIN:g})"}
-
-
-def relative_error(model, u: np.ndarray, y: np.ndarray) -> float:
-    """RMS of y − ŷ(u) over the standard deviation of y: a model's error on a record (held out)
-    as a share of what the record moves, the gain uncertainty :func:`tune_imc_filter` assumes."""
-    y = np.asarray(y, dtype=np.float64)
-    residual = y - model.simulate(np.asarray(u, dtype=np.float64))
-    return float(np.sqrt(np.mean(residual ** 2)) / np.std(y))
 
 
 def with_l2_gain(model, factor: float):

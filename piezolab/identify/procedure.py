@@ -16,7 +16,9 @@ from typing import Any, Callable
 import numpy as np
 
 from piezolab.datasets import Dataset
+from piezolab.identify.uncertainty import uncertainty
 from piezolab.metrics import validation_metrics
+from piezolab.models.sandwich import SandwichModel
 
 Progress = Callable[[float, str], None]
 
@@ -266,6 +268,11 @@ def identify(method: str, *, sweep: Dataset, degenerate: Dataset | None = None, 
     start = time.perf_counter()
     model, report = METHODS[method](degenerate, sweep, heldout, extra, dict(options or {}), progress)
     fit_seconds = time.perf_counter() - start
+    if isinstance(model, SandwichModel):
+        # The records' noise and the model's held-out error travel with the model: what a design on
+        # it needs (the IMC filter tuned on the model, piezolab.control.imc_tuning) and only this run has.
+        figures = uncertainty(model, degenerate if degenerate is not None else sweep, heldout)
+        model = model.with_parts(fitted_on={**(model.fitted_on or {}), "uncertainty": figures})
     metrics = None
     report = {**report, "fit_seconds": fit_seconds}
     if validation is not None:

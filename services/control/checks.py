@@ -105,7 +105,7 @@ def check_controllers(spec: TrackingSpec, info: StageInfo, references: dict[str,
             continue
         one_pass = references[axis][: len(references[axis]) // axis_spec.repeat]
         try:
-            resolve_controller(resolved, references[axis], None, one_pass)
+            resolve_controller(resolved, references[axis], None, one_pass, tune=False)
         except (ValueError, TypeError, KeyError) as error:
             raise _controller_problem(field, error) from None
 

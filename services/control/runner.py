@@ -74,6 +74,48 @@ def apply_tuning(spec: dict[str, Any], tuning_model: Any) -> dict[str, Any]:
     return spec
 
 
+TUNED = "tuned"
+TUNE_SAMPLES = 30_000  # the filter is chosen on the reference's first second at 30 kHz (its cost grows with it)
+
+
+def apply_filter_tuning(spec: dict[str, Any], reference: np.ndarray, tune: bool = True) -> tuple[dict[str, Any], Any]:
+    """An IMC's ``"a_f": "tuned"`` → the (a_F, n) :func:`~piezolab.control.imc_tuning.tune_imc_filter`
+    chooses on its model for ``reference``, with the noise and held-out error the model's
+    identification run recorded (``fitted_on.uncertainty``, :mod:`piezolab.identify.uncertainty`).
+
+    Returns the spec and the :class:`~piezolab.control.imc_tuning.FilterChoice` (None when
+    ``tune`` is False: the checks at submission only see that it can be done, with XT's filter
+    standing in, since the choice simulates the loop 21 times).
+    """
+    from piezolab.control.imc_tuning import GAIN_MARGIN, GRID, SKIP_SAMPLES, tune_imc_filter
+
+    spec = dict(spec)
+    if spec.get("type") != "imc":
+        raise ValueError(f"controller.a_f: {TUNED!r} is an IMC's filter; a {spec.get('type')} controller has none")
+    if "n" in spec:
+        raise ValueError(f"imc.n: the tuned filter chooses n too; leave n out with a_f {TUNED!r}")
+    model = model_from_json(spec["model"])
+    figures = (getattr(model, "fitted_on", None) or {}).get("uncertainty")
+    if not figures or figures.get("noise_um") is None:
+        raise ValueError(f"imc.a_f: {TUNED!r} needs the noise of the model's identification records, which this "
+                         "model does not carry (it was fitted before they were recorded, or outside an "
+                         "identification run): identify it again, or give a_f a number")
+    samples = np.asarray(reference, dtype=np.float64)[:TUNE_SAMPLES]
+    if len(samples) <= SKIP_SAMPLES:
+        raise ValueError(f"imc.a_f: {TUNED!r} scores the filter after {SKIP_SAMPLES} samples; the reference has "
+                         f"{len(samples)}")
+    settings = {key: spec[key] for key in ("form", "preview", "filter_start", "dropped_zeros", "h_inverse", "u_min",
+                                           "u_max") if key in spec}
+    margin = figures.get("heldout_relative_error")
+    spec["a_f"], spec["n"] = GRID[0]
+    if not tune:
+        return spec, None
+    choice = tune_imc_filter(model, samples, float(figures["noise_um"]),
+                             gain_margin=GAIN_MARGIN if margin is None else float(margin), **settings)
+    spec["a_f"], spec["n"] = choice.a_f, choice.n
+    return spec, choice
+
+
 def compound_linear_part(spec: dict[str, Any]) -> dict[str, Any]:
     """A compound controller's ``model`` (a second_order model's JSON) → its k_over_T, c_over_T, m_over_T."""
     spec = dict(spec)
@@ -95,8 +137,11 @@ def compound_linear_part(spec: dict[str, Any]) -> dict[str, Any]:
 
 
 def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: IdentClient | None,
-                       reference_pass: np.ndarray | None = None) -> dict[str, Any]:
-    """Replace model ids by the models' JSON, a tuning by its gains, ``"reference": "auto"`` by the samples.
+                       reference_pass: np.ndarray | None = None, *, tune: bool = True,
+                       notes: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Replace model ids by the models' JSON, a tuning by its gains, ``"reference": "auto"`` by the
+    samples, an IMC's ``"a_f": "tuned"`` by the filter chosen on its model (:func:`apply_filter_tuning`;
+    with ``tune`` False only checked; the choice goes to ``notes["imc_filter"]``).
 
     ``reference`` is what the stage plays (every pass); a compound controller gets
     ``reference_pass`` instead (one pass, default the whole reference): it plays its
@@ -118,6 +163,10 @@ def resolve_controller(spec: dict[str, Any], reference: np.ndarray, ident: Ident
     elif compound and not {"k_over_T", "c_over_T", "m_over_T"} <= set(spec):
         raise ValueError("compound.model: a compound controller needs the stage's linear part: a second_order "
                          "model (an identification run's), or k_over_T, c_over_T and m_over_T")
+    if spec.get("a_f") == TUNED:
+        spec, choice = apply_filter_tuning(spec, reference_pass if reference_pass is not None else reference, tune)
+        if notes is not None and choice is not None:
+            notes["imc_filter"] = choice.to_dict()
     if spec.get("reference") == "auto":
         samples = reference_pass if compound and reference_pass is not None else reference
         spec["reference"] = [float(value) for value in samples]
@@ -204,7 +253,11 @@ def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Cal
     refs = {axis: np.tile(values, request.axes[axis].repeat) for axis, values in passes.items()}
     ident = IdentClient(session, request.ident or default_ident) if any(
         isinstance(a.controller.get(key), str) for a in request.axes.values() for key in ("model", "tuning_model")) else None
-    specs = {axis: resolve_controller(a.controller, refs[axis], ident, passes[axis]) for axis, a in request.axes.items()}
+    notes: dict[str, dict[str, Any]] = {axis: {} for axis in request.axes}
+    if any(a.controller.get("a_f") == TUNED for a in request.axes.values()):
+        progress(0.02, "choosing the IMC filter on the model (21 simulations)")
+    specs = {axis: resolve_controller(a.controller, refs[axis], ident, passes[axis], notes=notes[axis])
+             for axis, a in request.axes.items()}
     preposition = {axis: float(refs[axis][0]) - a.initial_offset_um
                    for axis, a in request.axes.items()} if any(a.initial_offset_um for a in request.axes.values()) else None
     lease = stage.acquire(owner, owner_alive=owner_alive).lease  # the stage goes safe if this service dies
@@ -247,5 +300,9 @@ def run_tracking(session: zenoh.Session, request: TrackingRequest, progress: Cal
         result.update(ended="fault" if summary.fault else "aborted",
                       metrics=partial_metrics(request, passes, recording.columns, start, fs))
         return recording, result
-    result.update(ended="succeeded", metrics=score(request, specs, passes, recording.columns, start, fs))
+    metrics = score(request, specs, passes, recording.columns, start, fs)
+    for axis, axis_notes in notes.items():
+        if "imc_filter" in axis_notes:  # what was chosen, and every candidate's score on the model
+            metrics[axis]["imc_filter"] = axis_notes["imc_filter"]
+    result.update(ended="succeeded", metrics=metrics)
     return recording, result

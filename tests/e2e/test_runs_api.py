@@ -127,6 +127,31 @@ def test_tracking_run_with_the_identified_sandwich_model(stack, identified):
     assert run["id"] in [r["id"] for r in listed["data"]]
 
 
+def test_a_tracking_run_with_the_imc_filter_tuned_on_its_model(stack, identified):
+    """``"a_f": "tuned"``: chosen on the model with the noise and held-out error its identification run
+    recorded; the choice and every candidate's score come back in the metrics; an n beside it is a 422."""
+    _, base = stack
+    model_id = identified["models"]["x"]["sandwich"]
+    spec = tracking_spec(model_id, n_samples=3000)
+    spec["axes"]["x"]["controller"]["a_f"] = "tuned"
+    with_n = json.loads(json.dumps(spec))
+    with_n["axes"]["x"]["controller"]["n"] = 2
+    status, body, _ = call(base, "POST", "/api/runs", with_n)
+    assert status == 422
+    assert_error(body, "validation_error", "axes.x.controller.n")
+    status, body, _ = call(base, "POST", "/api/runs", spec)
+    assert status == 201, body
+    run = wait_for(base, body["id"])
+    assert run["status"] == "succeeded", run["reason"]
+    chosen = run["metrics"]["x"]["imc_filter"]
+    assert [chosen["a_f"], chosen["n"]] in [[c["a_f"], c["n"]] for c in chosen["candidates"]]
+    assert len(chosen["candidates"]) == 7 and 0.0 < chosen["noise_um"] < 0.05
+    best = min(c["worst_max_err_um"] for c in chosen["candidates"])
+    assert [c for c in chosen["candidates"] if (c["a_f"], c["n"]) == (chosen["a_f"], chosen["n"])][0][
+        "worst_max_err_um"] == best
+    assert run["metrics"]["x"]["max_err_um"] < 0.1
+
+
 def test_models_carry_their_origin_and_filter_by_stage_and_axis(stack, identified):
     _, base = stack
     model_id = identified["models"]["x"]["sandwich"]

@@ -179,7 +179,8 @@ export async function renderTracking(root: HTMLElement): Promise<() => void> {
     field("models of other stages or axes", h("span", {}, allowForeign, " offer them too (allow_foreign_model)"),
       "a model describes the axis it was identified on; another axis' model tracks worse"),
     field("parameters (JSON)", params, "'reference': 'auto' gives the controller the reference for its preview; " +
-      "XT's a_f is 0.355 for a sandwich model, 0.517 for a Hammerstein one"),
+      "XT's a_f is 0.355 for a sandwich model, 0.517 for a Hammerstein one; 'a_f': 'tuned' (without n) " +
+      "chooses a_f and n on the model when the run starts"),
     h("h3", {}, "Reference"),
     field("reference", reference, "on y, an xt_reference without its own shift is shifted by 79 samples (XT section 5)"),
     field("initial offset (µm)", offset, "pre-position at r(0) − offset before the reference starts"),
