@@ -307,6 +307,34 @@ def _trial(kind, p, s, saved, lay, x, target):
 
 
 @njit(cache=True)
+def _illinois(kind, p, s, saved, lay, target, lo, f_lo, hi, f_hi, tol):
+    """The input in the bracket [lo, hi] (residuals of opposite signs) whose step from ``saved``
+    gives ``target``, by the Illinois method to ``tol`` (relative); the block left stepped with it.
+    The one root finder of the controllers' inverses (:func:`_solve_input`, :func:`_solved_step`)."""
+    side, mid = 0, hi
+    for _ in range(200):
+        if f_hi == 0.0:
+            mid = hi
+            break
+        mid = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+        f_mid = _trial(kind, p, s, saved, lay, mid, target)
+        if f_mid == 0.0 or abs(hi - lo) <= tol * (1.0 + abs(mid)):
+            break
+        if f_mid * f_hi > 0.0:
+            hi, f_hi = mid, f_mid
+            if side == -1:
+                f_lo *= 0.5
+            side = -1
+        else:
+            lo, f_lo = mid, f_mid
+            if side == 1:
+                f_hi *= 0.5
+            side = 1
+    _trial(kind, p, s, saved, lay, mid, target)
+    return mid
+
+
+@njit(cache=True)
 def _solve_input(kind, p, s, saved, lay, target, x0, y0):
     """Re-take a flat block's step from its ``saved`` state with the input x that gives ``target``; return x.
 
@@ -346,27 +374,7 @@ def _solve_input(kind, p, s, saved, lay, target, x0, y0):
     if not bracketed:
         _trial(kind, p, s, saved, lay, hi, target)
         return hi
-    side, mid = 0, hi
-    for _ in range(200):
-        if f_hi == 0.0:
-            mid = hi
-            break
-        mid = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
-        f_mid = _trial(kind, p, s, saved, lay, mid, target)
-        if f_mid == 0.0 or abs(hi - lo) <= tol * (1.0 + abs(mid)):
-            break
-        if f_mid * f_hi > 0.0:
-            hi, f_hi = mid, f_mid
-            if side == -1:
-                f_lo *= 0.5
-            side = -1
-        else:
-            lo, f_lo = mid, f_mid
-            if side == 1:
-                f_hi *= 0.5
-            side = 1
-    _trial(kind, p, s, saved, lay, mid, target)
-    return mid
+    return _illinois(kind, p, s, saved, lay, target, lo, f_lo, hi, f_hi, tol)
 
 
 @njit(cache=True)
@@ -423,27 +431,7 @@ def _solved_step(kind, p, s, saved, lay, target, x0):
                 best = a
             _trial(kind, p, s, saved, lay, best, target)
             return best
-    side, mid = 0, b
-    for _ in range(200):
-        if fb == 0.0:
-            mid = b
-            break
-        mid = (a * fb - b * fa) / (fb - fa)
-        f_mid = _trial(kind, p, s, saved, lay, mid, target)
-        if f_mid == 0.0 or abs(b - a) <= 1e-13 * (1.0 + abs(mid)):
-            break
-        if f_mid * fb > 0.0:
-            b, fb = mid, f_mid
-            if side == -1:
-                fa *= 0.5
-            side = -1
-        else:
-            a, fa = mid, f_mid
-            if side == 1:
-                fb *= 0.5
-            side = 1
-    _trial(kind, p, s, saved, lay, mid, target)
-    return mid
+    return _illinois(kind, p, s, saved, lay, target, a, fa, b, fb, 1e-13)
 
 
 @njit(cache=True, inline="always")
