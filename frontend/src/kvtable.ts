@@ -63,3 +63,19 @@ export function certificateTable(certificate: Record<string, unknown>, axis: str
         h("td", {}, typeof v === "boolean" ? (v ? "yes" : "no") : cell(v)), h("td", {}, CERTIFICATE_UNITS[k] ?? ""))))),
     ...texts.filter((k) => certificate[k]).map((k) => h("p", { class: "muted small" }, `${k}: ${String(certificate[k])}`)));
 }
+
+/** The IMC filter a run chose on its model (``"a_f": "tuned"``): every candidate's score, the chosen one marked. */
+export function filterChoiceTable(choice: Record<string, unknown>, axis: string): HTMLElement {
+  const candidates = (Array.isArray(choice.candidates) ? choice.candidates : []) as Record<string, unknown>[];
+  const chosen = (c: Record<string, unknown>) => c.a_f === choice.a_f && c.n === choice.n;
+  return h("div", { class: "imc-filter", "data-axis": axis },
+    h("h3", {}, `IMC filter chosen on the model, axis ${axis}: a_F ${num(choice.a_f)}, n ${String(choice.n)}`),
+    h("table", { class: "metrics", id: `imc-filter-${axis}` },
+      h("thead", {}, h("tr", {}, h("th", {}, "a_F"), h("th", {}, "n"), h("th", {}, "worst max |r − y| on the model (µm)"),
+        h("th", {}, ""))),
+      h("tbody", {}, ...candidates.map((c) => h("tr", chosen(c) ? { class: "chosen" } : {},
+        h("td", {}, num(c.a_f)), h("td", {}, String(c.n)), h("td", {}, cell(c.worst_max_err_um)),
+        h("td", {}, chosen(c) ? "chosen" : ""))))),
+    h("p", { class: "muted small" }, `measurement noise σ ${num(choice.noise_um)} µm (the model's identification ` +
+      `record); ${String(choice.by ?? "")}`));
+}

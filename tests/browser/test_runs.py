@@ -191,6 +191,27 @@ def test_the_log_downloads_and_holds_every_sample(console, tracking, tmp_path):
     assert "run" in metadata
 
 
+def test_a_run_with_the_imc_filter_tuned_on_its_model_shows_every_candidate_and_the_choice(console, identification,
+                                                                                            tracking):
+    model = identification["api"]["models"]["x"]["sandwich"]
+    spec = {"kind": "tracking", "stage": STAGE, "name": "browser: filter tuned",
+            "axes": {"x": {"controller": {"type": "imc", "model": model, "a_f": "tuned", "reference": "auto"},
+                           "reference": {"type": "xt_reference", "params": {"n_samples": 3000}},
+                           "initial_offset_um": 3.0}}}
+    status, body = console.stack.call("POST", "/api/runs", spec)
+    assert status == 201, body
+    with console.page() as page:
+        console.goto(page, f"runs/{body['id']}", "run")
+        assert _wait_for_status(page, "succeeded", "failed", "aborted", "interrupted") == "succeeded"
+        table = page.locator("#imc-filter-x")
+        expect(table.locator("tbody tr")).to_have_count(7)
+        expect(table.locator("tbody tr.chosen")).to_have_count(1)
+        chosen = console.stack.get(f"/api/runs/{body['id']}")["metrics"]["x"]["imc_filter"]
+        cells = table.locator("tbody tr.chosen td").all_inner_texts()
+        assert float(cells[0]) == chosen["a_f"] and int(cells[1]) == chosen["n"] and cells[3] == "chosen"
+        console.screenshot(page, "run-imc-filter-tuned")
+
+
 def test_models_page_compares_the_models_on_the_tracking_record(console, identification, tracking):
     with console.page() as page:
         console.goto(page, f"models?run={identification['run']}", "models")

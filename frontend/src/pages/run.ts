@@ -7,7 +7,7 @@
 // replayed at the end, slowed down to last a few seconds.
 
 import { ApiError, get, wsUrl } from "../api";
-import { certificateTable } from "../kvtable";
+import { certificateTable, filterChoiceTable } from "../kvtable";
 import { isForeign, origin } from "../modelchoice";
 import { everyNth } from "../plots/ticks";
 import { badge, duration, errorBox, h, num, progressBar, showError, table, time } from "../dom";
@@ -270,6 +270,8 @@ async function renderResults(run: Run, root: HTMLElement): Promise<void> {
     for (const [axis, figures] of Object.entries(metrics)) {
       const certificate = (figures as Record<string, unknown> | null)?.certificate;
       if (certificate && typeof certificate === "object") root.append(certificateTable(certificate as Record<string, unknown>, axis));
+      const filter = (figures as Record<string, unknown> | null)?.imc_filter;
+      if (filter && typeof filter === "object") root.append(filterChoiceTable(filter as Record<string, unknown>, axis));
     }
   } else if (run.status === "succeeded") {
     root.append(h("p", { class: "muted" }, "this run reported no metrics"));
