@@ -47,10 +47,12 @@ class FilterChoice:
     n: int
     noise_um: float
     candidates: list[dict[str, Any]] = field(default_factory=list)
+    gain_margin: float = GAIN_MARGIN
 
     def to_dict(self) -> dict[str, Any]:
-        return {"a_f": self.a_f, "n": self.n, "noise_um": self.noise_um, "candidates": self.candidates,
-                "by": f"worst max error on the model with noise, L̂2 gain ×(1 ± {GAIN_MARGIN:g})"}
+        return {"a_f": self.a_f, "n": self.n, "noise_um": self.noise_um, "gain_margin": self.gain_margin,
+                "candidates": self.candidates,
+                "by": f"worst max error on the model with noise, L̂2 gain ×(1 ± {self.gain_margin:.3g})"}
 
 
 def with_l2_gain(model, factor: float):
@@ -101,4 +103,4 @@ def tune_imc_filter(model, reference, noise_um: float, *, grid=GRID, gain_margin
         rows.append({"a_f": a_f, "n": n, "worst_max_err_um": worst})
         if best is None or worst < best[2]:
             best = (a_f, n, worst)
-    return FilterChoice(best[0], best[1], float(noise_um), rows)
+    return FilterChoice(best[0], best[1], float(noise_um), rows, float(gain_margin))

@@ -55,6 +55,7 @@ def test_tuned_is_the_choice_on_the_model_with_its_recorded_figures():
     want = tune_imc_filter(model, REF, 0.004, gain_margin=0.02)
     assert (spec["a_f"], spec["n"]) == (want.a_f, want.n) and (want.a_f, want.n) in GRID
     assert notes["imc_filter"] == want.to_dict() and len(notes["imc_filter"]["candidates"]) == len(GRID)
+    assert notes["imc_filter"]["gain_margin"] == 0.02 and "×(1 ± 0.02)" in notes["imc_filter"]["by"]
     # At submission it is only checked (XT's filter stands in); nothing is simulated.
     checked: dict = {}
     spec = resolve_controller({"type": "imc", "model": model.to_json(), "a_f": "tuned"}, REF, None, REF,
