@@ -38,12 +38,17 @@ ROUNDS = 5  # each figure is the best of this many rounds (the machine is shared
 TARGETS = {"colocated_samples_per_s": 300_000, "remote_over_transport": 0.8}
 
 # The second process of the ping-pong: a queryable that answers every query with its payload.
-_ECHO = """
+# It serves as the stage role under piezolab/stage/**, the querier asks as a tool: the bus's
+# access rules (services/bus/access.py) drop a queryable or a query anywhere else, and the
+# ceiling must cross the same rules as the loop's own steps.
+ECHO_KEY = "piezolab/stage/bench-echo"
+_ECHO = f"""
 import sys
+ECHO_KEY = {ECHO_KEY!r}
 from services.bus.config import open_session
 from stack.settings import load_settings
-session = open_session(load_settings())
-q = session.declare_queryable("piezolab/bench/echo", lambda query: query.reply("piezolab/bench/echo", query.payload))
+session = open_session(load_settings(), role="stage")
+q = session.declare_queryable(ECHO_KEY, lambda query: query.reply(ECHO_KEY, query.payload))
 print("echo ready", flush=True)
 sys.stdin.read()  # until the benchmark closes our stdin
 q.undeclare()
@@ -62,7 +67,7 @@ def _echo_querier(settings: Settings):
         try:
             # Received as RemoteLoop receives a step (no consolidation, the first reply), so that
             # the ceiling and the loop differ only in what a step does at both ends.
-            querier = session.declare_querier("piezolab/bench/echo", consolidation=zenoh.ConsolidationMode.NONE)
+            querier = session.declare_querier(ECHO_KEY, consolidation=zenoh.ConsolidationMode.NONE)
             payload = np.zeros(2).tobytes()
             deadline = time.monotonic() + 10
             while not list(querier.get(payload=payload)):  # wait until the peers have met
