@@ -128,8 +128,9 @@ def h_inverse_block(model: SandwichModel, mode: str = "auto", u_range: tuple[flo
     an Ĥ input far beyond it, so an answer there could not be applied anyway.
 
     Why: on the plant zoo's members whose selected family is the network, the inverse network
-    took the sandwich IMC to 8.7 µm on the XT reference where solving Ĥ gave 0.54 (zoo-rate,
-    a probe of 2026-12-18); the exact inverses of the other families are Ĥ's inverse already.
+    took the sandwich IMC to 8.72 µm on the XT reference (zoo-rate; 8.69 on zoo-bw-asym) and
+    solving Ĥ to 0.610 (0.742) (bench tracking 2026-12-18T15:48Z against 19:07:47Z); the
+    exact inverses of the other families are Ĥ's inverse already.
     """
     if mode == "auto":
         mode = "solve" if isinstance(model.h, ExpandedInputNNHysteresis) else "model"
